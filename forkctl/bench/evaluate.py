@@ -1,0 +1,295 @@
+"""The evaluation protocol: every situation of a grid, ``attempts`` times, any policy, any vehicle.
+
+Attempt ``k`` of a situation uses seed ``k``. Runs go through any
+``concurrent.futures.Executor`` (default: a local process pool), so a Dask or Ray
+executor runs them unchanged; the factories must then be picklable (a class, a
+module-level function or a ``functools.partial`` of one).
+
+>>> from functools import partial
+>>> from forkctl import KNOWN, KinematicSim
+>>> from forkctl.bench.baselines import StopPolicy
+>>> from concurrent.futures import ThreadPoolExecutor
+>>> result = evaluate(StopPolicy, partial(KinematicSim, render=False), KNOWN[:2], attempts=1,
+...                   executor=ThreadPoolExecutor(1), progress=False)
+>>> result.success_rate, len(result.records)
+(0.0, 2)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from forkctl.interface import Policy, Vehicle, uses_privileged
+from forkctl.types import Outcome
+from forkctl.world.situations import Situation
+
+PolicyFactory = Callable[[], Policy]
+VehicleFactory = Callable[[], Vehicle]
+
+
+class EpisodeOverrunError(RuntimeError):
+    """A vehicle did not end a run within ``max_steps`` (it should time out by itself)."""
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One run of the protocol.
+
+    Attributes:
+        situation, attempt, seed: what was run (``seed == attempt`` in the protocol).
+        outcome: why the run ended.
+        success: the success test held at the end.
+        clean_success: success without any contact with the pallet's solid parts.
+        duration: simulated time, s.
+        path: ``(N + 1, 3)`` truck poses ``[x m, y m, yaw rad]`` from the start; empty
+            where the vehicle reports no ground truth.
+        commands: ``(N, 2)`` the normalized ``[speed, steer]`` commands given.
+        insertion_depth, lateral_error, heading_error: the final errors (m, m, rad),
+            ``nan`` where the vehicle does not report them.
+        max_contact_area: the largest overlap with the pallet's solid parts, m².
+    """
+
+    situation: Situation
+    attempt: int
+    seed: int
+    outcome: Outcome
+    success: bool
+    clean_success: bool
+    duration: float
+    path: np.ndarray = field(repr=False)
+    commands: np.ndarray = field(repr=False)
+    insertion_depth: float = math.nan
+    lateral_error: float = math.nan
+    heading_error: float = math.nan
+    max_contact_area: float = math.nan
+
+    def to_dict(self, with_path: bool = True) -> dict:
+        record = {
+            "situation": {
+                "x": self.situation.x,
+                "y": self.situation.y,
+                "yaw_deg": self.situation.yaw_deg,
+            },
+            "attempt": self.attempt,
+            "seed": self.seed,
+            "outcome": self.outcome.value,
+            "success": self.success,
+            "clean_success": self.clean_success,
+            "duration": self.duration,
+            "insertion_depth": _json_float(self.insertion_depth),
+            "lateral_error": _json_float(self.lateral_error),
+            "heading_error": _json_float(self.heading_error),
+            "max_contact_area": _json_float(self.max_contact_area),
+        }
+        if with_path:
+            record["path"] = np.round(self.path, 4).tolist()
+            record["commands"] = np.round(self.commands, 4).tolist()
+        return record
+
+
+def _json_float(value: float) -> float | None:
+    return None if math.isnan(value) else float(value)
+
+
+def run_episode(
+    policy: Policy,
+    vehicle: Vehicle,
+    situation: Situation,
+    seed: int,
+    attempt: int | None = None,
+    max_steps: int = 100_000,
+) -> RunRecord:
+    """Drive one run with ``policy`` on ``vehicle`` and record it.
+
+    A policy that does not declare ``uses_privileged = True`` sees observations
+    without the ground truth.
+    """
+    privileged = uses_privileged(policy)
+    observation = vehicle.reset(situation, seed=seed)
+    policy.reset()
+    poses = [observation.privileged.truck.as_array()] if observation.privileged else []
+    commands = []
+    for _ in range(max_steps):
+        command = policy.act(observation if privileged else observation.without_privileged())
+        commands.append((command.speed, command.steer))
+        result = vehicle.step(command)
+        observation = result.observation
+        if observation.privileged is not None:
+            poses.append(observation.privileged.truck.as_array())
+        if result.done:
+            break
+    else:
+        raise EpisodeOverrunError(
+            f"{type(vehicle).__name__} did not end a run within {max_steps} steps"
+        )
+    info = result.info
+    check = info.get("success_check")
+    success = result.outcome is Outcome.SUCCESS
+    contact = float(info.get("max_contact_area", math.nan))
+    return RunRecord(
+        situation=situation,
+        attempt=seed if attempt is None else attempt,
+        seed=seed,
+        outcome=result.outcome,
+        success=success,
+        clean_success=success and contact == 0.0,
+        duration=float(observation.time),
+        path=np.array(poses).reshape(-1, 3),
+        commands=np.array(commands, dtype=np.float32).reshape(-1, 2),
+        insertion_depth=check.insertion_depth if check else math.nan,
+        lateral_error=check.lateral_error if check else math.nan,
+        heading_error=check.heading_error if check else math.nan,
+        max_contact_area=contact,
+    )
+
+
+def _run_situation(
+    policy_factory: PolicyFactory,
+    vehicle_factory: VehicleFactory,
+    situation: Situation,
+    attempts: int,
+) -> list[RunRecord]:
+    """All attempts of one situation, in one worker (policy and vehicle built once)."""
+    policy, vehicle = policy_factory(), vehicle_factory()
+    return [run_episode(policy, vehicle, situation, seed=k, attempt=k) for k in range(attempts)]
+
+
+def evaluate(
+    policy_factory: PolicyFactory,
+    vehicle_factory: VehicleFactory,
+    situations: Sequence[Situation],
+    attempts: int = 5,
+    executor: Executor | None = None,
+    progress: bool = True,
+    grid_name: str | None = None,
+) -> EvaluationResult:
+    """Run every situation ``attempts`` times (seeds ``0 … attempts − 1``) and collect the records.
+
+    Args:
+        policy_factory: builds a fresh ``Policy`` (called once per situation, in the worker).
+        vehicle_factory: builds a fresh ``Vehicle``.
+        situations: e.g. ``forkctl.KNOWN``.
+        attempts: runs per situation (the paper's 5).
+        executor: where runs go; ``None`` is a process pool over all cores.
+        progress: show a progress bar.
+        grid_name: stored with the result, selects the paper's figures for tables.
+    """
+    if attempts < 1:
+        raise ValueError("evaluate: attempts must be at least 1")
+    own_executor = executor is None
+    if own_executor:
+        executor = ProcessPoolExecutor(max_workers=min(len(situations), os.cpu_count() or 1))
+    records: list[RunRecord] = []
+    try:
+        futures = [
+            executor.submit(_run_situation, policy_factory, vehicle_factory, s, attempts)
+            for s in situations
+        ]
+        with tqdm(
+            total=len(situations) * attempts, disable=not progress, unit="run", desc="eval"
+        ) as bar:
+            for future in as_completed(futures):
+                batch = future.result()
+                records.extend(batch)
+                bar.update(len(batch))
+    finally:
+        if own_executor:
+            executor.shutdown(cancel_futures=True)
+    order = {s: i for i, s in enumerate(situations)}
+    records.sort(key=lambda r: (order[r.situation], r.attempt))
+    return EvaluationResult(records, attempts, grid_name)
+
+
+@dataclass
+class EvaluationResult:
+    """The records of an evaluation and their aggregates, in the paper's appendix layout."""
+
+    records: list[RunRecord]
+    attempts: int
+    grid_name: str | None = None
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of all runs that succeeded."""
+        return float(np.mean([r.success for r in self.records])) if self.records else 0.0
+
+    @property
+    def clean_success_rate(self) -> float:
+        """Fraction of all runs that succeeded without touching the pallet's solid parts."""
+        return float(np.mean([r.clean_success for r in self.records])) if self.records else 0.0
+
+    def outcome_counts(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for record in self.records:
+            counts[record.outcome.value] = counts.get(record.outcome.value, 0) + 1
+        return counts
+
+    def cell_fractions(
+        self, metric: str = "success"
+    ) -> dict[tuple[float, float], dict[float, float]]:
+        """``{(x, y): {orientation: fraction of attempts}}`` of ``success`` or ``clean_success``."""
+        if metric not in ("success", "clean_success"):
+            raise ValueError(f"metric must be 'success' or 'clean_success', got {metric!r}")
+        cells: dict[tuple[float, float], dict[float, list[bool]]] = {}
+        for record in self.records:
+            row = cells.setdefault(record.situation.position, {})
+            row.setdefault(record.situation.yaw_deg, []).append(getattr(record, metric))
+        return {pos: {t: float(np.mean(v)) for t, v in row.items()} for pos, row in cells.items()}
+
+    def table(self, metric: str = "success", reference: dict | None = None) -> str:
+        """The appendix layout: rows = pallet position, columns = orientation, cells = fractions.
+
+        ``reference`` (e.g. ``PAPER_CNN_LSTM["known"]``) adds the paper's row under each of ours.
+        """
+        cells = self.cell_fractions(metric)
+        orientations = sorted({t for row in cells.values() for t in row})
+        width = max(5, *(len(f"{t:g}") + 1 for t in orientations))
+        header = f"{'x':>5} {'y':>6} |" + "".join(f"{t:>{width}g}" for t in orientations)
+        title = "Pallet position | Pallet orientation (deg): " + (
+            "fraction of successful attempts"
+            if metric == "success"
+            else "fraction of clean successes"
+        )
+        lines = [title, header, "-" * len(header)]
+        for (x, y), row in cells.items():
+            values = "".join(f"{_cell(row.get(t)):>{width}}" for t in orientations)
+            lines.append(f"{x:>5g} {y:>6g} |{values}")
+            if reference and (x, y) in reference:
+                paper = reference[(x, y)]
+                values = "".join(f"{_cell(paper.get(t)):>{width}}" for t in orientations)
+                lines.append(f"{'paper':>12} |{values}")
+        return "\n".join(lines)
+
+    def summary(self) -> str:
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(self.outcome_counts().items()))
+        return (
+            f"{len(self.records)} runs: success {100 * self.success_rate:.1f} %, "
+            f"clean success {100 * self.clean_success_rate:.1f} % ({counts})"
+        )
+
+    def to_json(self, path: str | Path, with_paths: bool = True) -> None:
+        """Write the records and aggregates as JSON."""
+        document = {
+            "grid": self.grid_name,
+            "attempts": self.attempts,
+            "success_rate": self.success_rate,
+            "clean_success_rate": self.clean_success_rate,
+            "outcomes": self.outcome_counts(),
+            "runs": [r.to_dict(with_paths) for r in self.records],
+        }
+        Path(path).write_text(json.dumps(document, indent=1))
+
+
+def _cell(value: float | None) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.1f}".rstrip("0").rstrip(".") if value not in (0.0, 1.0) else f"{value:g}"

@@ -1,0 +1,95 @@
+"""The ``forkctl`` command.
+
+forkctl eval --policy stop --grid known --attempts 5 --json results/stop.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from functools import partial
+from pathlib import Path
+
+from forkctl.world.situations import GRIDS
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from forkctl.bench.evaluate import evaluate
+    from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
+    from forkctl.bench.registry import UnknownPolicyError, resolve_factory
+    from forkctl.sim.kinematic import KinematicSim
+
+    try:
+        factory = resolve_factory(args.policy)
+    except UnknownPolicyError as error:
+        print(f"forkctl eval: {error}", file=sys.stderr)
+        return 2
+    situations = GRIDS[args.grid]
+    vehicle = partial(KinematicSim, noise=not args.no_noise, render=not args.no_render)
+    executor = None
+    if args.workers is not None:
+        from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+        executor = ThreadPoolExecutor(1) if args.workers == 0 else ProcessPoolExecutor(args.workers)
+    result = evaluate(
+        factory,
+        vehicle,
+        situations,
+        attempts=args.attempts,
+        executor=executor,
+        progress=not args.no_progress,
+        grid_name=args.grid,
+    )
+    if executor is not None:
+        executor.shutdown()
+    reference = PAPER_CNN_LSTM.get(args.grid)
+    print(f"\npolicy {args.policy} on {args.grid} × {args.attempts} attempts")
+    print(result.table("success", reference=reference))
+    print()
+    print(result.table("clean_success"))
+    print()
+    print(result.summary())
+    print(f"paper's CNN-LSTM on {args.grid}: success {100 * paper_success_rate(args.grid):.1f} %")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        result.to_json(args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="forkctl", description="Forklift pallet pick-up: simulate, evaluate."
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    evaluate = commands.add_parser(
+        "eval",
+        help="run a policy on a grid of situations (the paper's protocol)",
+        description="Run every situation of a grid ATTEMPTS times (attempt k uses seed k), print "
+        "the result in the paper's appendix layout, the paper's figures beside ours.",
+    )
+    evaluate.add_argument(
+        "--policy", default="stop", help="registered name (stop) or module:factory"
+    )
+    evaluate.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    evaluate.add_argument("--attempts", type=int, default=5)
+    evaluate.add_argument("--json", metavar="FILE", help="write every run and the aggregates here")
+    evaluate.add_argument(
+        "--workers", type=int, help="processes (0: in this process); default all cores"
+    )
+    evaluate.add_argument("--no-noise", action="store_true", help="no start perturbation, no noise")
+    evaluate.add_argument(
+        "--no-render", action="store_true", help="skip camera images (blind policies)"
+    )
+    evaluate.add_argument("--no-progress", action="store_true")
+    evaluate.set_defaults(run=_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""The controller layer of the paper and the truck's actuator dynamics.
+
+The paper's "controller node" turns a normalized ``Command`` into a rear wheel speed
+and a swivel set-point and enforces the truck's limits. Here that is three stages,
+each a small class:
+
+1. ``ControllerLayer``: command → set-points. ``speed × max_speed``; the swivel goes
+   *against* the steer (``δ = −steer × max_swivel``), because a rear-steered truck
+   turns left when its rear wheel swivels clockwise (``ω = −v·sin δ / L``). Out-of-range
+   commands are clipped and counted; non-finite ones never get here (``Command``
+   rejects them).
+2. ``SetpointShaper``: jerk-limited shaping of the set-points with ruckig (drive in
+   ruckig's velocity interface, swivel in its position interface; one trajectory
+   calculation per control period, sampled at the internal steps), or, with
+   ``jerk_limited=False``, plain acceleration and swivel-rate limiting.
+3. ``ActuatorLags``: traction drive and swivel servo as first-order LTI lags, built and
+   discretized (zero-order hold) with python-control.
+
+``DriveTrain`` chains the three at the simulator's internal rate.
+"""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from forkctl.kinematics.params import ForkliftParams
+from forkctl.types import Command
+
+
+class ControllerLayer:
+    """Normalized command → (wheel speed set-point m/s, swivel set-point rad), with limits.
+
+    Attributes:
+        clipped_commands: how many commands had a component outside [-1, 1].
+    """
+
+    def __init__(self, params: ForkliftParams) -> None:
+        self.params = params
+        self.clipped_commands = 0
+
+    def setpoints(self, command: Command) -> tuple[float, float]:
+        speed = min(1.0, max(-1.0, command.speed))
+        steer = min(1.0, max(-1.0, command.steer))
+        if speed != command.speed or steer != command.steer:
+            self.clipped_commands += 1
+        return speed * self.params.max_speed, -steer * self.params.max_swivel
+
+
+class SetpointShaper:
+    """Shapes the raw set-points so the actuators see bounded rates, accelerations and jerks.
+
+    With ``jerk_limited=True`` (the default) ruckig computes, once per control period,
+    the time-optimal jerk-limited motion from the current state towards the latched
+    targets: the drive speed under ``acceleration_limit`` and ``jerk_limit``, the swivel
+    angle under ``swivel_rate_limit``, ``swivel_acceleration_limit`` and
+    ``swivel_jerk_limit``; the set-points are that motion sampled at the internal
+    steps. With ``jerk_limited=False`` only the rate limits apply (a trapezoidal ramp).
+
+    Attributes:
+        shaper_errors: ruckig calculations that failed and fell back to the rate
+            limiter (zero unless the limits are inconsistent).
+    """
+
+    def __init__(self, params: ForkliftParams, dt: float, jerk_limited: bool = True) -> None:
+        self.params = params
+        self.dt = dt
+        self.jerk_limited = jerk_limited
+        self.shaper_errors = 0
+        if jerk_limited:
+            self._otg = Ruckig(2)
+            self._trajectory = Trajectory(2)
+            self._input = InputParameter(2)
+            self._input.per_dof_control_interface = [
+                ControlInterface.Velocity,
+                ControlInterface.Position,
+            ]
+            self._input.synchronization = Synchronization.No
+            self._input.max_velocity = [params.max_speed, params.swivel_rate_limit]
+            self._input.max_acceleration = [
+                params.acceleration_limit,
+                params.swivel_acceleration_limit,
+            ]
+            self._input.max_jerk = [params.jerk_limit, params.swivel_jerk_limit]
+        self.reset()
+
+    def reset(self, speed: float = 0.0, swivel: float = 0.0) -> None:
+        """Start at the given speed and swivel angle, not accelerating."""
+        self.speed, self.swivel = speed, swivel
+        self._rates = [0.0, 0.0]  # (speed rate, swivel rate) for the shaper's next start
+        self._accelerations = [0.0, 0.0]
+
+    def profile(
+        self, speed_target: float, swivel_target: float, steps: int
+    ) -> tuple[list[float], list[float]]:
+        """Set-points ``(speeds, swivels)``, ``steps`` each, at the next internal steps."""
+        if self.jerk_limited:
+            inp = self._input
+            # DoF 0 (drive) runs in ruckig's velocity interface: its "position" is unused.
+            inp.current_position = [0.0, self.swivel]
+            inp.current_velocity = [self.speed, self._rates[1]]
+            inp.current_acceleration = self._accelerations
+            inp.target_velocity = [speed_target, 0.0]
+            inp.target_position = [0.0, swivel_target]
+            result = self._otg.calculate(inp, self._trajectory)
+            if result == Result.Working or result == Result.Finished:
+                at_time, dt = self._trajectory.at_time, self.dt
+                speeds, swivels = [], []
+                for k in range(1, steps + 1):
+                    position, velocity, acceleration = at_time(k * dt)
+                    speeds.append(velocity[0])
+                    swivels.append(position[1])
+                self.speed, self.swivel = velocity[0], position[1]
+                self._rates, self._accelerations = velocity, acceleration
+                return speeds, swivels
+            self.shaper_errors += 1
+        speeds, swivels = [], []
+        speed_step = self.params.acceleration_limit * self.dt
+        swivel_step = self.params.swivel_rate_limit * self.dt
+        for _ in range(steps):
+            self.speed += _clamp(speed_target - self.speed, speed_step)
+            self.swivel += _clamp(swivel_target - self.swivel, swivel_step)
+            speeds.append(self.speed)
+            swivels.append(self.swivel)
+        self._rates, self._accelerations = [0.0, 0.0], [0.0, 0.0]
+        return speeds, swivels
+
+
+class ActuatorLags:
+    """Traction drive and swivel servo as first-order lags ``1 / (τ s + 1)``, ZOH-discretized.
+
+    Attributes:
+        system: the continuous two-input two-output ``control.StateSpace``.
+        discrete: its zero-order-hold discretization at ``dt``.
+        speed, swivel: the actuators' current outputs (m/s, rad).
+    """
+
+    def __init__(self, params: ForkliftParams, dt: float) -> None:
+        taus = np.array([params.drive_time_constant, params.swivel_time_constant])
+        self.system = control.ss(
+            np.diag(-1.0 / taus), np.diag(1.0 / taus), np.eye(2), np.zeros((2, 2))
+        )
+        self.discrete = control.c2d(self.system, dt, method="zoh")
+        # The discretized system is diagonal: y[k+1] = a·y[k] + b·u[k] per actuator.
+        a, b = np.diag(np.asarray(self.discrete.A)), np.diag(np.asarray(self.discrete.B))
+        self._a_speed, self._a_swivel = float(a[0]), float(a[1])
+        self._b_speed, self._b_swivel = float(b[0]), float(b[1])
+        self._max_swivel = params.max_swivel
+        self.reset()
+
+    def reset(self, speed: float = 0.0, swivel: float = 0.0) -> None:
+        self.speed, self.swivel = speed, swivel
+
+    def respond(
+        self, speed_setpoints: list[float], swivel_setpoints: list[float]
+    ) -> tuple[list[float], list[float]]:
+        """Outputs after each step under set-points held over it; the state advances."""
+        a_v, b_v, a_d, b_d = self._a_speed, self._b_speed, self._a_swivel, self._b_swivel
+        limit = self._max_swivel
+        speed, swivel = self.speed, self.swivel
+        speeds, swivels = [], []
+        for speed_setpoint, swivel_setpoint in zip(speed_setpoints, swivel_setpoints):
+            speed = a_v * speed + b_v * speed_setpoint
+            swivel = min(limit, max(-limit, a_d * swivel + b_d * swivel_setpoint))
+            speeds.append(speed)
+            swivels.append(swivel)
+        self.speed, self.swivel = speed, swivel
+        return speeds, swivels
+
+
+class DriveTrain:
+    """Controller layer, set-point shaper and actuator lags chained at an internal rate.
+
+    >>> train = DriveTrain(ForkliftParams(), dt=0.01)
+    >>> train.set_command(Command(1.0, 0.0))
+    >>> for _ in range(50):
+    ...     speeds, swivels = train.advance(10)
+    >>> round(train.speed, 6)
+    1.6
+    """
+
+    def __init__(self, params: ForkliftParams, dt: float, jerk_limited: bool = True) -> None:
+        self.params = params
+        self.dt = dt
+        self.controller = ControllerLayer(params)
+        self.shaper = SetpointShaper(params, dt, jerk_limited)
+        self.lags = ActuatorLags(params, dt)
+        self._targets = (0.0, 0.0)
+
+    def reset(self) -> None:
+        """Truck at rest, wheel straight, no pending command; clip counters kept per instance."""
+        self.shaper.reset()
+        self.lags.reset()
+        self._targets = (0.0, 0.0)
+
+    def set_command(self, command: Command) -> None:
+        """Latch a new command (the controller node receiving a message)."""
+        self._targets = self.controller.setpoints(command)
+
+    def advance(self, steps: int) -> tuple[list[float], list[float]]:
+        """Run ``steps`` internal steps; actual wheel speeds (m/s) and swivels (rad) after each."""
+        return self.lags.respond(*self.shaper.profile(*self._targets, steps))
+
+    @property
+    def speed(self) -> float:
+        return self.lags.speed
+
+    @property
+    def swivel(self) -> float:
+        return self.lags.swivel
+
+
+def _clamp(value: float, limit: float) -> float:
+    return min(limit, max(-limit, value))

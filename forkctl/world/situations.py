@@ -1,0 +1,119 @@
+"""Situations in the paper's coordinates, its three grids, and the seeded start perturbation.
+
+The truck's front axle starts at (0, 0) facing −y (yaw −90°). A situation puts the
+pallet centre at ``(x, y)`` with orientation ``yaw_deg`` (counter-clockwise), giving
+pallet yaw ``−90° + yaw_deg``: at 0° the entry face squarely faces the truck, and
++x is the truck's left.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from forkctl.types import Pose2D
+
+START_POSE = Pose2D(0.0, 0.0, -math.pi / 2)
+"""The truck's nominal start: front axle at the origin, facing −y."""
+
+
+@dataclass(frozen=True, order=True)
+class Situation:
+    """A pallet placement: centre ``(x, y)`` in m, orientation ``yaw_deg`` in degrees."""
+
+    x: float
+    y: float
+    yaw_deg: float
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "yaw_deg"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"Situation.{name} must be finite")
+
+    @property
+    def pallet_pose(self) -> Pose2D:
+        """The pallet's pose in the world frame (yaw = direction of fork travel)."""
+        return Pose2D(self.x, self.y, math.radians(-90.0 + self.yaw_deg))
+
+    @property
+    def position(self) -> tuple[float, float]:
+        return self.x, self.y
+
+    def __str__(self) -> str:
+        return f"({self.x:g}, {self.y:g}, {self.yaw_deg:g}°)"
+
+
+def _grid(xs: tuple[float, ...], y: float, yaws: np.ndarray) -> tuple[Situation, ...]:
+    return tuple(Situation(float(x), y, float(round(t, 6))) for x in xs for t in yaws)
+
+
+KNOWN_ORIENTATIONS = np.arange(-45.0, 45.0 + 1e-9, 5.0)
+UNKNOWN_ORIENTATIONS = np.arange(-42.5, 42.5 + 1e-9, 5.0)
+
+KNOWN: tuple[Situation, ...] = _grid((0.0, -5.0, 5.0), -10.0, KNOWN_ORIENTATIONS)
+"""The paper's 57 known situations: x ∈ {0, −5, +5}, y = −10, θ ∈ {−45, −40, …, 45}."""
+UNKNOWN_POSITION: tuple[Situation, ...] = _grid((-2.5,), -10.0, KNOWN_ORIENTATIONS)
+"""The paper's 19 situations at an unknown position: x = −2.5, y = −10, known θ."""
+UNKNOWN_BOTH: tuple[Situation, ...] = _grid((-2.5,), -10.0, UNKNOWN_ORIENTATIONS)
+"""The paper's 18 situations at unknown position and orientation: θ ∈ {−42.5, …, 42.5}."""
+
+GRIDS: dict[str, tuple[Situation, ...]] = {
+    "known": KNOWN,
+    "unknown-position": UNKNOWN_POSITION,
+    "unknown-both": UNKNOWN_BOTH,
+}
+
+
+@dataclass(frozen=True)
+class Domain:
+    """The documented domain of pallet placements (all grids lie inside it)."""
+
+    x: tuple[float, float] = (-6.0, 6.0)
+    y: tuple[float, float] = (-12.0, -8.0)
+    yaw_deg: tuple[float, float] = (-45.0, 45.0)
+
+    def sample(self, n: int, seed: int = 0) -> tuple[Situation, ...]:
+        """``n`` situations drawn uniformly from the domain, reproducible from ``seed``."""
+        rng = np.random.default_rng(seed)
+        lows = [self.x[0], self.y[0], self.yaw_deg[0]]
+        highs = [self.x[1], self.y[1], self.yaw_deg[1]]
+        values = rng.uniform(lows, highs, size=(n, 3))
+        return tuple(Situation(*map(float, row)) for row in values)
+
+    def corners(self) -> tuple[Situation, ...]:
+        """The 8 extreme placements of the domain."""
+        return tuple(Situation(x, y, t) for x in self.x for y in self.y for t in self.yaw_deg)
+
+
+DOMAIN = Domain()
+
+
+@dataclass(frozen=True)
+class StartPerturbation:
+    """Seeded perturbation of the truck's start pose, so attempts differ reproducibly.
+
+    Position offsets are normal with ``position_sigma`` (m) per axis, the yaw offset
+    normal with ``yaw_sigma_deg``; both truncated at ``truncate`` sigmas. The defaults
+    give "a few cm, about a degree" (DESIGN.md).
+    """
+
+    position_sigma: float = 0.02
+    yaw_sigma_deg: float = 0.5
+    truncate: float = 3.0
+
+    def start_pose(self, seed: int, nominal: Pose2D = START_POSE) -> Pose2D:
+        """The perturbed start pose for ``seed`` (a pure function of the seed)."""
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
+        dx, dy, dyaw = np.clip(rng.standard_normal(3), -self.truncate, self.truncate)
+        return Pose2D(
+            nominal.x + self.position_sigma * float(dx),
+            nominal.y + self.position_sigma * float(dy),
+            nominal.yaw + math.radians(self.yaw_sigma_deg) * float(dyaw),
+        )
+
+    @property
+    def max_offset(self) -> tuple[float, float]:
+        """The largest position offset per axis (m) and yaw offset (rad) it can produce."""
+        return self.truncate * self.position_sigma, math.radians(self.truncate * self.yaw_sigma_deg)

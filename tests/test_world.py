@@ -1,0 +1,172 @@
+"""Pallet geometry, grids, start perturbation, success and contact on hand-built poses."""
+
+import math
+
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from forkctl import (
+    DOMAIN,
+    KNOWN,
+    UNKNOWN_BOTH,
+    UNKNOWN_POSITION,
+    EuroPallet,
+    ForkliftParams,
+    Pose2D,
+    Situation,
+)
+from forkctl.kinematics import TruckFootprint
+from forkctl.kinematics.footprint import transform_points
+from forkctl.world import StartPerturbation, check_contact, check_success, overlaps_pallet
+
+PARAMS = ForkliftParams()
+PALLET_POSE = Pose2D(0.0, -10.0, -math.pi / 2)  # θ = 0: entry face towards the truck at the origin
+
+
+def truck_at_depth(
+    depth: float, lateral: float = 0.0, heading: float = 0.0, pallet_pose: Pose2D = PALLET_POSE
+):
+    """The truck pose whose tine tips are ``depth`` past the entry face of ``pallet_pose``."""
+    # In the pallet frame the truck drives along +x; tips at x = −0.6 + depth.
+    x_local = -0.6 + depth - PARAMS.tine_tip
+    truck_local = (x_local, lateral)
+    x, y = pallet_pose.to_world(*truck_local)
+    return Pose2D(x, y, pallet_pose.yaw + heading)
+
+
+def test_euro_pallet_dimensions(pallet):
+    assert pallet.pocket_width == pytest.approx(0.2275)
+    assert pallet.pocket_centre == pytest.approx(0.18625)
+    widths = [r[:, 1].max() - r[:, 1].min() for r in pallet.block_strips]
+    assert widths == pytest.approx([0.100, 0.145, 0.100])
+    assert sum(widths) + 2 * pallet.pocket_width == pytest.approx(0.800)
+    assert all(r[:, 0].max() - r[:, 0].min() == pytest.approx(1.2) for r in pallet.block_strips)
+    assert pallet.outline_geometry.area == pytest.approx(0.96)
+    assert sum(b[:, 1].max() - b[:, 1].min() for b in pallet.top_boards) == pytest.approx(0.635)
+
+
+def test_grids_have_the_papers_sizes_and_values():
+    assert len(KNOWN) == 57 and len(UNKNOWN_POSITION) == 19 and len(UNKNOWN_BOTH) == 18
+    assert {s.x for s in KNOWN} == {0.0, -5.0, 5.0} and {s.y for s in KNOWN} == {-10.0}
+    assert sorted({s.yaw_deg for s in KNOWN}) == [float(t) for t in range(-45, 46, 5)]
+    assert {s.x for s in UNKNOWN_POSITION} == {-2.5}
+    assert sorted(s.yaw_deg for s in UNKNOWN_BOTH) == [t - 42.5 for t in range(0, 86, 5)]
+
+
+def test_situation_zero_faces_the_truck():
+    pose = Situation(0.0, -10.0, 0.0).pallet_pose
+    assert pose.yaw == pytest.approx(-math.pi / 2)  # forks travel along −y, like the truck heads
+    assert Situation(0.0, -10.0, 30.0).pallet_pose.yaw == pytest.approx(math.radians(-60))
+
+
+def test_start_perturbation_is_small_and_seeded():
+    perturbation = StartPerturbation()
+    poses = [perturbation.start_pose(seed) for seed in range(50)]
+    assert perturbation.start_pose(3) == poses[3]
+    assert len({p.x for p in poses}) == 50
+    assert max(math.hypot(p.x, p.y) for p in poses) < 0.09  # a few cm
+    assert max(abs(p.yaw + math.pi / 2) for p in poses) < math.radians(1.6)  # about a degree
+
+
+def test_domain_sample_is_seeded_and_inside():
+    sample = DOMAIN.sample(100, seed=1)
+    assert sample == DOMAIN.sample(100, seed=1) and sample != DOMAIN.sample(100, seed=2)
+    assert all(-6 <= s.x <= 6 and -12 <= s.y <= -8 and -45 <= s.yaw_deg <= 45 for s in sample)
+
+
+def test_fully_inserted_and_stopped_is_success():
+    check = check_success(truck_at_depth(1.10), 0.0, PALLET_POSE)
+    assert check.success and check.correct_face and check.tines_in_pockets and check.stopped
+    assert check.insertion_depth == pytest.approx(1.10)
+    assert check.lateral_error == pytest.approx(0.0, abs=1e-12)
+    assert check.heading_error == pytest.approx(0.0, abs=1e-12)
+    assert not check_contact(truck_at_depth(1.10), PALLET_POSE).in_contact
+
+
+def test_still_moving_is_not_success():
+    check = check_success(truck_at_depth(1.10), 0.05, PALLET_POSE)
+    assert not check.success and not check.stopped
+
+
+def test_half_in_is_not_success():
+    check = check_success(truck_at_depth(0.6), 0.0, PALLET_POSE)
+    assert not check.success and check.tines_in_pockets
+    assert check.insertion_depth == pytest.approx(0.6)
+
+
+def test_depth_threshold_is_1_05_m():
+    assert not check_success(truck_at_depth(1.049), 0.0, PALLET_POSE).success
+    assert check_success(truck_at_depth(1.051), 0.0, PALLET_POSE).success
+
+
+def test_wrong_face_is_not_success():
+    # Same pallet turned by 180°: the truck now enters through the back face.
+    back = Pose2D(PALLET_POSE.x, PALLET_POSE.y, PALLET_POSE.yaw + math.pi)
+    truck = truck_at_depth(1.10)
+    check = check_success(truck, 0.0, back)
+    assert not check.correct_face and not check.success
+    assert check.insertion_depth == pytest.approx(1.10)  # deep enough, tines even in pockets
+    assert check.tines_in_pockets
+
+
+def test_tine_on_a_block_is_contact_and_not_success():
+    # Shifted sideways by 0.14 m the left tine lies over the outer strip.
+    truck = truck_at_depth(1.10, lateral=0.14)
+    check = check_success(truck, 0.0, PALLET_POSE)
+    contact = check_contact(truck, PALLET_POSE)
+    assert not check.success and not check.tines_in_pockets
+    assert contact.in_contact and contact.tine_area > 0.01 and contact.body_area == 0.0
+    assert check.lateral_error == pytest.approx(0.14)
+
+
+def test_body_against_the_pallet_is_body_contact():
+    truck = truck_at_depth(1.25)  # carriage face 0.1 m inside the pallet
+    contact = check_contact(truck, PALLET_POSE)
+    assert contact.body_area == pytest.approx(0.10 * 0.80)
+
+
+def test_lateral_slack_inside_pockets_is_still_clean():
+    slack = (0.2275 - 0.10) / 2 - 0.005
+    truck = truck_at_depth(1.10, lateral=slack)
+    assert check_success(truck, 0.0, PALLET_POSE).success
+    assert not check_contact(truck, PALLET_POSE).in_contact
+
+
+@pytest.mark.parametrize(
+    "pose, expected",
+    [
+        (truck_at_depth(1.10), True),
+        (truck_at_depth(-0.5), False),
+        (Pose2D(0.0, 0.0, -math.pi / 2), False),
+        (truck_at_depth(1.10, lateral=0.5), True),
+        (truck_at_depth(0.02, lateral=1.0), False),
+    ],
+)
+def test_overlap_broadphase_agrees_with_shapely(pose, expected):
+    footprint = TruckFootprint.from_params(PARAMS)
+    pallet = EuroPallet()
+    polygons = [footprint.body_polygon(pose), *footprint.tine_polygons(pose)]
+    outline = pallet.outline_geometry
+    world_outline = shapely.Polygon(transform_points(pallet.outline, PALLET_POSE))
+    shapely_says = any(p.intersection(world_outline).area > 0 for p in polygons)
+    assert overlaps_pallet(pose, PALLET_POSE, footprint, pallet) == shapely_says == expected
+    assert outline.area == pytest.approx(0.96)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-4, 4), st.floats(-4, 4), st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi)
+)
+def test_overlap_broadphase_is_exact_for_random_poses(x, y, yaw, pallet_yaw):
+    footprint, pallet = TruckFootprint.from_params(PARAMS), EuroPallet()
+    pallet_pose, truck = Pose2D(0.0, 0.0, pallet_yaw), Pose2D(x, y, yaw)
+    world_outline = shapely.Polygon(transform_points(pallet.outline, pallet_pose))
+    parts = [footprint.body_polygon(truck), *footprint.tine_polygons(truck)]
+    area = sum(p.intersection(world_outline).area for p in parts)
+    fast = overlaps_pallet(truck, pallet_pose, footprint, pallet)
+    if area > 1e-9:
+        assert fast
+    if not fast:
+        assert area <= 1e-9
