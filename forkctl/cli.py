@@ -25,7 +25,9 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"forkctl eval: {error}", file=sys.stderr)
         return 2
     situations = GRIDS[args.grid]
-    vehicle = partial(KinematicSim, noise=not args.no_noise, render=not args.no_render)
+    # Policies that never look at the image (the MPC expert) declare it: skip the camera.
+    render = not args.no_render and getattr(factory, "uses_image", True)
+    vehicle = partial(KinematicSim, noise=not args.no_noise, render=render)
     executor = None
     if args.workers is not None:
         from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor

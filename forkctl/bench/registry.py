@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 POLICIES: dict[str, str] = {
     "stop": "forkctl.bench.baselines:StopPolicy",
+    "mpc": "forkctl.planning.expert:MPCExpert",
 }
 """Registered policy names → ``module:factory``."""
 

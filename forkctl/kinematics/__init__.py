@@ -2,7 +2,7 @@
 
 from forkctl.kinematics.actuators import ActuatorLags, ControllerLayer, DriveTrain, SetpointShaper
 from forkctl.kinematics.footprint import TruckFootprint, rectangle, transform_points
-from forkctl.kinematics.integration import exact_arc, rk4
+from forkctl.kinematics.integration import exact_arc, midpoint, rk4
 from forkctl.kinematics.model import body_rates, pose_derivative, state_derivative
 from forkctl.kinematics.params import ForkliftParams
 
@@ -16,6 +16,7 @@ __all__ = [
     "body_rates",
     "exact_arc",
     "pose_derivative",
+    "midpoint",
     "rectangle",
     "rk4",
     "state_derivative",

@@ -1,4 +1,4 @@
-"""Integrators for the rear-steer model: classic RK4 (any backend) and the exact arc.
+"""Integrators for the rear-steer model: RK4 and midpoint (any backend) and the exact arc.
 
 ``exact_arc`` is the closed-form solution of ``pose_derivative`` for a wheel speed
 and swivel held constant over the step (a circular arc, or a straight line, or a turn
@@ -25,6 +25,11 @@ def rk4(rhs: Callable[[Any, Any], Any], state: Any, control: Any, dt: float) -> 
     k3 = rhs(state + 0.5 * dt * k2, control)
     k4 = rhs(state + dt * k3, control)
     return state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def midpoint(rhs: Callable[[Any, Any], Any], state: Any, control: Any, dt: float) -> Any:
+    """One explicit midpoint (RK2) step: half the work of ``rk4``, second order."""
+    return state + dt * rhs(state + 0.5 * dt * rhs(state, control), control)
 
 
 def exact_arc(

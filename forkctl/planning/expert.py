@@ -1,0 +1,218 @@
+"""``MPCExpert``: the MPC planner as a ``Policy``, the tireless replacement of the paper's driver.
+
+It plays the human expert who sees the scene: it reads the privileged truck and
+pallet poses (``uses_privileged = True``), plans a ``ReferencePath`` into the pallet,
+tracks it with ``PathTrackingMPC`` and sends normalized ``Command``s, like the paper's
+gamepad node. It knows its truck the way a driver does: the MPC's wheel-speed and
+swivel states come from an observer, the truck's own ``ActuatorLags`` fed with the
+set-points sent, and each set-point leads the planned motion by the lag
+(``u = v + (dt/2 + τ)·a``, the inverse of a first-order lag), so the truck stops where
+the plan stops instead of a lag's worth further.
+
+Diversity, as in the paper ("no trajectory occurs more than once", "slight
+dispersion"): with ``style_seed`` set, every episode draws its own ``ExpertStyle``
+(staging distance, curve shape, speeds, weights) from ``(style_seed, episode)``, so
+the attempts of a situation take visibly different but successful paths, reproducibly.
+
+Failures never raise: a solve that does not succeed is counted, the rest of the last
+good plan is played out, and when that is used up the expert stops.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from forkctl.kinematics.actuators import ActuatorLags
+from forkctl.kinematics.params import ForkliftParams
+from forkctl.planning.mpc import (
+    MPCConfig,
+    MPCSolution,
+    PathTrackingMPC,
+    SolveStatus,
+    TrackingWeights,
+)
+from forkctl.planning.path import ApproachShape, ReferencePath
+from forkctl.types import Command, Observation, Pose2D
+from forkctl.world.pallet import EuroPallet
+
+
+@dataclass(frozen=True)
+class ExpertStyle:
+    """One driving style: the approach's shape and the tracking weights."""
+
+    shape: ApproachShape = ApproachShape()
+    weights: TrackingWeights = TrackingWeights()
+
+    @staticmethod
+    def draw(rng: np.random.Generator) -> ExpertStyle:
+        """A random style within the ranges a careful driver would use."""
+        shape = ApproachShape(
+            target_depth=float(rng.uniform(1.07, 1.10)),
+            staging_distance=float(rng.uniform(2.0, 3.0)),
+            tangent_scale=float(rng.uniform(0.45, 0.8)),
+            cruise_speed=float(rng.uniform(1.0, 1.5)),
+            approach_speed=float(rng.uniform(0.6, 0.9)),
+            creep_speed=float(rng.uniform(0.35, 0.5)),
+            lateral_acceleration=float(rng.uniform(0.35, 0.6)),
+        )
+        weights = replace(
+            TrackingWeights(),
+            speed=float(rng.uniform(2.0, 4.0)),
+            swivel_rate=float(rng.uniform(0.2, 0.5)),
+        )
+        return ExpertStyle(shape, weights)
+
+
+@dataclass
+class ExpertStats:
+    """What the expert did: counts over its lifetime (across episodes)."""
+
+    steps: int = 0
+    solves: int = 0
+    statuses: Counter = field(default_factory=Counter)
+    fallback_steps: int = 0
+    """Steps driven on the remainder of an earlier plan after a failed solve."""
+    stops: int = 0
+    """Steps where no plan was left and the expert commanded a stop."""
+    replans: int = 0
+    solve_times: list[float] = field(default_factory=list)
+
+
+class MPCExpert:
+    """MPC pallet-approach expert.
+
+    Args:
+        style_seed: ``None`` drives the nominal style every episode; an integer draws a
+            style per episode from ``(style_seed, episode index)``.
+        params, pallet: the truck and pallet it plans for.
+        config: the MPC's horizon, limits and solver (``MPCConfig(solver="ipopt")``).
+        nominal_style: the style used when ``style_seed`` is ``None``.
+        replan_distance, replan_heading_deg: off-path errors that trigger a new path
+            from wherever the truck is (e.g. after a learner drove it, in DAgger).
+        odometry_gain: weight of the measured speed against the observer's prediction.
+
+    >>> from forkctl import KinematicSim, Situation
+    >>> from forkctl.bench.evaluate import run_episode
+    >>> record = run_episode(MPCExpert(), KinematicSim(render=False), Situation(0, -10, 20), seed=0)
+    >>> record.outcome.value, record.clean_success
+    ('success', True)
+    """
+
+    uses_privileged = True
+    uses_image = False
+
+    def __init__(
+        self,
+        style_seed: int | None = 0,
+        params: ForkliftParams = ForkliftParams(),
+        pallet: EuroPallet = EuroPallet(),
+        config: MPCConfig = MPCConfig(),
+        nominal_style: ExpertStyle = ExpertStyle(),
+        replan_distance: float = 0.5,
+        replan_heading_deg: float = 35.0,
+        odometry_gain: float = 0.5,
+    ) -> None:
+        self.style_seed = style_seed
+        self.params, self.pallet, self.config = params, pallet, config
+        self.nominal_style = nominal_style
+        self.replan_distance = replan_distance
+        self.replan_heading = math.radians(replan_heading_deg)
+        self.odometry_gain = odometry_gain
+        self.mpc = PathTrackingMPC(params, config, nominal_style.weights)
+        self.actuators = ActuatorLags(params, config.dt)
+        self._lead_speed = config.dt / 2 + params.drive_time_constant
+        self._lead_swivel = config.dt / 2 + params.swivel_time_constant
+        self.stats = ExpertStats()
+        self.episode = -1
+        self.reset()
+
+    # -- Policy protocol --------------------------------------------------------------------
+    def reset(self) -> None:
+        """Start a new episode: new style (if seeded), no path, set-points at rest."""
+        self.episode += 1
+        if self.style_seed is None:
+            self.style = self.nominal_style
+        else:
+            rng = np.random.default_rng(np.random.SeedSequence([self.style_seed, self.episode]))
+            self.style = ExpertStyle.draw(rng)
+        self.path: ReferencePath | None = None
+        self._index = 0
+        self.actuators.reset()
+        self._plan: MPCSolution | None = None
+        self._plan_step = 0
+        self.mpc.reset()
+
+    def act(self, observation: Observation) -> Command:
+        if observation.privileged is None:
+            raise ValueError("MPCExpert needs the privileged truck and pallet poses")
+        truck, pallet_pose = observation.privileged.truck, observation.privileged.pallet
+        self.stats.steps += 1
+        if self.path is None:
+            self._replan(truck, pallet_pose)
+        self._index = self.path.project(truck.x, truck.y, self._index)
+        lateral, heading = self.path.errors(truck, self._index)
+        if abs(lateral) > self.replan_distance or abs(heading) > self.replan_heading:
+            self._replan(truck, pallet_pose)
+        reference = self.path.walk(self._index, self.config.dt, self.config.horizon)
+        yaw = reference[0, 2] + math.remainder(truck.yaw - reference[0, 2], 2 * math.pi)
+        speed = self._observed_speed(observation)
+        state = np.array([truck.x, truck.y, yaw, speed, self.actuators.swivel])
+        solution = self.mpc.solve(state, reference, self.style.weights)
+        self.stats.solves += 1
+        self.stats.statuses[solution.status.value] += 1
+        self.stats.solve_times.append(solution.solve_time)
+        if solution.ok:
+            self._plan, self._plan_step = solution, 1
+        elif self._plan is not None and self._plan_step < self.config.horizon:
+            self._plan_step += 1  # play out the last good plan
+            self.stats.fallback_steps += 1
+        else:
+            self._plan = None
+            self.stats.stops += 1
+            return self._send(0.0, self.actuators.swivel)
+        k = self._plan_step - 1
+        speed, swivel = self._plan.states[k, 3:5]
+        acceleration, swivel_rate = self._plan.controls[k]
+        return self._send(
+            speed + self._lead_speed * acceleration, swivel + self._lead_swivel * swivel_rate
+        )
+
+    # -- internals ------------------------------------------------------------------------------
+    def _observed_speed(self, observation: Observation) -> float:
+        """Wheel speed: the observer's prediction, corrected by the measured forward speed.
+
+        The observer models the lags but not the drive's jerk limit, so it runs ahead of
+        the truck when braking; the odometry (forward speed = v·cos δ) pulls it back.
+        """
+        predicted, swivel = self.actuators.speed, self.actuators.swivel
+        if abs(math.cos(swivel)) < 0.5:  # turning on the spot: odometry says little about v
+            return predicted
+        measured = observation.twist.linear / math.cos(swivel)
+        speed = (1.0 - self.odometry_gain) * predicted + self.odometry_gain * measured
+        self.actuators.speed = speed
+        return speed
+
+    def _send(self, speed: float, swivel: float) -> Command:
+        """Clip the set-points to the truck's limits, advance the observer, make the command."""
+        speed = float(np.clip(speed, -self.params.max_speed, self.params.max_speed))
+        swivel = float(np.clip(swivel, -self.params.max_swivel, self.params.max_swivel))
+        self.actuators.respond([speed], [swivel])
+        return Command(speed / self.params.max_speed, -swivel / self.params.max_swivel)
+
+    def _replan(self, truck: Pose2D, pallet_pose: Pose2D) -> None:
+        if self.path is not None:
+            self.stats.replans += 1
+        self.path = ReferencePath.plan(
+            truck, pallet_pose, self.style.shape, self.params, self.pallet
+        )
+        self._index = 0
+        self.mpc.reset()
+
+
+def solve_status_counts(expert: MPCExpert) -> dict[str, int]:
+    """The expert's solve outcomes so far, by ``SolveStatus`` value (zero counts included)."""
+    return {status.value: expert.stats.statuses.get(status.value, 0) for status in SolveStatus}

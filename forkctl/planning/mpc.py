@@ -1,0 +1,430 @@
+"""A CasADi path-tracking MPC on the one truck model, solved by FATROP (default) or IPOPT.
+
+State ``[x, y, yaw, v, δ]`` (front-axle pose, wheel-speed and swivel set-points),
+control ``[acceleration, swivel rate]``; the dynamics are ``state_derivative`` from
+``forkctl.kinematics`` — the function the simulator uses — discretized by RK4 over the
+control period. Multiple shooting with the variables interleaved ``x0, u0, x1, …, xN``
+and, per stage, the gap-closing constraint ``x_{k+1} − F(x_k, u_k) = 0`` followed by the
+stage's path constraints: the layout FATROP's structure detection turns into its
+Riccati recursion.
+
+Cost (one stage, against a reference ``[x_r, y_r, ψ_r, v_r]`` from ``ReferencePath``)::
+
+    ℓ = q_lon·e_lon² + q_lat·e_lat² + q_ψ·2(1 − cos(ψ − ψ_r)) + q_v·(v − v_r)² + r_a·a² + r_ω·ω²
+
+with the position error split along and across the reference heading; the terminal
+stage carries ``terminal`` times the state terms. A solve never raises: it returns an
+``MPCSolution`` whose ``status`` says what happened.
+"""
+
+from __future__ import annotations
+
+import enum
+import fcntl
+import hashlib
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from forkctl.kinematics.integration import midpoint, rk4
+from forkctl.kinematics.model import state_derivative
+from forkctl.kinematics.params import ForkliftParams
+
+N_STATE, N_CONTROL, N_REF = 5, 2, 4
+
+
+class SolveStatus(enum.Enum):
+    """How a solve ended. Only ``SOLVED`` solutions are used to drive."""
+
+    SOLVED = "solved"
+    MAX_ITERATIONS = "max_iterations"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
+    """The solver stopped for another reason (restoration failure, ill-posed data, error)."""
+    NOT_FINITE = "not_finite"
+    """The solver returned NaN or infinity."""
+
+
+@dataclass(frozen=True)
+class TrackingWeights:
+    """Cost weights of the tracking MPC (see the module docstring)."""
+
+    longitudinal: float = 2.0
+    lateral: float = 40.0
+    heading: float = 15.0
+    speed: float = 3.0
+    acceleration: float = 0.5
+    swivel_rate: float = 0.3
+    terminal: float = 5.0
+
+    def as_array(self) -> np.ndarray:
+        return np.array(
+            [
+                self.longitudinal,
+                self.lateral,
+                self.heading,
+                self.speed,
+                self.acceleration,
+                self.swivel_rate,
+                self.terminal,
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Horizon, limits and solver of the tracking MPC.
+
+    The limits sit a little inside the truck's (``ForkliftParams``) so that the plan
+    stays feasible for the real actuators with their lag.
+    """
+
+    horizon: int = 15
+    """Stages; with ``dt`` the preview is 1.5 s (the braking distance from cruise speed)."""
+    dt: float = 0.1
+    """Stage length, s (the 10 Hz control period)."""
+    integrator: str = "midpoint"
+    """``rk4`` or ``midpoint`` discretization of the model over a stage."""
+    solver: str = "fatrop"
+    """``fatrop`` or ``ipopt``."""
+    max_iterations: int = 30
+    tolerance: float = 1e-4
+    mu_init: float = 1e-3
+    """Initial barrier parameter: small, because every solve is warm-started."""
+    jit: bool = True
+    """Compile the NLP's functions to machine code (system C compiler) instead of CasADi's
+    virtual machine: about twice as fast per solve. Compiled once per configuration and
+    cached on disk (``FORKCTL_CACHE``, default ``~/.cache/forkctl``); without a compiler
+    the solver falls back to the virtual machine with a warning."""
+    acceleration_limit: float = 0.8
+    swivel_rate_limit: float = math.radians(85.0)
+    reverse_speed_limit: float = 0.6
+    swivel_limit: float = math.radians(89.0)
+
+    def __post_init__(self) -> None:
+        if self.integrator not in ("rk4", "midpoint"):
+            raise ValueError(
+                f"MPCConfig.integrator must be 'rk4' or 'midpoint', got {self.integrator!r}"
+            )
+        if self.solver not in ("fatrop", "ipopt"):
+            raise ValueError(f"MPCConfig.solver must be 'fatrop' or 'ipopt', got {self.solver!r}")
+        if self.horizon < 2 or self.dt <= 0:
+            raise ValueError("MPCConfig: horizon must be at least 2 and dt positive")
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """The result of one solve.
+
+    Attributes:
+        status: how the solve ended.
+        states: ``(N + 1, 5)`` planned ``[x, y, yaw, v, δ]``; the last good guess on failure.
+        controls: ``(N, 2)`` planned ``[acceleration m/s², swivel rate rad/s]``.
+        iterations: solver iterations.
+        solve_time: wall time of the solver call, s.
+        cost: objective value (``nan`` on failure).
+        message: the solver's own word on failure.
+    """
+
+    status: SolveStatus
+    states: np.ndarray = field(repr=False)
+    controls: np.ndarray = field(repr=False)
+    iterations: int
+    solve_time: float
+    cost: float = math.nan
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status is SolveStatus.SOLVED
+
+
+@dataclass(frozen=True)
+class _Problem:
+    solver: ca.Function
+    lbg: np.ndarray
+    ubg: np.ndarray
+    n_variables: int
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers are kept: ``$FORKCTL_CACHE`` or ``~/.cache/forkctl``."""
+    return Path(os.environ.get("FORKCTL_CACHE", Path.home() / ".cache" / "forkctl"))
+
+
+def _cache_key(params: ForkliftParams, config: MPCConfig) -> str:
+    """Changes with the configuration, the CasADi version and the code that defines the NLP."""
+    import forkctl.kinematics.integration as integration
+    import forkctl.kinematics.model as model
+
+    digest = hashlib.sha256()
+    for part in (repr(params), repr(config), ca.__version__):
+        digest.update(part.encode())
+    for module in (model, integration, sys.modules[__name__]):
+        digest.update(Path(module.__file__).read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@lru_cache(maxsize=8)
+def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
+    """The NLP and its solver, once per process and configuration (compiled ones from disk)."""
+    nlp, lbg, ubg, equality = _transcribe(params, config)
+    options = _solver_options(config, equality)
+    name = f"forkctl_mpc_{config.solver}"
+    n_variables = N_STATE * (config.horizon + 1) + N_CONTROL * config.horizon
+    if not config.jit:
+        return _Problem(ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables)
+    path = cache_dir() / f"{name}-{_cache_key(params, config)}.casadi"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles, the others wait and load
+        if not path.exists():
+            jit = {
+                "jit": True,
+                "compiler": "shell",
+                "jit_serialize": "embed",
+                "jit_options": {"flags": ["-O1"], "verbose": False},
+            }
+            try:
+                solver = ca.nlpsol(
+                    name,
+                    config.solver,
+                    nlp,
+                    {**options, **jit, "common_options": {"final_options": dict(jit)}},
+                )
+            except RuntimeError as error:  # no compiler: the virtual machine still works
+                warnings.warn(
+                    f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=3
+                )
+                return _Problem(ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables)
+            partial = path.with_suffix(f".{os.getpid()}.tmp")
+            solver.save(str(partial))
+            partial.replace(path)
+            return _Problem(solver, lbg, ubg, n_variables)
+    return _Problem(ca.Function.load(str(path)), lbg, ubg, n_variables)
+
+
+def _transcribe(params: ForkliftParams, config: MPCConfig):
+    """The multiple-shooting NLP (see the module docstring) and its constraint bounds."""
+    N, dt = config.horizon, config.dt
+    x_sym, u_sym = ca.SX.sym("x", N_STATE), ca.SX.sym("u", N_CONTROL)
+    step = ca.Function(
+        "F",
+        [x_sym, u_sym],
+        [
+            (rk4 if config.integrator == "rk4" else midpoint)(
+                lambda s, u: state_derivative(s, u, params.wheelbase), x_sym, u_sym, dt
+            )
+        ],
+    )
+    X = [ca.SX.sym(f"x{k}", N_STATE) for k in range(N + 1)]
+    U = [ca.SX.sym(f"u{k}", N_CONTROL) for k in range(N)]
+    x_init = ca.SX.sym("x_init", N_STATE)
+    ref = ca.SX.sym("ref", N_REF, N + 1)
+    w = ca.SX.sym("w", 7)
+
+    def state_cost(x, r):
+        c, s = ca.cos(r[2]), ca.sin(r[2])
+        ex, ey = x[0] - r[0], x[1] - r[1]
+        e_lon, e_lat = c * ex + s * ey, -s * ex + c * ey
+        return (
+            w[0] * e_lon**2
+            + w[1] * e_lat**2
+            + w[2] * 2 * (1 - ca.cos(x[2] - r[2]))
+            + w[3] * (x[3] - r[3]) ** 2
+        )
+
+    u_low = [-config.acceleration_limit, -config.swivel_rate_limit]
+    u_high = [config.acceleration_limit, config.swivel_rate_limit]
+    x_low = [-config.reverse_speed_limit, -config.swivel_limit]
+    x_high = [params.max_speed, config.swivel_limit]
+    cost, g, lbg, ubg, equality = 0, [], [], [], []
+
+    def add(expr, low, high, is_equality):
+        g.append(expr)
+        lbg.extend(low)
+        ubg.extend(high)
+        equality.extend([is_equality] * len(low))
+
+    for k in range(N):
+        cost += state_cost(X[k], ref[:, k]) + w[4] * U[k][0] ** 2 + w[5] * U[k][1] ** 2
+        add(X[k + 1] - step(X[k], U[k]), [0.0] * N_STATE, [0.0] * N_STATE, True)
+        if k == 0:
+            add(X[0] - x_init, [0.0] * N_STATE, [0.0] * N_STATE, True)
+        add(U[k], u_low, u_high, False)
+        if k > 0:
+            add(X[k][3:5], x_low, x_high, False)
+    add(X[N][3:5], x_low, x_high, False)
+    cost += w[6] * state_cost(X[N], ref[:, N])
+
+    variables = []
+    for k in range(N):
+        variables += [X[k], U[k]]
+    variables.append(X[N])
+    nlp = {
+        "x": ca.vertcat(*variables),
+        "f": cost,
+        "g": ca.vertcat(*g),
+        "p": ca.vertcat(x_init, ca.vec(ref), w),
+    }
+    return nlp, np.array(lbg), np.array(ubg), equality
+
+
+def _solver_options(config: MPCConfig, equality: list[bool]) -> dict:
+    options: dict = {"expand": True, "print_time": False}
+    if config.solver == "fatrop":
+        options.update(
+            {
+                "structure_detection": "auto",
+                "equality": equality,
+                "fatrop": {
+                    "print_level": 0,
+                    "max_iter": config.max_iterations,
+                    "tol": config.tolerance,
+                    "mu_init": config.mu_init,
+                    "bound_push": 1e-7,
+                    "bound_frac": 1e-7,
+                },
+            }
+        )
+    else:
+        options["ipopt"] = {
+            "print_level": 0,
+            "sb": "yes",
+            "max_iter": config.max_iterations,
+            "tol": config.tolerance,
+            "mu_init": config.mu_init,
+            "warm_start_init_point": "yes",
+            "warm_start_bound_push": 1e-7,
+            "warm_start_mult_bound_push": 1e-7,
+        }
+    return options
+
+
+class PathTrackingMPC:
+    """Tracks a reference ``(N + 1, 4)`` of ``[x, y, yaw, v]`` from a state ``[x, y, yaw, v, δ]``.
+
+    Warm-starts every solve from the previous solution shifted by one stage.
+
+    >>> mpc = PathTrackingMPC()
+    >>> reference = np.array([[0.0, -0.1 * k, -math.pi / 2, 1.0] for k in range(16)])
+    >>> solution = mpc.solve(np.array([0.0, 0.0, -math.pi / 2, 0.0, 0.0]), reference)
+    >>> solution.status.value, bool(solution.controls[0, 0] > 0)
+    ('solved', True)
+    """
+
+    def __init__(
+        self,
+        params: ForkliftParams = ForkliftParams(),
+        config: MPCConfig = MPCConfig(),
+        weights: TrackingWeights = TrackingWeights(),
+    ) -> None:
+        self.params, self.config, self.weights = params, config, weights
+        self._problem = _build(params, config)
+        self._stride = N_STATE + N_CONTROL
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._guess: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+
+    def _initial_guess(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        if self._guess is not None:
+            return self._guess
+        guess = np.zeros(self._problem.n_variables)
+        for k in range(self.config.horizon + 1):  # the reference itself, at the current set-points
+            guess[k * self._stride : k * self._stride + N_STATE] = [
+                *reference[k, :3],
+                state[3],
+                state[4],
+            ]
+        return guess
+
+    def solve(
+        self,
+        state: np.ndarray,
+        reference: np.ndarray,
+        weights: TrackingWeights | None = None,
+    ) -> MPCSolution:
+        """Plan from ``state`` along ``reference``; never raises."""
+        weights = weights or self.weights
+        guess = self._initial_guess(state, reference)
+        parameters = np.concatenate([state, reference.T.ravel(order="F"), weights.as_array()])
+        arguments = {
+            "x0": guess,
+            "p": parameters,
+            "lbg": self._problem.lbg,
+            "ubg": self._problem.ubg,
+        }
+        if self.config.solver == "ipopt" and self._lam_g is not None:
+            arguments.update(lam_x0=self._lam_x, lam_g0=self._lam_g)
+        start = time.perf_counter()
+        try:
+            result = self._problem.solver(**arguments)
+            stats = self._problem.solver.stats()
+        except RuntimeError as error:  # ill-posed data, evaluation errors
+            self.reset()
+            return MPCSolution(
+                SolveStatus.FAILED,
+                *self._unpack(guess),
+                0,
+                time.perf_counter() - start,
+                message=str(error).splitlines()[-1],
+            )
+        elapsed = time.perf_counter() - start
+        solution = np.asarray(result["x"]).ravel()
+        status = _status(stats)
+        cost = float(result["f"])
+        if not (np.all(np.isfinite(solution)) and math.isfinite(cost)):
+            status = SolveStatus.NOT_FINITE
+        iterations = int(stats.get("iter_count", -1))
+        message = "" if status is SolveStatus.SOLVED else str(stats.get("return_status", ""))
+        if status is SolveStatus.SOLVED:
+            # Shift by one stage for the next call: drop (x0, u0), repeat the last control.
+            self._guess = np.concatenate(
+                [solution[self._stride :], solution[-N_STATE - N_CONTROL :]]
+            )
+            self._lam_x = np.asarray(result["lam_x"]).ravel()
+            self._lam_g = np.asarray(result["lam_g"]).ravel()
+        else:
+            self.reset()
+        states, controls = self._unpack(solution if status is not SolveStatus.NOT_FINITE else guess)
+        return MPCSolution(
+            status,
+            states,
+            controls,
+            iterations,
+            elapsed,
+            cost if status is SolveStatus.SOLVED else math.nan,
+            message,
+        )
+
+    def _unpack(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        N = self.config.horizon
+        body = flat[: N * self._stride].reshape(N, self._stride)
+        states = np.vstack([body[:, :N_STATE], flat[N * self._stride :][None, :]])
+        return states, body[:, N_STATE:].copy()
+
+
+def _status(stats: dict) -> SolveStatus:
+    if stats.get("success"):
+        return SolveStatus.SOLVED
+    code = stats.get("return_status")
+    if (
+        code in ("Maximum_Iterations_Exceeded", 1)
+        or stats.get("unified_return_status") == "SOLVER_RET_LIMITED"
+    ):
+        return SolveStatus.MAX_ITERATIONS
+    if code in ("Infeasible_Problem_Detected", "Restoration_Failed"):
+        return SolveStatus.INFEASIBLE
+    return SolveStatus.FAILED

@@ -1,0 +1,230 @@
+"""The reference path of a pallet approach: a G2 curve to a staging pose, then straight in.
+
+Like Nav2's docking server, the approach has two parts. From the truck's pose a
+quintic Hermite curve (zero curvature at both ends, so the path is G2 and starts with
+the wheel straight) leads to a *staging pose* on the pallet's axis, ``staging_distance``
+before the final pose; from there a straight segment along the axis ends at the
+*final pose*, where the tine tips are ``target_depth`` past the entry face. A speed
+profile along the path (cruise speed, lateral-acceleration limit in curves, creep
+speed for the insertion, braking to zero at the end) turns it into a reference the
+MPC tracks.
+
+Everything here is plain geometry on samples ``ds`` apart; nothing knows about time
+steps or solvers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from forkctl.kinematics.params import ForkliftParams
+from forkctl.types import Pose2D
+from forkctl.world.pallet import EuroPallet
+
+MIN_PROGRESS_SPEED = 0.02
+"""The reference never moves slower than this (m/s) until it has reached the end."""
+
+
+@dataclass(frozen=True)
+class ApproachShape:
+    """The free choices of an approach (the expert's "style").
+
+    Attributes:
+        target_depth: tine tips past the entry face at the end of the path, m (success
+            needs ≥ 1.05, the carriage face touches the pallet at 1.15; the truck comes
+            to rest about 2 cm further than the path ends, so 1.085 centres the window).
+        staging_distance: length of the straight insertion run, front axle travel, m.
+        tangent_scale: Hermite tangent length as a fraction of the start–staging distance.
+        cruise_speed: top speed on the curve, m/s.
+        approach_speed: top speed on the straight run before the tines near the pallet, m/s.
+        creep_speed: speed once the tine tips are within ``creep_margin`` of the entry face, m/s.
+        creep_margin: where the creep starts: tine tips this far before the entry face, m.
+        lateral_acceleration: curve speed limit ``v² · |κ| ≤ this``, m/s².
+        deceleration: braking used by the profile, m/s².
+        stop_deceleration: the gentler braking into the final pose, m/s²; the truck's
+            jerk-limited drive cannot stop a creeping truck on a point any harder.
+        acceleration: acceleration used by the profile, m/s².
+    """
+
+    target_depth: float = 1.085
+    staging_distance: float = 2.4
+    tangent_scale: float = 0.6
+    cruise_speed: float = 1.3
+    approach_speed: float = 0.8
+    creep_speed: float = 0.45
+    creep_margin: float = 0.25
+    lateral_acceleration: float = 0.5
+    deceleration: float = 0.4
+    stop_deceleration: float = 0.25
+    acceleration: float = 0.6
+
+
+def final_pose(
+    pallet_pose: Pose2D, shape: ApproachShape, params: ForkliftParams, pallet: EuroPallet
+) -> Pose2D:
+    """Front-axle pose with the tine tips ``target_depth`` past the entry face, on the axis."""
+    x_local = pallet.entry_face_x + shape.target_depth - params.tine_tip
+    x, y = pallet_pose.to_world(x_local, 0.0)
+    return Pose2D(x, y, pallet_pose.yaw)
+
+
+def _quintic_hermite(p0, t0, p1, t1, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points, first and second derivatives of the quintic Hermite with zero end accelerations."""
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    t2, t3, t4, t5 = t**2, t**3, t**4, t**5
+    h0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
+    h1 = t - 6 * t3 + 8 * t4 - 3 * t5
+    h4 = -4 * t3 + 7 * t4 - 3 * t5
+    h5 = 10 * t3 - 15 * t4 + 6 * t5
+    d0 = -30 * t2 + 60 * t3 - 30 * t4
+    d1 = 1 - 18 * t2 + 32 * t3 - 15 * t4
+    d4 = -12 * t2 + 28 * t3 - 15 * t4
+    d5 = 30 * t2 - 60 * t3 + 30 * t4
+    s0 = -60 * t + 180 * t2 - 120 * t3
+    s1 = -36 * t + 96 * t2 - 60 * t3
+    s4 = -24 * t + 84 * t2 - 60 * t3
+    s5 = 60 * t - 180 * t2 + 120 * t3
+    points = h0 * p0 + h1 * t0 + h4 * t1 + h5 * p1
+    first = d0 * p0 + d1 * t0 + d4 * t1 + d5 * p1
+    second = s0 * p0 + s1 * t0 + s4 * t1 + s5 * p1
+    return points, first, second
+
+
+@dataclass
+class ReferencePath:
+    """A sampled path with a speed profile.
+
+    Attributes:
+        s: ``(M,)`` arc length from the start, m.
+        x, y: ``(M,)`` front-axle positions, m.
+        yaw: ``(M,)`` heading along the path (unwrapped), rad.
+        curvature: ``(M,)`` signed curvature, 1/m.
+        speed: ``(M,)`` reference speed, m/s (zero at the end).
+        staging_s: arc length of the staging pose (start of the straight run), m.
+        time: ``(M,)`` time to reach each sample at the reference speed (floored at
+            ``MIN_PROGRESS_SPEED`` so that the end is reached in finite time), s.
+    """
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    curvature: np.ndarray
+    speed: np.ndarray
+    staging_s: float
+    time: np.ndarray = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.time is None:
+            pace = 1.0 / np.maximum(0.5 * (self.speed[1:] + self.speed[:-1]), MIN_PROGRESS_SPEED)
+            self.time = np.concatenate([[0.0], np.cumsum(np.diff(self.s) * pace)])
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    @staticmethod
+    def plan(
+        start: Pose2D,
+        pallet_pose: Pose2D,
+        shape: ApproachShape = ApproachShape(),
+        params: ForkliftParams = ForkliftParams(),
+        pallet: EuroPallet = EuroPallet(),
+        ds: float = 0.02,
+    ) -> ReferencePath:
+        """The approach from ``start`` into the pallet at ``pallet_pose``."""
+        goal = final_pose(pallet_pose, shape, params, pallet)
+        heading = np.array([math.cos(goal.yaw), math.sin(goal.yaw)])
+        staging = np.array([goal.x, goal.y]) - shape.staging_distance * heading
+        p0 = np.array([start.x, start.y])
+        distance = float(np.linalg.norm(staging - p0))
+        pieces_xy, pieces_yaw, pieces_kappa = [], [], []
+        if distance > 1e-3:
+            scale = shape.tangent_scale * distance
+            t0 = scale * np.array([math.cos(start.yaw), math.sin(start.yaw)])
+            t1 = scale * heading
+            n = max(50, int(8 * distance / ds))
+            points, first, second = _quintic_hermite(p0, t0, staging, t1, n)
+            speed = np.hypot(first[:, 0], first[:, 1])
+            kappa = (first[:, 0] * second[:, 1] - first[:, 1] * second[:, 0]) / np.maximum(
+                speed, 1e-9
+            ) ** 3
+            pieces_xy.append(points)
+            pieces_yaw.append(np.arctan2(first[:, 1], first[:, 0]))
+            pieces_kappa.append(kappa)
+        n_line = max(2, int(math.ceil(shape.staging_distance / ds)) + 1)
+        line = staging + np.linspace(0.0, shape.staging_distance, n_line)[:, None] * heading
+        pieces_xy.append(line if not pieces_xy else line[1:])
+        pieces_yaw.append(np.full(len(pieces_xy[-1]), goal.yaw))
+        pieces_kappa.append(np.zeros(len(pieces_xy[-1])))
+        xy = np.vstack(pieces_xy)
+        yaw = np.unwrap(np.concatenate(pieces_yaw))
+        yaw += 2 * math.pi * round((start.yaw - yaw[0]) / (2 * math.pi))
+        kappa = np.concatenate(pieces_kappa)
+        # Resample uniformly in arc length (the Hermite parameter is not arc length).
+        steps = np.hypot(*np.diff(xy, axis=0).T)
+        s_raw = np.concatenate([[0.0], np.cumsum(steps)])
+        keep = np.concatenate([[True], steps > 1e-9])
+        s_raw, xy, yaw, kappa = s_raw[keep], xy[keep], yaw[keep], kappa[keep]
+        s = np.linspace(0.0, s_raw[-1], max(2, int(math.ceil(s_raw[-1] / ds)) + 1))
+        x = np.interp(s, s_raw, xy[:, 0])
+        y = np.interp(s, s_raw, xy[:, 1])
+        yaw = np.interp(s, s_raw, yaw)
+        kappa = np.interp(s, s_raw, kappa)
+        staging_s = float(s[-1] - shape.staging_distance)
+        speed = _speed_profile(s, kappa, staging_s, shape)
+        return ReferencePath(s, x, y, yaw, kappa, speed, staging_s)
+
+    def project(self, x: float, y: float, hint: int = 0, window: int = 400) -> int:
+        """Index of the path sample nearest to ``(x, y)``, searched from ``hint`` onwards."""
+        lo = max(0, hint - 25)
+        hi = min(len(self.s), hint + window)
+        d2 = (self.x[lo:hi] - x) ** 2 + (self.y[lo:hi] - y) ** 2
+        return lo + int(np.argmin(d2))
+
+    def sample(self, s: np.ndarray) -> np.ndarray:
+        """``(len(s), 4)`` rows ``[x, y, yaw, speed]`` at arc lengths ``s`` (clipped)."""
+        s = np.clip(s, 0.0, self.s[-1])
+        return np.column_stack(
+            [np.interp(s, self.s, a) for a in (self.x, self.y, self.yaw, self.speed)]
+        )
+
+    def walk(self, index: int, dt: float, steps: int) -> np.ndarray:
+        """``(steps + 1, 4)`` references from sample ``index`` on, ``dt`` apart in time."""
+        times = self.time[index] + dt * np.arange(steps + 1)
+        return self.sample(np.interp(times, self.time, self.s))
+
+    def errors(self, pose: Pose2D, index: int) -> tuple[float, float]:
+        """Lateral (m, left positive) and heading (rad) error of ``pose`` at sample ``index``."""
+        c, s = math.cos(self.yaw[index]), math.sin(self.yaw[index])
+        dx, dy = pose.x - self.x[index], pose.y - self.y[index]
+        heading = math.remainder(pose.yaw - self.yaw[index], 2 * math.pi)
+        return -s * dx + c * dy, heading
+
+
+def _speed_profile(
+    s: np.ndarray, kappa: np.ndarray, staging_s: float, shape: ApproachShape
+) -> np.ndarray:
+    """Cruise, slow in curves, creep on the insertion run, stop at the end; accel/decel bounded."""
+    limit = np.full_like(s, shape.cruise_speed)
+    limit = np.minimum(limit, np.sqrt(shape.lateral_acceleration / np.maximum(np.abs(kappa), 1e-9)))
+    straight = s >= staging_s
+    limit[straight] = np.minimum(limit[straight], shape.approach_speed)
+    creep = s >= s[-1] - (shape.target_depth + shape.creep_margin)
+    limit[creep] = np.minimum(limit[creep], shape.creep_speed)
+    limit[-1] = 0.0
+    speed = limit.copy()
+    ds = np.diff(s)
+    braking = np.where(
+        s[:-1] >= s[-1] - shape.target_depth, shape.stop_deceleration, shape.deceleration
+    )
+    for i in range(len(s) - 2, -1, -1):  # braking: v² ≤ v_next² + 2·a·ds
+        speed[i] = min(speed[i], math.sqrt(speed[i + 1] ** 2 + 2 * braking[i] * ds[i]))
+    start_speed = 0.15  # never a zero reference at the start: the truck must get going
+    speed[0] = min(speed[0], start_speed)
+    for i in range(1, len(s)):  # acceleration
+        speed[i] = min(speed[i], math.sqrt(speed[i - 1] ** 2 + 2 * shape.acceleration * ds[i - 1]))
+    return speed
