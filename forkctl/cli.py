@@ -10,7 +10,7 @@ import sys
 from functools import partial
 from pathlib import Path
 
-from forkctl.world.situations import GRIDS
+from forkctl.world.situations import DOMAIN, GRIDS
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -24,7 +24,10 @@ def _eval(args: argparse.Namespace) -> int:
     except UnknownPolicyError as error:
         print(f"forkctl eval: {error}", file=sys.stderr)
         return 2
-    situations = GRIDS[args.grid]
+    if args.grid == "domain":
+        situations = DOMAIN.sample(args.samples, seed=args.sample_seed)
+    else:
+        situations = GRIDS[args.grid]
     # Policies that never look at the image (the MPC expert) declare it: skip the camera.
     render = not args.no_render and getattr(factory, "uses_image", True)
     vehicle = partial(KinematicSim, noise=not args.no_noise, render=render)
@@ -44,14 +47,36 @@ def _eval(args: argparse.Namespace) -> int:
     )
     if executor is not None:
         executor.shutdown()
-    reference = PAPER_CNN_LSTM.get(args.grid)
     print(f"\npolicy {args.policy} on {args.grid} × {args.attempts} attempts")
-    print(result.table("success", reference=reference))
-    print()
-    print(result.table("clean_success"))
+    if args.grid == "domain":
+        print(
+            f"{args.samples} situations drawn uniformly from |x| ≤ 6, −12 ≤ y ≤ −8, |θ| ≤ 45° "
+            f"(seed {args.sample_seed})"
+        )
+        for record in result.records:
+            if not record.clean_success:
+                print(
+                    f"  {record.situation} attempt {record.attempt}: {record.outcome.value}, "
+                    f"contact {record.max_contact_area:.4f} m²"
+                )
+    else:
+        reference = PAPER_CNN_LSTM.get(args.grid)
+        print(result.table("success", reference=reference))
+        print()
+        print(result.table("clean_success"))
     print()
     print(result.summary())
-    print(f"paper's CNN-LSTM on {args.grid}: success {100 * paper_success_rate(args.grid):.1f} %")
+    if args.grid in PAPER_CNN_LSTM:
+        print(
+            f"paper's CNN-LSTM on {args.grid}: success {100 * paper_success_rate(args.grid):.1f} %"
+        )
+    if args.figure:
+        from forkctl.bench.plots import save_command_histogram, save_trajectory_figure
+
+        save_trajectory_figure(result, args.figure, title=f"{args.policy} on {args.grid}")
+        histogram = Path(args.figure).with_name(Path(args.figure).stem + "_commands.png")
+        save_command_histogram(result, histogram, title=f"{args.policy} on {args.grid}")
+        print(f"wrote {args.figure} and {histogram}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         result.to_json(args.json)
@@ -73,9 +98,22 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--policy", default="stop", help="registered name (stop) or module:factory"
     )
-    evaluate.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    evaluate.add_argument(
+        "--grid",
+        choices=[*sorted(GRIDS), "domain"],
+        default="known",
+        help="a grid of the paper, or 'domain': a random sample of the domain",
+    )
+    evaluate.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
+    evaluate.add_argument("--sample-seed", type=int, default=0, help="seed of --grid domain")
     evaluate.add_argument("--attempts", type=int, default=5)
     evaluate.add_argument("--json", metavar="FILE", help="write every run and the aggregates here")
+    evaluate.add_argument(
+        "--figure",
+        metavar="PNG",
+        help="save the paths (paper's figure 3) and, beside, the command histograms "
+        "(figures 4 and 5)",
+    )
     evaluate.add_argument(
         "--workers", type=int, help="processes (0: in this process); default all cores"
     )

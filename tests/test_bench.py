@@ -101,6 +101,11 @@ def test_evaluate_runs_in_a_process_pool_by_default():
     assert [r.outcome.value for r in result.records] == ["timeout", "timeout"]
 
 
+def test_unpicklable_factories_are_refused_with_a_clear_error():
+    with pytest.raises(TypeError, match="picklable"):
+        evaluate(lambda: StopPolicy(), BLIND_SIM, KNOWN[:1], attempts=1, progress=False)
+
+
 def test_table_has_the_appendix_layout_with_the_papers_row():
     result = evaluate(
         StopPolicy, BLIND_SIM, KNOWN, attempts=1, executor=ThreadPoolExecutor(2), progress=False

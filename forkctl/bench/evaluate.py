@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -188,6 +189,21 @@ def evaluate(
     own_executor = executor is None
     if own_executor:
         executor = ProcessPoolExecutor(max_workers=min(len(situations), os.cpu_count() or 1))
+    if isinstance(executor, ProcessPoolExecutor):
+        for name, factory in (
+            ("policy_factory", policy_factory),
+            ("vehicle_factory", vehicle_factory),
+        ):
+            try:
+                pickle.dumps(factory)
+            except (pickle.PicklingError, AttributeError, TypeError) as error:
+                if own_executor:
+                    executor.shutdown()
+                raise TypeError(
+                    f"evaluate: {name} must be picklable for a process pool (a class, a "
+                    f"module-level function or a functools.partial of one), got {factory!r}: "
+                    f"{error}"
+                ) from error
     records: list[RunRecord] = []
     try:
         futures = [

@@ -51,11 +51,11 @@ class ExpertStyle:
     def draw(rng: np.random.Generator) -> ExpertStyle:
         """A random style within the ranges a careful driver would use."""
         shape = ApproachShape(
-            target_depth=float(rng.uniform(1.07, 1.10)),
+            target_depth=float(rng.uniform(1.06, 1.09)),
             staging_distance=float(rng.uniform(2.0, 3.0)),
             tangent_scale=float(rng.uniform(0.45, 0.8)),
-            cruise_speed=float(rng.uniform(1.0, 1.5)),
-            approach_speed=float(rng.uniform(0.6, 0.9)),
+            cruise_speed=float(rng.uniform(1.2, 1.6)),
+            approach_speed=float(rng.uniform(0.75, 1.0)),
             creep_speed=float(rng.uniform(0.35, 0.5)),
             lateral_acceleration=float(rng.uniform(0.35, 0.6)),
         )

@@ -50,7 +50,7 @@ class SolveStatus(enum.Enum):
     FAILED = "failed"
     """The solver stopped for another reason (restoration failure, ill-posed data, error)."""
     NOT_FINITE = "not_finite"
-    """The solver returned NaN or infinity."""
+    """NaN or infinity in the inputs (the solver is not called) or in the solution."""
 
 
 @dataclass(frozen=True)
@@ -150,8 +150,8 @@ class MPCSolution:
 @dataclass(frozen=True)
 class _Problem:
     solver: ca.Function
-    lbg: np.ndarray
-    ubg: np.ndarray
+    lbg: ca.DM  # kept as DM: converting them from numpy costs 15 % of a warm solve
+    ubg: ca.DM
     n_variables: int
 
 
@@ -177,6 +177,7 @@ def _cache_key(params: ForkliftParams, config: MPCConfig) -> str:
 def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
     """The NLP and its solver, once per process and configuration (compiled ones from disk)."""
     nlp, lbg, ubg, equality = _transcribe(params, config)
+    lbg, ubg = ca.DM(lbg), ca.DM(ubg)
     options = _solver_options(config, equality)
     name = f"forkctl_mpc_{config.solver}"
     n_variables = N_STATE * (config.horizon + 1) + N_CONTROL * config.horizon
@@ -358,6 +359,9 @@ class PathTrackingMPC:
     ) -> MPCSolution:
         """Plan from ``state`` along ``reference``; never raises."""
         weights = weights or self.weights
+        if not (np.all(np.isfinite(state)) and np.all(np.isfinite(reference))):
+            empty = self._unpack(np.zeros(self._problem.n_variables))
+            return MPCSolution(SolveStatus.NOT_FINITE, *empty, 0, 0.0, message="non-finite input")
         guess = self._initial_guess(state, reference)
         parameters = np.concatenate([state, reference.T.ravel(order="F"), weights.as_array()])
         arguments = {
@@ -394,8 +398,9 @@ class PathTrackingMPC:
             self._guess = np.concatenate(
                 [solution[self._stride :], solution[-N_STATE - N_CONTROL :]]
             )
-            self._lam_x = np.asarray(result["lam_x"]).ravel()
-            self._lam_g = np.asarray(result["lam_g"]).ravel()
+            if self.config.solver == "ipopt":  # FATROP cannot use multipliers to warm-start
+                self._lam_x = np.asarray(result["lam_x"]).ravel()
+                self._lam_g = np.asarray(result["lam_g"]).ravel()
         else:
             self.reset()
         states, controls = self._unpack(solution if status is not SolveStatus.NOT_FINITE else guess)

@@ -52,14 +52,14 @@ class ApproachShape:
     target_depth: float = 1.085
     staging_distance: float = 2.4
     tangent_scale: float = 0.6
-    cruise_speed: float = 1.3
-    approach_speed: float = 0.8
+    cruise_speed: float = 1.45
+    approach_speed: float = 0.9
     creep_speed: float = 0.45
     creep_margin: float = 0.25
     lateral_acceleration: float = 0.5
-    deceleration: float = 0.4
+    deceleration: float = 0.45
     stop_deceleration: float = 0.25
-    acceleration: float = 0.6
+    acceleration: float = 0.7
 
 
 def final_pose(

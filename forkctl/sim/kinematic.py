@@ -144,12 +144,19 @@ class KinematicSim:
         self._outcome = Outcome.TIMEOUT  # no run yet: stepping is an error
 
     # -- Vehicle protocol --------------------------------------------------------------------
-    def reset(self, situation: Situation, seed: int = 0) -> Observation:
-        """Place truck and pallet for ``situation``; ``seed`` fixes perturbation and noise."""
+    def reset(
+        self, situation: Situation, seed: int = 0, start: Pose2D | None = None
+    ) -> Observation:
+        """Place truck and pallet for ``situation``; ``seed`` fixes perturbation and noise.
+
+        ``start`` overrides the truck's start pose (e.g. to begin where a learner left
+        the truck); by default it is the situation's start, perturbed by the seed.
+        """
         self._situation = situation
         self.seed = seed
         self.pallet_pose = situation.pallet_pose
-        start = self.perturbation.start_pose(seed) if self.noise else START_POSE
+        if start is None:
+            start = self.perturbation.start_pose(seed) if self.noise else START_POSE
         self._x, self._y, self._yaw = float(start.x), float(start.y), float(start.yaw)
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA11CE]))
         self.drive.reset()

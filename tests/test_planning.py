@@ -1,0 +1,212 @@
+"""The reference path, the tracking MPC and the MPC expert, closed loop on the simulator."""
+
+import math
+from dataclasses import replace
+from functools import partial
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+
+from forkctl import DOMAIN, GRIDS, KinematicSim, Pose2D, Situation
+from forkctl.bench import evaluate
+from forkctl.bench.evaluate import run_episode
+from forkctl.kinematics import ForkliftParams, midpoint, state_derivative
+from forkctl.planning import (
+    ApproachShape,
+    MPCConfig,
+    MPCExpert,
+    PathTrackingMPC,
+    ReferencePath,
+    SolveStatus,
+    final_pose,
+)
+from forkctl.world import START_POSE, EuroPallet, check_success
+
+REPRESENTATIVE = [
+    Situation(0.0, -10.0, 0.0),
+    Situation(0.0, -10.0, 45.0),
+    Situation(0.0, -10.0, -45.0),
+    Situation(5.0, -10.0, -45.0),
+    Situation(-5.0, -10.0, 45.0),
+    Situation(-6.0, -8.0, -45.0),  # a corner of the domain
+]
+
+
+def straight_reference(n: int, speed: float = 1.0) -> np.ndarray:
+    return np.array([[0.0, -0.1 * speed * k, -math.pi / 2, speed] for k in range(n)])
+
+
+def test_final_pose_puts_the_tines_at_the_target_depth():
+    pallet_pose = Situation(2.0, -9.0, 30.0).pallet_pose
+    shape = ApproachShape(target_depth=1.10)
+    pose = final_pose(pallet_pose, shape, ForkliftParams(), EuroPallet())
+    check = check_success(pose, 0.0, pallet_pose)
+    assert check.success and check.insertion_depth == pytest.approx(1.10)
+    assert abs(check.lateral_error) < 1e-12 and abs(check.heading_error) < 1e-12
+
+
+def test_reference_path_is_smooth_and_ends_stopped_on_the_axis():
+    situation = Situation(5.0, -10.0, -45.0)
+    path = ReferencePath.plan(START_POSE, situation.pallet_pose)
+    steps = np.hypot(np.diff(path.x), np.diff(path.y))
+    assert np.allclose(steps, steps[0], rtol=1e-2)  # uniform in arc length
+    heading = np.unwrap(np.arctan2(np.diff(path.y), np.diff(path.x)))
+    assert np.max(np.abs(np.diff(heading))) < 0.05  # G1: no kinks
+    assert path.yaw[0] == pytest.approx(START_POSE.yaw, abs=1e-6)
+    assert path.yaw[-1] % (2 * math.pi) == pytest.approx(situation.pallet_pose.yaw % (2 * math.pi))
+    assert path.speed[-1] == 0.0 and path.speed.max() <= ApproachShape().cruise_speed + 1e-9
+    assert np.all(np.abs(path.curvature[path.s >= path.staging_s]) < 1e-9)  # straight insertion
+    assert np.all(np.diff(path.time) > 0)
+
+
+def test_mpc_plans_on_the_shared_model():
+    mpc = PathTrackingMPC()
+    solution = mpc.solve(np.array([0.3, 0.0, -math.pi / 2 + 0.1, 0.0, 0.0]), straight_reference(16))
+    assert solution.status is SolveStatus.SOLVED
+    step = midpoint(
+        lambda s, u: state_derivative(s, u, ForkliftParams().wheelbase),
+        solution.states[:-1],
+        solution.controls,
+        0.1,
+    )
+    assert np.max(np.abs(step - solution.states[1:])) < 1e-6
+    config = mpc.config
+    assert np.all(np.abs(solution.controls[:, 0]) <= config.acceleration_limit + 1e-6)
+    assert np.all(np.abs(solution.controls[:, 1]) <= config.swivel_rate_limit + 1e-6)
+
+
+def test_ipopt_is_selectable_and_agrees_with_fatrop():
+    state = np.array([0.3, 0.0, -math.pi / 2 + 0.1, 0.2, 0.0])
+    reference = straight_reference(16)
+    fatrop = PathTrackingMPC(config=MPCConfig(jit=False)).solve(state, reference)
+    ipopt = PathTrackingMPC(config=MPCConfig(solver="ipopt", jit=False)).solve(state, reference)
+    assert fatrop.ok and ipopt.ok
+    assert np.allclose(fatrop.states, ipopt.states, atol=2e-3)
+    assert fatrop.cost == pytest.approx(ipopt.cost, rel=1e-3)
+
+
+def test_infeasible_request_returns_a_typed_status_not_an_exception():
+    mpc = PathTrackingMPC(config=MPCConfig(jit=False))
+    # 5 m/s now, but the set-point may only change by 0.08 m/s per stage and is capped at 1.6.
+    solution = mpc.solve(np.array([0.0, 0.0, -math.pi / 2, 5.0, 0.0]), straight_reference(16))
+    assert solution.status in (
+        SolveStatus.INFEASIBLE,
+        SolveStatus.FAILED,
+        SolveStatus.MAX_ITERATIONS,
+    )
+    assert not solution.ok and math.isnan(solution.cost)
+    bad = mpc.solve(np.array([0.0, 0.0, math.nan, 0.0, 0.0]), straight_reference(16))
+    assert bad.status is SolveStatus.NOT_FINITE and bad.message == "non-finite input"
+    assert mpc.solve(np.zeros(5), straight_reference(16)).ok  # and the next solve works again
+
+
+def test_expert_without_iterations_falls_back_and_stops_safely():
+    expert = MPCExpert(config=MPCConfig(max_iterations=0, jit=False))
+    record = run_episode(expert, KinematicSim(render=False), Situation(0.0, -10.0, 0.0), seed=0)
+    assert record.outcome.value == "timeout" and not record.success
+    assert expert.stats.statuses["solved"] == 0
+    assert expert.stats.stops == expert.stats.solves  # no plan ever: a stop every step
+    assert np.all(record.commands[:, 0] == 0.0)
+    assert np.allclose(record.path[-1, :2], record.path[0, :2])
+
+
+def test_expert_plays_out_the_last_plan_when_a_solve_fails(monkeypatch):
+    expert = MPCExpert(style_seed=None)
+    vehicle = KinematicSim(render=False, noise=False)
+    observation = vehicle.reset(Situation(0.0, -10.0, 0.0))
+    expert.reset()
+    for _ in range(30):
+        observation = vehicle.step(expert.act(observation)).observation
+    solve = expert.mpc.solve
+    failed = replace(solve(np.zeros(5), straight_reference(16)), status=SolveStatus.FAILED)
+    monkeypatch.setattr(expert.mpc, "solve", lambda *a, **k: failed)
+    commands = [expert.act(observation) for _ in range(20)]
+    assert expert.stats.fallback_steps == expert.config.horizon - 1
+    assert expert.stats.stops == 20 - (expert.config.horizon - 1)
+    assert commands[0].speed > 0.3 and commands[-1].speed == 0.0
+
+
+@pytest.mark.parametrize("situation", REPRESENTATIVE, ids=str)
+def test_expert_picks_up_cleanly_with_noise_and_lag(situation):
+    expert = MPCExpert(style_seed=3)
+    record = run_episode(expert, KinematicSim(render=False), situation, seed=2)
+    assert record.success and record.clean_success, record.outcome
+    assert 1.05 <= record.insertion_depth < 1.15
+    assert abs(record.lateral_error) < 0.03 and abs(record.heading_error) < math.radians(1.5)
+    assert expert.stats.statuses["solved"] == expert.stats.solves
+
+
+def test_same_seed_gives_the_same_run():
+    def run():
+        return run_episode(
+            MPCExpert(style_seed=7), KinematicSim(render=False), REPRESENTATIVE[3], seed=4
+        )
+
+    first, again = run(), run()
+    assert np.array_equal(first.path, again.path) and np.array_equal(first.commands, again.commands)
+
+
+def test_style_seeds_give_visibly_different_successful_paths():
+    situation = REPRESENTATIVE[1]
+    paths = []
+    for style_seed in range(5):
+        record = run_episode(
+            MPCExpert(style_seed=style_seed),
+            KinematicSim(render=False, noise=False),
+            situation,
+            seed=0,
+        )
+        assert record.clean_success
+        paths.append(record.path[:, :2])
+    gaps = []
+    for i in range(5):
+        for j in range(i + 1, 5):
+            distances = cdist(paths[i], paths[j])
+            gaps.append(max(distances.min(axis=0).max(), distances.min(axis=1).max()))  # Hausdorff
+    assert min(gaps) > 0.03 and max(gaps) > 0.25
+
+
+def test_successive_episodes_draw_new_styles():
+    expert = MPCExpert(style_seed=0)
+    styles = []
+    for _ in range(3):
+        expert.reset()
+        styles.append(expert.style)
+    assert len(set(styles)) == 3
+    assert MPCExpert(style_seed=None).style == MPCExpert(style_seed=None).style
+
+
+def test_expert_replans_from_wherever_the_truck_was_left():
+    expert = MPCExpert(style_seed=None)
+    vehicle = KinematicSim(render=False)
+    situation = Situation(-5.0, -10.0, 30.0)
+    observation = vehicle.reset(situation, seed=0, start=Pose2D(2.0, -3.0, -0.6))
+    expert.reset()
+    while True:
+        result = vehicle.step(expert.act(observation))
+        observation = result.observation
+        if result.done:
+            break
+    assert result.outcome.value == "success" and result.info["max_contact_area"] == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("grid", sorted(GRIDS))
+def test_expert_is_perfect_on_every_grid_of_the_paper(grid):
+    result = evaluate(
+        MPCExpert, partial(KinematicSim, render=False), GRIDS[grid], attempts=5, progress=False
+    )
+    assert result.success_rate == 1.0 and result.clean_success_rate == 1.0
+
+
+@pytest.mark.slow
+def test_expert_is_perfect_on_100_random_situations_of_the_domain():
+    result = evaluate(
+        MPCExpert,
+        partial(KinematicSim, render=False),
+        DOMAIN.sample(100, seed=0),
+        attempts=1,
+        progress=False,
+    )
+    assert result.success_rate == 1.0 and result.clean_success_rate == 1.0
