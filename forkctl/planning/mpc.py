@@ -19,6 +19,7 @@ stage carries ``terminal`` times the state terms. A solve never raises: it retur
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import fcntl
 import hashlib
@@ -188,29 +189,50 @@ def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
     with open(path.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles, the others wait and load
         if not path.exists():
-            jit = {
-                "jit": True,
-                "compiler": "shell",
-                "jit_serialize": "embed",
-                "jit_options": {"flags": ["-O1"], "verbose": False},
-            }
-            try:
-                solver = ca.nlpsol(
-                    name,
-                    config.solver,
-                    nlp,
-                    {**options, **jit, "common_options": {"final_options": dict(jit)}},
-                )
-            except RuntimeError as error:  # no compiler: the virtual machine still works
-                warnings.warn(
-                    f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=3
-                )
-                return _Problem(ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables)
-            partial = path.with_suffix(f".{os.getpid()}.tmp")
-            solver.save(str(partial))
-            partial.replace(path)
-            return _Problem(solver, lbg, ubg, n_variables)
+            # CasADi writes its C sources and objects to the working directory, and a load
+            # unpacks the embedded binaries to where they were compiled: compile in a folder
+            # of the cache that stays (a ``directory`` JIT option would be serialized too).
+            scratch = path.with_suffix(".jit")
+            scratch.mkdir(exist_ok=True)
+            with _working_directory(str(scratch)):
+                jit = {
+                    "jit": True,
+                    "compiler": "shell",
+                    "jit_serialize": "embed",
+                    "jit_options": {
+                        "flags": ["-O1"],
+                        "verbose": False,
+                    },
+                }
+                try:
+                    solver = ca.nlpsol(
+                        name,
+                        config.solver,
+                        nlp,
+                        {**options, **jit, "common_options": {"final_options": dict(jit)}},
+                    )
+                except RuntimeError as error:  # no compiler: the virtual machine still works
+                    warnings.warn(
+                        f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=3
+                    )
+                    return _Problem(
+                        ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables
+                    )
+                partial = path.with_suffix(f".{os.getpid()}.tmp")
+                solver.save(str(partial))
+                partial.replace(path)
     return _Problem(ca.Function.load(str(path)), lbg, ubg, n_variables)
+
+
+@contextlib.contextmanager
+def _working_directory(path: str):
+    """Run the block with ``path`` as the working directory."""
+    previous = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(previous)
 
 
 def _transcribe(params: ForkliftParams, config: MPCConfig):
