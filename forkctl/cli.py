@@ -30,6 +30,8 @@ def _eval(args: argparse.Namespace) -> int:
         situations = GRIDS[args.grid]
     # Policies that never look at the image (the MPC expert) declare it: skip the camera.
     render = not args.no_render and getattr(factory, "uses_image", True)
+    if args.checkpoint:
+        factory = partial(factory, checkpoint=args.checkpoint)
     vehicle = partial(KinematicSim, noise=not args.no_noise, render=render)
     executor = None
     if args.workers is not None:
@@ -84,6 +86,26 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _learn_online(args: argparse.Namespace) -> int:
+    from forkctl.learning.hebbian_policy import HebbianConfig, HebbianPolicy, learn_online
+    from forkctl.planning.expert import MPCExpert
+    from forkctl.sim.kinematic import KinematicSim
+
+    overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
+    learner = HebbianPolicy(HebbianConfig(variant=args.variant, **overrides))
+    episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.attempts)]
+    stats = learn_online(
+        learner, MPCExpert(style_seed=0), KinematicSim(), episodes, progress=not args.no_progress
+    )
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    learner.save(args.out)
+    print(
+        f"learned from {stats['frames']} frames of {stats['episodes']} expert runs "
+        f"({stats['teacher_successes']} successful); wrote {args.out}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="forkctl", description="Forklift pallet pick-up: simulate, evaluate."
@@ -121,8 +143,25 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--no-render", action="store_true", help="skip camera images (blind policies)"
     )
+    evaluate.add_argument("--checkpoint", metavar="FILE", help="a learned policy's saved state")
     evaluate.add_argument("--no-progress", action="store_true")
     evaluate.set_defaults(run=_eval)
+
+    online = commands.add_parser(
+        "learn-online",
+        help="teach a qhebb/solar policy online while the MPC expert drives",
+        description="The MPC expert drives every situation of a grid ATTEMPTS times (seeds 0…); "
+        "a Hebbian policy learns from each frame (image + twist → the expert's command) and is "
+        "saved to OUT.",
+    )
+    online.add_argument("--variant", choices=["qhebb", "solar"], default="solar")
+    online.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    online.add_argument("--attempts", type=int, default=5)
+    online.add_argument("--gamma", type=float, default=None, help="qHebb learning rate γ")
+    online.add_argument("--q", type=float, default=None, help="qHebb power q")
+    online.add_argument("--out", required=True, metavar="FILE.npz")
+    online.add_argument("--no-progress", action="store_true")
+    online.set_defaults(run=_learn_online)
     return parser
 
 

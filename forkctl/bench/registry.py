@@ -13,6 +13,8 @@ from collections.abc import Callable
 POLICIES: dict[str, str] = {
     "stop": "forkctl.bench.baselines:StopPolicy",
     "mpc": "forkctl.planning.expert:MPCExpert",
+    "qhebb": "forkctl.learning.hebbian_policy:qhebb_policy",
+    "solar": "forkctl.learning.hebbian_policy:solar_policy",
 }
 """Registered policy names → ``module:factory``."""
 

@@ -1,0 +1,119 @@
+"""GIST frames/s and qHebb predict + learn/s at the paper's sizes, on one core.
+
+    python benchmarks/hebbian.py
+
+Baselines, run interleaved in the same process:
+
+- GIST: the textbook way, every one of the 32 filters applied at the full 160²
+  resolution with numpy's double-precision FFT and block means by reshaping.
+- qHebb: eq. 2 applied to the whole dense 56 × 14,350 linkage matrix in float64,
+  ``C = ((1 − γ)·C^q + γ·(y xᵀ)^q)^{1/q}``, and ``y = C x``.
+
+Goals: ≥ 500 GIST frames/s; ≥ 2,000 predict + learn/s (the paper needed 15 frames/s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from _timing import pin_one_core, rates
+
+from forkctl import KNOWN, Command, TopViewCamera, Twist
+from forkctl.learning import ChannelEncodedFeatures, CommandChannels, GistFeatures, QHebb
+from forkctl.world import START_POSE
+
+
+class TextbookGist:
+    """The same filters, each applied at full resolution in float64 (the baseline)."""
+
+    def __init__(self, gist: GistFeatures) -> None:
+        side = gist.resolution
+        fy, fx = np.fft.fftfreq(side)[:, None], np.fft.fftfreq(side)[None, :]
+        radius, angle = np.hypot(fx, fy), np.arctan2(fy, fx)
+        self.filters = []
+        for scale in range(gist.scales):
+            f0 = gist.peak_frequency / 2 / 2**scale  # the same physical frequencies
+            radial = np.exp(
+                -(np.log2(np.maximum(radius, 1e-9) / f0) ** 2) / (2 * gist.bandwidth**2)
+            )
+            radial[0, 0] = 0
+            for k in range(gist.orientations):
+                diff = np.angle(np.exp(1j * (angle - math.pi * k / gist.orientations)))
+                self.filters.append(
+                    radial * np.exp(-(diff**2) / (2 * (math.pi / gist.orientations) ** 2))
+                )
+        self.grid = gist.grid
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        gray = image.mean(axis=-1)
+        gray = (gray - gray.mean()) / (gray.std() + 1e-6)
+        spectrum = np.fft.fft2(gray)
+        cells = gray.shape[0] // self.grid
+        out = []
+        for g in self.filters:
+            energy = np.abs(np.fft.ifft2(g * spectrum)) ** 2
+            out.append(energy.reshape(self.grid, cells, self.grid, cells).mean(axis=(1, 3)))
+        return np.concatenate(out).ravel()
+
+
+def main() -> None:
+    pin_one_core()
+    camera = TopViewCamera()
+    images = [camera.render(START_POSE, s.pallet_pose) for s in KNOWN[::6]]
+    gist, textbook = GistFeatures(), TextbookGist(GistFeatures())
+
+    def ours(n=200):
+        for k in range(n):
+            gist(images[k % len(images)])
+        return n
+
+    def baseline(n=20):
+        for k in range(n):
+            textbook(images[k % len(images)])
+        return n
+
+    result = rates({"forkctl": ours, "textbook": baseline})
+    print("GIST (4 scales × 8 orientations × 8 × 8 = 2048) at 160², frames/s on one core")
+    print(
+        f"  forkctl {result['forkctl']:8,.0f}   textbook {result['textbook']:8,.0f}   "
+        f"{result['forkctl'] / result['textbook']:.1f}×"
+    )
+
+    features, outputs = ChannelEncodedFeatures(gist), CommandChannels()
+    rng = np.random.default_rng(0)
+    inputs = [features.encode(image, Twist(0.8, 0.1)) for image in images]
+    targets = [outputs.encode(Command(rng.uniform(0, 1), rng.uniform(-1, 1))) for _ in images]
+    learner = QHebb(outputs.size, features.size, gamma=0.02, q=2.0)
+    dense = np.zeros((outputs.size, features.size))
+
+    def learn_ours(n=400):
+        for k in range(n):
+            x, y = inputs[k % len(inputs)], targets[k % len(targets)]
+            learner.predict(x)
+            learner.learn(x, y)
+        return n
+
+    def learn_dense(n=10):
+        nonlocal dense
+        for k in range(n):
+            (xi, xv), (yi, yv) = inputs[k % len(inputs)], targets[k % len(targets)]
+            x, y = np.zeros(features.size), np.zeros(outputs.size)
+            x[xi], y[yi] = xv, yv
+            dense @ x
+            dense = np.sqrt(0.98 * dense**2 + 0.02 * np.outer(y, x) ** 2)
+        return n
+
+    result = rates({"forkctl": learn_ours, "dense": learn_dense})
+    print(
+        f"qHebb predict + learn, {outputs.size} outputs × {features.size:,} inputs "
+        f"({len(inputs[0][0]):,} non-zero), q = 2, per second on one core"
+    )
+    print(
+        f"  forkctl {result['forkctl']:8,.0f}   dense eq. 2 {result['dense']:8,.0f}   "
+        f"{result['forkctl'] / result['dense']:.1f}×"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,232 @@
+"""qHebb associative learning and its SOLAR extensions (SOLAR, sections II-B and III).
+
+The linkage matrix ``C`` maps a channel-encoded input ``x`` to a channel-encoded output
+``y = C x`` (a representation of the conditional density of the output, modes and all).
+qHebb learns it online from pairs ``(x_j, y_j)`` (eq. 2)::
+
+    C_j = ((1 − γ)·C_{j−1}^q + γ·D_j^q)^{1/q},   D_j = y_j x_jᵀ   (element-wise powers)
+
+``q = 1`` is an exponential moving average of ``D``; large ``q`` tends to the element-wise
+maximum. Inputs are sparse (three channels per encoded value), so ``D`` touches only
+``nnz(y)·nnz(x)`` entries; everywhere else the update is the scalar decay
+``(1 − γ)^{1/q}``, kept as one global scale instead of touching the whole matrix.
+
+SOLAR adds (section III):
+
+- absolute priors: ``y ← diag(w·y_π + (1 − w)·y_conj)·y`` (eq. 3);
+- relative priors: a three-tap convolution that shifts the represented value (eq. 4,
+  ``ChannelBasis.shift``);
+- positive feedback: re-learn the current prediction, only its decoded mode;
+- negative feedback: ``C ← C ⊙ (1 − λ·ŷ xᵀ)``, ``0 < λ ≤ (3/2)²``, with ``ŷ`` the re-encoded
+  prediction, weakening exactly the connections that produced it;
+- self-feedback by predictive coding: an exponential moving average of the feature
+  vectors predicts the next one; the similarity's offset from its running mean sets the
+  sign and strength of the feedback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SparseVector = tuple[np.ndarray, np.ndarray]
+"""``(indices, values)`` of the non-zero entries of a channel vector."""
+
+
+def as_sparse(vector: np.ndarray | SparseVector) -> SparseVector:
+    if isinstance(vector, tuple):
+        indices, values = vector
+        return np.asarray(indices, dtype=np.intp).ravel(), np.asarray(
+            values, dtype=np.float64
+        ).ravel()
+    vector = np.asarray(vector, dtype=np.float64).ravel()
+    indices = np.flatnonzero(vector)
+    return indices, vector[indices]
+
+
+class QHebb:
+    """Online associative learning of a linkage matrix (eq. 2).
+
+    Args:
+        n_outputs, n_inputs: channel vector sizes.
+        gamma: learning (and forgetting) rate ``γ``.
+        q: the power ``q`` of the update; 1 averages, large values keep maxima.
+
+    >>> learner = QHebb(3, 4, gamma=0.5, q=1.0)
+    >>> learner.learn(np.array([0, 1.0, 0, 0]), np.array([0, 0, 2.0]))
+    >>> learner.linkage[2, 1]
+    1.0
+    """
+
+    def __init__(
+        self,
+        n_outputs: int,
+        n_inputs: int,
+        gamma: float = 0.05,
+        q: float = 3.0,
+        dtype: type = np.float32,
+    ) -> None:
+        if not 0 < gamma <= 1:
+            raise ValueError(f"QHebb: gamma must be in (0, 1], got {gamma}")
+        if q <= 0:
+            raise ValueError(f"QHebb: q must be positive, got {q}")
+        self.gamma, self.q = float(gamma), float(q)
+        self._matrix = np.zeros((n_outputs, n_inputs), dtype=dtype)  # linkage = scale · matrix
+        self._scale = 1.0
+        self._decay = (1.0 - self.gamma) ** (1.0 / self.q)
+        self.updates = 0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self._matrix.shape
+
+    @property
+    def linkage(self) -> np.ndarray:
+        """The linkage matrix ``C`` (a copy), ``(n_outputs, n_inputs)``."""
+        return self._scale * self._matrix
+
+    @linkage.setter
+    def linkage(self, value: np.ndarray) -> None:
+        value = np.asarray(value, dtype=self._matrix.dtype)
+        if value.shape != self._matrix.shape:
+            raise ValueError(f"linkage must have shape {self._matrix.shape}, got {value.shape}")
+        self._matrix, self._scale = value.copy(), 1.0
+        _flush_subnormal(self._matrix)
+
+    def predict(self, x: np.ndarray | SparseVector) -> np.ndarray:
+        """``y = C x``, ``(n_outputs,)``."""
+        indices, values = as_sparse(x)
+        if len(indices) * 20 > self._matrix.shape[1]:  # dense mat-vec beats a column gather
+            dense = np.zeros(self._matrix.shape[1], dtype=self._matrix.dtype)
+            dense[indices] = values
+            return self._scale * (self._matrix @ dense).astype(np.float64)
+        return self._scale * (self._matrix[:, indices] @ values)
+
+    def learn(
+        self, x: np.ndarray | SparseVector, y: np.ndarray | SparseVector, weight: float = 1.0
+    ) -> None:
+        """One update of eq. 2 with ``D = y xᵀ`` (``weight`` scales ``γ``, for graded feedback)."""
+        x_idx, x_val = as_sparse(x)
+        y_idx, y_val = as_sparse(y)
+        gamma = min(1.0, self.gamma * weight)
+        matrix, dtype = self._matrix, self._matrix.dtype
+        if gamma >= 1.0:  # total forgetting: C = D
+            matrix[...] = 0.0
+            self._scale = 1.0
+            for k, row in enumerate(y_idx):
+                np.put(matrix[row], x_idx, (y_val[k] * x_val).astype(dtype))
+            self.updates += 1
+            return
+        decay = self._decay if weight == 1.0 else (1.0 - gamma) ** (1.0 / self.q)
+        # With C = s·M and s' = s·(1 − γ)^{1/q}, eq. 2 on D's support becomes
+        # M' = (M^q + κ·(D/s)^q)^{1/q}, κ = γ/(1 − γ); off the support M' = M.
+        block = np.empty((len(y_idx), len(x_idx)), dtype=dtype)
+        for k, row in enumerate(y_idx):  # rows are contiguous: np.take is fast
+            np.take(matrix[row], x_idx, out=block[k])
+        outer = np.outer((y_val / self._scale).astype(dtype), x_val.astype(dtype))
+        updated = _qhebb_blend(block, outer, gamma / (1.0 - gamma), self.q)
+        self._scale *= decay
+        for k, row in enumerate(y_idx):
+            np.put(matrix[row], x_idx, updated[k])
+        if self._scale < 1e-12:  # renormalize long before D/s overflows float32
+            self._matrix *= self._scale
+            self._scale = 1.0
+            _flush_subnormal(self._matrix)
+        self.updates += 1
+
+    def inhibit(
+        self, x: np.ndarray | SparseVector, y: np.ndarray | SparseVector, strength: float
+    ) -> None:
+        """Negative feedback: ``C ← C ⊙ (1 − λ·y xᵀ)``, ``0 < λ ≤ 9/4`` (SOLAR III-B)."""
+        if not 0 < strength <= 2.25:
+            raise ValueError(f"inhibit: strength λ must be in (0, 9/4], got {strength}")
+        x_idx, x_val = as_sparse(x)
+        y_idx, y_val = as_sparse(y)
+        factor = np.clip(1.0 - strength * np.outer(y_val, x_val), 0.0, None)
+        self._matrix[np.ix_(y_idx, x_idx)] *= factor
+
+    def state_dict(self) -> dict:
+        return {"linkage": self.linkage, "gamma": self.gamma, "q": self.q, "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.gamma, self.q = float(state["gamma"]), float(state["q"])
+        self._decay = (1.0 - self.gamma) ** (1.0 / self.q)
+        self.linkage = state["linkage"]
+        self.updates = int(state["updates"])
+
+
+FLUSH_BELOW = 1e-30
+"""Linkage entries smaller than this are set to zero: long-forgotten connections would
+otherwise decay into subnormal floats, on which a matrix-vector product runs 100× slower."""
+
+
+def _flush_subnormal(matrix: np.ndarray) -> None:
+    matrix[np.abs(matrix) < FLUSH_BELOW] = 0.0
+
+
+def _qhebb_blend(old: np.ndarray, new: np.ndarray, kappa: float, q: float) -> np.ndarray:
+    """``(old^q + κ·new^q)^{1/q}`` element-wise, in place on ``old`` (eq. 2, rescaled)."""
+    if q == 1.0:
+        old += kappa * new
+        return old
+    if q == 2.0:
+        old *= old
+        new *= new
+        new *= kappa
+        old += new
+        return np.sqrt(old, out=old)
+    if q == 3.0:
+        cube = old * old
+        cube *= old
+        new_cube = new * new
+        new_cube *= new
+        new_cube *= kappa
+        cube += new_cube
+        return np.cbrt(cube, out=cube)
+    return (old**q + kappa * new**q) ** (1.0 / q)
+
+
+def absolute_prior(
+    y: np.ndarray, prior: np.ndarray, weight: float, conjugate: np.ndarray | None = None
+) -> np.ndarray:
+    """Eq. 3: ``diag(w·y_π + (1 − w)·y_conj)·y``; the conjugate prior defaults to uniform."""
+    if not 0 <= weight < 1:
+        raise ValueError(f"absolute_prior: weight must be in [0, 1), got {weight}")
+    conjugate = np.ones_like(y) if conjugate is None else conjugate
+    return (weight * prior + (1.0 - weight) * conjugate) * y
+
+
+@dataclass
+class PredictiveCoding:
+    """Self-feedback by predictive coding (SOLAR III-C), with the moving-average predictor.
+
+    The prediction of the next feature vector is an exponential moving average of the
+    past ones (the paper's Fig. 4b). ``observe`` returns the feedback for the new frame:
+    the cosine similarity of prediction and observation minus its own running mean —
+    positive when the frame is more predictable than usual (reward), negative when less.
+    """
+
+    feature_rate: float = 0.2
+    similarity_rate: float = 0.05
+
+    def __post_init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self._prediction: np.ndarray | None = None
+        self._mean_similarity: float | None = None
+
+    def observe(self, features: np.ndarray) -> float:
+        features = np.asarray(features, dtype=float)
+        if self._prediction is None:
+            self._prediction = features.copy()
+            return 0.0
+        norm = np.linalg.norm(self._prediction) * np.linalg.norm(features)
+        similarity = float(self._prediction @ features / norm) if norm > 0 else 0.0
+        if self._mean_similarity is None:
+            self._mean_similarity = similarity
+        offset = similarity - self._mean_similarity
+        self._mean_similarity += self.similarity_rate * (similarity - self._mean_similarity)
+        self._prediction += self.feature_rate * (features - self._prediction)
+        return offset

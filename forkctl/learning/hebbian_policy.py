@@ -1,0 +1,259 @@
+"""``HebbianPolicy``: qHebb / SOLAR associative learning as a forklift ``Policy``.
+
+Input: the channel-encoded GIST of the top view plus the channel-encoded twist
+(``ChannelEncodedFeatures``). Output, as in the paper: speed and steer in a 7 × 8
+outer-product channel representation, the steer magnitude mapped by
+``s ↦ sign(s)·|s|^{1/2}`` before encoding (finer resolution near straight ahead) and
+back after decoding. The strongest joint mode is decoded (``CommandChannels.decode``).
+
+Learning is online (``learn_online``): while a teacher ``Policy`` (the MPC expert)
+drives, every frame updates the linkage with the teacher's command; then the policy
+drives alone. The ``solar`` variant can, while driving, apply a relative speed prior and
+self-feedback by predictive coding (positive and negative feedback on its own
+predictions); ``qhebb`` stays fixed once taught.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from tqdm.auto import tqdm
+
+from forkctl.interface import Policy, Vehicle
+from forkctl.learning.channels import ChannelBasis
+from forkctl.learning.features import ChannelEncodedFeatures, GistFeatures
+from forkctl.learning.hebbian import PredictiveCoding, QHebb
+from forkctl.types import Command, Observation
+
+
+def map_steer(steer: np.ndarray | float) -> np.ndarray:
+    """``s ↦ sign(s)·|s|^{1/2}`` (applied before encoding)."""
+    return np.sign(steer) * np.sqrt(np.abs(steer))
+
+
+def unmap_steer(value: np.ndarray | float) -> np.ndarray:
+    """The inverse of ``map_steer``: ``v ↦ sign(v)·v²``."""
+    return np.sign(value) * np.square(value)
+
+
+@dataclass(frozen=True)
+class CommandChannels:
+    """The 7 × 8 joint channel representation of ``(speed, steer)``, flattened row-major."""
+
+    speed: ChannelBasis = ChannelBasis(7, -0.25, 1.0)
+    steer: ChannelBasis = ChannelBasis(8, -1.0, 1.0)
+
+    @property
+    def size(self) -> int:
+        return self.speed.n_channels * self.steer.n_channels
+
+    def encode(self, command: Command) -> tuple[np.ndarray, np.ndarray]:
+        """Sparse ``(indices, values)`` of the outer product (at most 9 entries)."""
+        s_idx, s_w = self.speed.encode_sparse(command.speed)
+        t_idx, t_w = self.steer.encode_sparse(map_steer(command.steer))
+        indices = (s_idx[:, None] * self.steer.n_channels + t_idx[None, :]).ravel()
+        values = np.outer(s_w, t_w).ravel()
+        keep = values > 0
+        return indices[keep], values[keep]
+
+    def decode(self, y: np.ndarray) -> tuple[Command | None, float]:
+        """The strongest joint mode and its strength (the 3 × 3 block sum); ``None`` if none.
+
+        Candidate 3 × 3 blocks are tried in order of their sum; in each, the row and
+        column marginals are decoded with the 1-D window decoder, and the first block
+        valid in both dimensions wins. Exact for a single encoded command.
+        """
+        grid = np.asarray(y, dtype=float).reshape(self.speed.n_channels, self.steer.n_channels)
+        sums = sliding_window_view(grid, (3, 3)).sum(axis=(-2, -1))
+        for flat in np.argsort(sums, axis=None)[::-1][:12]:
+            i, j = np.unravel_index(flat, sums.shape)
+            if sums[i, j] <= 0:
+                break
+            block = grid[i : i + 3, j : j + 3]
+            rows, cols = np.zeros(self.speed.n_channels), np.zeros(self.steer.n_channels)
+            rows[i : i + 3], cols[j : j + 3] = block.sum(axis=1), block.sum(axis=0)
+            speed, _ = self.speed.decode(rows)
+            steer, _ = self.steer.decode(cols)
+            if np.isfinite(speed) and np.isfinite(steer):
+                value = Command(
+                    float(np.clip(speed, -1, 1)), float(np.clip(unmap_steer(steer), -1, 1))
+                )
+                return value, float(sums[i, j])
+        return None, 0.0
+
+
+@dataclass(frozen=True)
+class HebbianConfig:
+    """Everything that defines a Hebbian policy (saved with its linkage).
+
+    Attributes:
+        variant: ``qhebb`` or ``solar``.
+        gamma, q: the qHebb update's rate and power (eq. 2).
+        speed_bias: SOLAR relative prior on speed while driving (normalized units added
+            to the represented speed, eq. 4), 0 to disable.
+        self_feedback: SOLAR predictive-coding self-feedback while driving.
+        feedback_gain: strength of the self-feedback per unit of similarity offset.
+        feedback_threshold: similarity offsets smaller than this give no feedback.
+    """
+
+    variant: str = "solar"
+    gamma: float = 0.02
+    q: float = 2.0
+    speed_bias: float = 0.0
+    self_feedback: bool = False
+    feedback_gain: float = 20.0
+    feedback_threshold: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.variant not in ("qhebb", "solar"):
+            raise ValueError(
+                f"HebbianConfig.variant must be 'qhebb' or 'solar', got {self.variant!r}"
+            )
+
+
+class HebbianPolicy:
+    """A channel-representation associative policy on the image and the twist.
+
+    >>> policy = HebbianPolicy()
+    >>> policy.linkage.shape
+    (56, 14350)
+    """
+
+    uses_privileged = False
+
+    def __init__(
+        self,
+        config: HebbianConfig = HebbianConfig(),
+        features: ChannelEncodedFeatures | None = None,
+    ) -> None:
+        self.config = config
+        self.features = features or ChannelEncodedFeatures(GistFeatures())
+        self.outputs = CommandChannels()
+        self.learner = QHebb(self.outputs.size, self.features.size, config.gamma, config.q)
+        self.coding = PredictiveCoding()
+        self.no_mode_steps = 0
+        self.feedback_steps = 0
+
+    @property
+    def linkage(self) -> np.ndarray:
+        return self.learner.linkage
+
+    # -- Policy protocol ---------------------------------------------------------------------
+    def reset(self) -> None:
+        self.coding.reset()
+
+    def act(self, observation: Observation) -> Command:
+        x = self.features.encode(observation.image, observation.twist)
+        y = self.learner.predict(x)
+        if self.config.variant == "solar" and self.config.speed_bias:
+            grid = y.reshape(self.outputs.speed.n_channels, -1)
+            y = self.outputs.speed.shift(grid.T, self.config.speed_bias).T.ravel()
+        command, _ = self.outputs.decode(y)
+        if command is None:  # nothing learned for this view: stand still
+            self.no_mode_steps += 1
+            return Command.stop()
+        if self.config.variant == "solar" and self.config.self_feedback:
+            self._self_feedback(x, command)
+        return command
+
+    # -- learning ------------------------------------------------------------------------------
+    def learn(self, observation: Observation, command: Command) -> None:
+        """Learning from demonstration: associate this frame with the teacher's ``command``."""
+        x = self.features.encode(observation.image, observation.twist)
+        self.learner.learn(x, self.outputs.encode(command))
+
+    def _self_feedback(self, x: tuple[np.ndarray, np.ndarray], command: Command) -> None:
+        """SOLAR III-B/C: reinforce (or inhibit) the decoded mode by the predictability offset."""
+        n_image = self.features.extractor.size * self.features.channels
+        dense = np.zeros(n_image)
+        image_part = x[0] < n_image
+        dense[x[0][image_part]] = x[1][image_part]
+        offset = self.coding.observe(dense)
+        if abs(offset) < self.config.feedback_threshold:
+            return
+        self.feedback_steps += 1
+        mode = self.outputs.encode(command)
+        strength = self.config.feedback_gain * (abs(offset) - self.config.feedback_threshold)
+        if offset > 0:
+            self.learner.learn(x, mode, weight=min(strength, 1.0 / self.config.gamma))
+        else:
+            self.learner.inhibit(x, mode, min(strength * 0.1, 2.25))
+
+    # -- persistence ---------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """Write the linkage and configuration to ``path`` (``.npz``)."""
+        state = self.learner.state_dict()
+        np.savez_compressed(
+            path,
+            linkage=state["linkage"].astype(np.float32),
+            config=json.dumps(asdict(self.config)),
+            updates=state["updates"],
+        )
+
+    @classmethod
+    def load(cls, path: str | Path, **overrides) -> HebbianPolicy:
+        """A policy from a file written by ``save``; ``overrides`` replace config fields."""
+        with np.load(path) as data:
+            config = HebbianConfig(**{**json.loads(str(data["config"])), **overrides})
+            policy = cls(config)
+            policy.learner.load_state_dict(
+                {
+                    "linkage": data["linkage"],
+                    "gamma": config.gamma,
+                    "q": config.q,
+                    "updates": int(data["updates"]),
+                }
+            )
+        return policy
+
+
+def learn_online(
+    learner: HebbianPolicy,
+    teacher: Policy,
+    vehicle: Vehicle,
+    episodes: Sequence[tuple],
+    progress: bool = True,
+) -> dict:
+    """Let ``teacher`` drive ``episodes`` (``(situation, seed)`` pairs) while ``learner`` learns.
+
+    The teacher gets the full observation (it may be a privileged expert); the learner
+    learns from the image and twist only. Returns counts of frames and successes.
+    """
+    frames = successes = 0
+    for situation, seed in tqdm(episodes, disable=not progress, unit="run", desc="learn"):
+        observation = vehicle.reset(situation, seed=seed)
+        teacher.reset()
+        learner.reset()
+        while True:
+            command = teacher.act(observation)
+            learner.learn(observation, command)
+            frames += 1
+            result = vehicle.step(command)
+            observation = result.observation
+            if result.done:
+                successes += result.outcome.value == "success"
+                break
+    return {"frames": frames, "episodes": len(episodes), "teacher_successes": successes}
+
+
+def qhebb_policy(checkpoint: str | None = None, **overrides) -> HebbianPolicy:
+    """The ``qhebb`` policy (``forkctl eval --policy qhebb --checkpoint FILE``)."""
+    if checkpoint is None:
+        return HebbianPolicy(HebbianConfig(variant="qhebb", **overrides))
+    return HebbianPolicy.load(checkpoint, variant="qhebb", **overrides)
+
+
+def solar_policy(checkpoint: str | None = None, **overrides) -> HebbianPolicy:
+    """The ``solar`` policy (``forkctl eval --policy solar --checkpoint FILE``).
+
+    Self-feedback by predictive coding is on unless overridden.
+    """
+    overrides = {"self_feedback": True, **overrides}
+    if checkpoint is None:
+        return HebbianPolicy(HebbianConfig(variant="solar", **overrides))
+    return HebbianPolicy.load(checkpoint, variant="solar", **overrides)

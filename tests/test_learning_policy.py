@@ -1,0 +1,155 @@
+"""GIST features, the 7 × 8 command representation and the Hebbian policy."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from forkctl import Command, KinematicSim, Observation, Pose2D, Situation, TopViewCamera, Twist
+from forkctl.bench.baselines import ScriptedPolicy
+from forkctl.learning import (
+    ChannelEncodedFeatures,
+    CommandChannels,
+    GistFeatures,
+    HebbianConfig,
+    HebbianPolicy,
+    learn_online,
+    map_steer,
+    solar_policy,
+    unmap_steer,
+)
+from forkctl.world import START_POSE
+
+GIST = GistFeatures()
+
+
+def stripes(angle_deg: float, frequency: float = 0.12) -> np.ndarray:
+    yy, xx = np.mgrid[0:160, 0:160]
+    a = math.radians(angle_deg)
+    image = 127 + 100 * np.sin(2 * math.pi * frequency * (xx * math.cos(a) + yy * math.sin(a)))
+    return np.dstack([image.astype(np.uint8)] * 3)
+
+
+def test_gist_has_the_papers_layout_and_range():
+    image = TopViewCamera().render(START_POSE, Pose2D(0.0, -10.0, -1.2))
+    descriptor = GIST(image)
+    assert descriptor.shape == (2048,) and GIST.size == 4 * 8 * 8 * 8
+    assert descriptor.min() >= 0.0 and descriptor.max() < 1.0
+
+
+@pytest.mark.parametrize("angle, channel", [(0, 0), (45, 2), (90, 4), (135, 6)])
+def test_gist_orientation_channels_select_the_stripe_orientation(angle, channel):
+    energy = GIST(stripes(angle)).reshape(4, 8, 8, 8).mean(axis=(2, 3))
+    assert np.argmax(energy[0]) == channel
+
+
+def test_gist_is_spatially_resolved():
+    image = np.full((160, 160, 3), 120, np.uint8)
+    image[:20, :20] = stripes(0)[:20, :20]  # texture only in the top-left grid cell
+    cells = GIST(image).reshape(4, 8, 8, 8)[0].sum(axis=0)
+    assert np.unravel_index(np.argmax(cells), cells.shape) == (0, 0)
+
+
+def test_gist_accepts_multiples_of_its_resolution_and_rejects_others():
+    big = TopViewCamera(resolution=320).render(START_POSE, Pose2D(0.0, -10.0, -1.2))
+    small = TopViewCamera(resolution=160).render(START_POSE, Pose2D(0.0, -10.0, -1.2))
+    assert np.corrcoef(GIST(big), GIST(small))[0, 1] > 0.95
+    with pytest.raises(ValueError, match="160"):
+        GIST(np.zeros((100, 100, 3), np.uint8))
+
+
+def test_encoded_input_has_seven_channels_per_value_and_the_twist():
+    features = ChannelEncodedFeatures(GIST)
+    assert features.size == 2048 * 7 + 14
+    indices, values = features.encode(stripes(30), Twist(0.8, -0.2))
+    assert 2 * 2048 <= len(indices) <= 3 * 2048 + 6 and np.all(values > 0)
+    assert indices.max() < features.size and len(set(indices.tolist())) == len(indices)
+
+
+@pytest.mark.parametrize("speed", [-0.25, 0.0, 0.37, 1.0])
+@pytest.mark.parametrize("steer", [-1.0, -0.3, 0.0, 0.05, 0.8])
+def test_command_representation_round_trips_exactly(speed, steer):
+    channels = CommandChannels()
+    indices, values = channels.encode(Command(speed, steer))
+    y = np.zeros(channels.size)
+    y[indices] = values
+    decoded, strength = channels.decode(y)
+    assert decoded.speed == pytest.approx(speed, abs=1e-9)
+    assert decoded.steer == pytest.approx(steer, abs=1e-9)
+    assert strength == pytest.approx(1.0)
+
+
+def test_steer_mapping_gives_resolution_near_zero():
+    assert map_steer(0.25) == pytest.approx(0.5) and map_steer(-0.04) == pytest.approx(-0.2)
+    values = np.linspace(-1, 1, 101)
+    assert np.allclose(unmap_steer(map_steer(values)), values)
+
+
+def test_decode_of_an_empty_prediction_is_none():
+    assert CommandChannels().decode(np.zeros(56)) == (None, 0.0)
+
+
+@dataclass(frozen=True)
+class Brightness:
+    """A one-value toy extractor: the mean brightness of the image."""
+
+    size: int = 1
+
+    def __call__(self, image):
+        return np.array([image.mean() / 255.0])
+
+
+def toy_observation(brightness: float) -> Observation:
+    return Observation(np.full((4, 4, 3), int(255 * brightness), np.uint8), Twist(0.0, 0.0), 0.0)
+
+
+def test_policy_learns_a_one_dimensional_mapping_online():
+    rng = np.random.default_rng(0)
+    # No twist input: a constant input votes for the marginal of all commands and pulls
+    # every prediction towards it (the dilution the pallet task suffers from, see README).
+    policy = HebbianPolicy(
+        HebbianConfig(variant="qhebb", gamma=0.05, q=2.0),
+        ChannelEncodedFeatures(Brightness(), channels=15, twist_weight=0.0),
+    )
+    teach = lambda b: Command(0.5, 2 * b - 1)  # noqa: E731 - steer follows brightness
+    for _ in range(600):
+        b = rng.uniform(0.05, 0.95)
+        policy.learn(toy_observation(b), teach(b))
+    errors = [
+        abs(policy.act(toy_observation(b)).steer - teach(b).steer)
+        for b in np.linspace(0.1, 0.9, 17)
+    ]
+    assert max(errors) < 0.1
+    assert all(abs(policy.act(toy_observation(b)).speed - 0.5) < 0.05 for b in (0.2, 0.7))
+
+
+def test_policy_save_and_load_round_trip(tmp_path):
+    policy = solar_policy()
+    observation = KinematicSim(noise=False).reset(Situation(0, -10, 10))
+    policy.learn(observation, Command(0.6, 0.2))
+    path = tmp_path / "solar.npz"
+    policy.save(path)
+    loaded = solar_policy(checkpoint=str(path))
+    assert np.array_equal(loaded.linkage, policy.linkage)
+    assert loaded.config == policy.config and loaded.config.self_feedback
+    again, before = loaded.act(observation), policy.act(observation)
+    assert again.speed == pytest.approx(before.speed, abs=1e-6)
+    assert again.steer == pytest.approx(before.steer, abs=1e-6)
+
+
+def test_learn_online_learns_every_frame_the_teacher_drives():
+    learner = HebbianPolicy(HebbianConfig(variant="qhebb"))
+    teacher = ScriptedPolicy([Command(0.5, 0.3)] * 100)
+    vehicle = KinematicSim(noise=False, timeout=3.0)
+    stats = learn_online(learner, teacher, vehicle, [(Situation(0, -10, 0), 0)], progress=False)
+    assert stats["frames"] == 30 and learner.learner.updates == 30
+    observation = vehicle.reset(Situation(0, -10, 0))
+    command = learner.act(observation)
+    assert command.speed == pytest.approx(0.5, abs=0.1) and command.steer == pytest.approx(
+        0.3, abs=0.1
+    )
+
+
+def test_learned_policies_never_ask_for_the_ground_truth():
+    assert HebbianPolicy.uses_privileged is False
