@@ -55,7 +55,7 @@ class QHebb:
 
     >>> learner = QHebb(3, 4, gamma=0.5, q=1.0)
     >>> learner.learn(np.array([0, 1.0, 0, 0]), np.array([0, 0, 2.0]))
-    >>> learner.linkage[2, 1]
+    >>> float(learner.linkage[2, 1])  # (0.5·0 + 0.5·(2·1))^1
     1.0
     """
 
