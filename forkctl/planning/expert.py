@@ -32,7 +32,6 @@ from forkctl.planning.mpc import (
     MPCConfig,
     MPCSolution,
     PathTrackingMPC,
-    SolveStatus,
     TrackingWeights,
 )
 from forkctl.planning.path import ApproachShape, ReferencePath
@@ -212,7 +211,3 @@ class MPCExpert:
         self._index = 0
         self.mpc.reset()
 
-
-def solve_status_counts(expert: MPCExpert) -> dict[str, int]:
-    """The expert's solve outcomes so far, by ``SolveStatus`` value (zero counts included)."""
-    return {status.value: expert.stats.statuses.get(status.value, 0) for status in SolveStatus}
