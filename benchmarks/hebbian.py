@@ -15,6 +15,9 @@ Goals: ≥ 500 GIST frames/s; ≥ 2,000 predict + learn/s (the paper needed 15 f
 from __future__ import annotations
 
 import math
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core: no BLAS helper threads
 
 import numpy as np
 from _timing import pin_one_core, rates

@@ -41,8 +41,11 @@ def imported_layers(path: Path) -> set[str]:
     return layers
 
 
-@pytest.mark.parametrize("path", sorted(p for p in PACKAGE.rglob("*.py") if layer_of(p) != "root"),
-                         ids=lambda p: str(p.relative_to(PACKAGE)))
+@pytest.mark.parametrize(
+    "path",
+    sorted(p for p in PACKAGE.rglob("*.py") if layer_of(p) != "root"),
+    ids=lambda p: str(p.relative_to(PACKAGE)),
+)
 def test_imports_point_downward(path):
     layer = layer_of(path)
     forbidden = imported_layers(path) - ALLOWED[layer] - {layer}

@@ -210,4 +210,3 @@ class MPCExpert:
         )
         self._index = 0
         self.mpc.reset()
-
