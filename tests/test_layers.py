@@ -6,7 +6,18 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "forkctl"
-ORDER = ["types", "interface", "kinematics", "world", "sim", "planning", "learning", "bench", "cli"]
+ORDER = [
+    "types",
+    "interface",
+    "kinematics",
+    "world",
+    "sim",
+    "planning",
+    "data",
+    "learning",
+    "bench",
+    "cli",
+]
 ALLOWED = {
     "types": set(),
     "interface": {"types", "world"},  # world only for type hints (TYPE_CHECKING)
@@ -14,7 +25,8 @@ ALLOWED = {
     "world": {"types", "kinematics"},
     "sim": {"types", "interface", "kinematics", "world"},
     "planning": {"types", "interface", "kinematics", "world"},
-    "learning": {"types", "interface", "kinematics", "world"},
+    "data": {"types", "interface", "kinematics", "world", "sim"},
+    "learning": {"types", "interface", "kinematics", "world", "data"},
     "bench": {"types", "interface", "kinematics", "world", "sim"},  # policies by name only
     "cli": set(ORDER),
 }

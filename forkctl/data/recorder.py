@@ -1,0 +1,261 @@
+"""Recording runs as ROS 2 bags, without a ROS installation (the paper's section 3.1).
+
+A recording session (``DatasetRecorder``) creates a unique dataset folder; every run
+(one drive from the start pose to the goal) is one ROS 2 bag written with ``rosbags``
+(MCAP by default, sqlite3 by option), numbered ``run_0001``, ``run_0002``, … and listed
+in ``dataset.json`` with its situation, seed, policy, outcome and length.
+
+Runs are atomic: a ``RunRecorder`` writes into ``.partial/`` and the run becomes part of
+the dataset only on ``save()``; ``discard()``, an exception or Ctrl-C inside the
+``with`` block leave the dataset exactly as it was.
+
+Topics (``Topics``, configurable), all written once per control step with the same
+stamp, the paper's "lossless" alignment at the command rate:
+
+- ``/forkctl/top_view/image_raw``: ``sensor_msgs/msg/Image``, rgb8;
+- ``/forkctl/twist``: ``geometry_msgs/msg/TwistStamped`` (linear.x m/s, angular.z rad/s);
+- ``/forkctl/pose``: ``geometry_msgs/msg/PoseStamped`` (ground-truth front-axle pose);
+- ``/forkctl/command``: ``geometry_msgs/msg/TwistStamped`` carrying the normalized command,
+  ``linear.x = speed``, ``angular.z = steer`` (both in [−1, 1]);
+- ``/forkctl/run_info``: ``std_msgs/msg/String``, JSON of situation, seed and policy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from forkctl.types import Command, Observation
+from forkctl.world.situations import Situation
+
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+_T = TYPESTORE.types
+
+
+@dataclass(frozen=True)
+class Topics:
+    """Topic names of a recorded run."""
+
+    image: str = "/forkctl/top_view/image_raw"
+    twist: str = "/forkctl/twist"
+    pose: str = "/forkctl/pose"
+    command: str = "/forkctl/command"
+    run_info: str = "/forkctl/run_info"
+
+
+class RunRecorder:
+    """One run being recorded; a context manager that discards the run on any exception."""
+
+    def __init__(
+        self, dataset: DatasetRecorder, situation: Situation, seed: int, policy: str
+    ) -> None:
+        self.dataset, self.situation, self.seed, self.policy = dataset, situation, seed, policy
+        self.steps = 0
+        self._closed = False
+        self._partial = dataset.root / ".partial" / f"run_{os.getpid()}_{time.monotonic_ns()}"
+        self._partial.parent.mkdir(parents=True, exist_ok=True)
+        plugin = StoragePlugin.MCAP if dataset.storage == "mcap" else StoragePlugin.SQLITE3
+        self._writer = Writer(self._partial, version=9, storage_plugin=plugin)
+        self._writer.open()
+        topics = dataset.topics
+        self._connections = {
+            "image": self._writer.add_connection(
+                topics.image, "sensor_msgs/msg/Image", typestore=TYPESTORE
+            ),
+            "twist": self._writer.add_connection(
+                topics.twist, "geometry_msgs/msg/TwistStamped", typestore=TYPESTORE
+            ),
+            "pose": self._writer.add_connection(
+                topics.pose, "geometry_msgs/msg/PoseStamped", typestore=TYPESTORE
+            ),
+            "command": self._writer.add_connection(
+                topics.command, "geometry_msgs/msg/TwistStamped", typestore=TYPESTORE
+            ),
+            "run_info": self._writer.add_connection(
+                topics.run_info, "std_msgs/msg/String", typestore=TYPESTORE
+            ),
+        }
+        self._info = json.dumps(
+            {
+                "situation": {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
+                "seed": seed,
+                "policy": policy,
+            }
+        )
+
+    def record(self, observation: Observation, command: Command) -> None:
+        """Write one control step: the observation and the command given in reply to it."""
+        if self._closed:
+            raise RuntimeError("RunRecorder.record: the run was already saved or discarded")
+        stamp = int(round(observation.time * 1e9))
+        header = _T["std_msgs/msg/Header"](
+            stamp=_T["builtin_interfaces/msg/Time"](
+                sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000
+            ),
+            frame_id="base_link",
+        )
+        image = np.ascontiguousarray(observation.image, dtype=np.uint8)
+        height, width = image.shape[:2]
+        messages = {
+            "image": (
+                _T["sensor_msgs/msg/Image"](
+                    header=header,
+                    height=height,
+                    width=width,
+                    encoding="rgb8",
+                    is_bigendian=0,
+                    step=3 * width,
+                    data=image.reshape(-1),
+                ),
+                "sensor_msgs/msg/Image",
+            ),
+            "twist": (
+                _twist(header, observation.twist.linear, observation.twist.angular),
+                "geometry_msgs/msg/TwistStamped",
+            ),
+            "command": (
+                _twist(header, command.speed, command.steer),
+                "geometry_msgs/msg/TwistStamped",
+            ),
+            "run_info": (_T["std_msgs/msg/String"](data=self._info), "std_msgs/msg/String"),
+        }
+        if observation.privileged is not None:
+            pose = observation.privileged.truck
+            world = _T["std_msgs/msg/Header"](stamp=header.stamp, frame_id="map")
+            messages["pose"] = (
+                _T["geometry_msgs/msg/PoseStamped"](
+                    header=world,
+                    pose=_T["geometry_msgs/msg/Pose"](
+                        position=_T["geometry_msgs/msg/Point"](x=pose.x, y=pose.y, z=0.0),
+                        orientation=_T["geometry_msgs/msg/Quaternion"](
+                            x=0.0, y=0.0, z=math.sin(pose.yaw / 2), w=math.cos(pose.yaw / 2)
+                        ),
+                    ),
+                ),
+                "geometry_msgs/msg/PoseStamped",
+            )
+        for key, (message, typename) in messages.items():
+            self._writer.write(
+                self._connections[key], stamp, TYPESTORE.serialize_cdr(message, typename)
+            )
+        self.steps += 1
+
+    def save(self, outcome: str) -> Path:
+        """Close the bag and add it to the dataset as the next numbered run."""
+        self._writer.close()
+        self._closed = True
+        return self.dataset._add(self, outcome)
+
+    def discard(self) -> None:
+        """Drop the run: the dataset stays exactly as it was."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self._writer.close()
+            finally:
+                shutil.rmtree(self._partial, ignore_errors=True)
+
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(
+        self, kind: type | None, error: BaseException | None, trace: TracebackType | None
+    ) -> None:
+        if error is not None or not self._closed:
+            self.discard()  # exceptions, KeyboardInterrupt included, and runs never saved
+
+
+def _twist(header, linear: float, angular: float):
+    vector = _T["geometry_msgs/msg/Vector3"]
+    twist = _T["geometry_msgs/msg/Twist"](
+        linear=vector(x=float(linear), y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=float(angular))
+    )
+    return _T["geometry_msgs/msg/TwistStamped"](header=header, twist=twist)
+
+
+class DatasetRecorder:
+    """A recording session: a unique dataset folder of numbered runs and its ``dataset.json``.
+
+    Args:
+        parent: where the dataset folder is created (``parent/dataset_YYYYmmdd-HHMMSS``),
+            unless ``root`` names the folder itself.
+        storage: ``mcap`` (default) or ``sqlite3``.
+        topics: topic names.
+    """
+
+    def __init__(
+        self,
+        parent: str | Path = ".",
+        root: str | Path | None = None,
+        storage: str = "mcap",
+        topics: Topics = Topics(),
+    ) -> None:
+        if storage not in ("mcap", "sqlite3"):
+            raise ValueError(
+                f"DatasetRecorder.storage must be 'mcap' or 'sqlite3', got {storage!r}"
+            )
+        self.storage, self.topics = storage, topics
+        if root is None:
+            stem = Path(parent) / time.strftime("dataset_%Y%m%d-%H%M%S")
+            root, n = stem, 1
+            while root.exists():
+                n += 1
+                root = stem.with_name(f"{stem.name}-{n}")
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.index_path = self.root / "dataset.json"
+        if self.index_path.exists():
+            self.index = json.loads(self.index_path.read_text())
+        else:
+            self.index = {
+                "format": "forkctl-dataset-1",
+                "storage": storage,
+                "topics": asdict(topics),
+                "runs": [],
+            }
+            self._write_index()
+
+    @property
+    def runs(self) -> list[dict]:
+        return self.index["runs"]
+
+    def new_run(self, situation: Situation, seed: int, policy: str) -> RunRecorder:
+        """Start recording a run (use it as a context manager)."""
+        return RunRecorder(self, situation, seed, policy)
+
+    def _add(self, run: RunRecorder, outcome: str) -> Path:
+        number = 1 + max((r["number"] for r in self.runs), default=0)
+        target = self.root / f"run_{number:04d}"
+        os.replace(run._partial, target)
+        self.runs.append(
+            {
+                "number": number,
+                "path": target.name,
+                "situation": {
+                    "x": run.situation.x,
+                    "y": run.situation.y,
+                    "yaw_deg": run.situation.yaw_deg,
+                },
+                "seed": run.seed,
+                "policy": run.policy,
+                "outcome": outcome,
+                "length": run.steps,
+            }
+        )
+        self._write_index()
+        return target
+
+    def _write_index(self) -> None:
+        partial = self.index_path.with_suffix(".json.partial")
+        partial.write_text(json.dumps(self.index, indent=1))
+        os.replace(partial, self.index_path)  # atomic: a crash never leaves half an index

@@ -1,0 +1,113 @@
+"""Recording runs as ROS 2 bags: round trip, standard types, atomic runs, bad input."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from forkctl import KNOWN, Command, KinematicSim
+from forkctl.data import BagError, DatasetRecorder, MissingTopicError, read_run
+
+REAL_MCAP = Path(__file__).resolve().parents[2] / "shared" / "realbags" / "ros2-record-mcap"
+
+
+def record(recorder, steps=15, situation=KNOWN[3], seed=1, save=True):
+    sim = KinematicSim()
+    observation = sim.reset(situation, seed=seed)
+    seen = []
+    with recorder.new_run(situation, seed, "scripted") as run:
+        for k in range(steps):
+            command = Command(0.5, 0.2 * np.sin(k))
+            run.record(observation, command)
+            seen.append((observation, command))
+            observation = sim.step(command).observation
+        path = run.save("timeout") if save else None
+    return path, seen
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_round_trip_reproduces_the_values(tmp_path, storage):
+    recorder = DatasetRecorder(tmp_path, storage=storage)
+    path, seen = record(recorder)
+    data = read_run(path)
+    assert len(data.times) == len(seen) == 15
+    for k, (observation, command) in enumerate(seen):
+        assert np.array_equal(data.images[k], observation.image)
+        assert np.allclose(data.twists[k], observation.twist.as_array())
+        assert np.allclose(data.commands[k], [command.speed, command.steer])
+        assert np.allclose(data.poses[k], observation.privileged.truck.as_array())
+        assert data.times[k] == pytest.approx(observation.time)
+    assert data.info == {
+        "situation": {"x": 0.0, "y": -10.0, "yaw_deg": -30.0},
+        "seed": 1,
+        "policy": "scripted",
+    }
+
+
+def test_a_written_bag_reads_back_with_rosbags_own_reader_and_standard_types(tmp_path):
+    path, _ = record(DatasetRecorder(tmp_path))
+    with AnyReader([path]) as reader:  # no typestore given: types come from the bag itself
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        stamps = {}
+        for connection, stamp, raw in reader.messages():
+            stamps.setdefault(stamp, set()).add(connection.topic)
+            message = reader.deserialize(raw, connection.msgtype)
+            if connection.msgtype == "sensor_msgs/msg/Image":
+                assert message.encoding == "rgb8" and message.width == 160
+    assert types == {
+        "/forkctl/top_view/image_raw": "sensor_msgs/msg/Image",
+        "/forkctl/twist": "geometry_msgs/msg/TwistStamped",
+        "/forkctl/pose": "geometry_msgs/msg/PoseStamped",
+        "/forkctl/command": "geometry_msgs/msg/TwistStamped",
+        "/forkctl/run_info": "std_msgs/msg/String",
+    }
+    assert set(counts.values()) == {15}
+    assert all(len(topics) == 5 for topics in stamps.values())  # every topic at every stamp
+
+
+def test_runs_are_numbered_and_listed_in_dataset_json(tmp_path):
+    recorder = DatasetRecorder(tmp_path)
+    first, _ = record(recorder, steps=3)
+    second, _ = record(recorder, steps=4, seed=2)
+    assert (first.name, second.name) == ("run_0001", "run_0002")
+    index = json.loads((recorder.root / "dataset.json").read_text())
+    assert [(r["number"], r["seed"], r["length"], r["outcome"]) for r in index["runs"]] == [
+        (1, 1, 3, "timeout"),
+        (2, 2, 4, "timeout"),
+    ]
+    assert DatasetRecorder(tmp_path).root != recorder.root  # a new session: a new folder
+
+
+def test_an_interrupted_run_leaves_no_trace(tmp_path):
+    recorder = DatasetRecorder(tmp_path)
+    record(recorder, steps=3)
+    before = sorted(p.name for p in recorder.root.iterdir() if p.name != ".partial")
+    index_before = (recorder.root / "dataset.json").read_text()
+    with pytest.raises(KeyboardInterrupt):
+        with recorder.new_run(KNOWN[0], 0, "scripted") as run:
+            sim = KinematicSim()
+            run.record(sim.reset(KNOWN[0]), Command(0.1, 0.0))
+            raise KeyboardInterrupt
+    discarded, _ = record(recorder, steps=3, save=False)  # never saved: discarded too
+    assert discarded is None
+    after = sorted(p.name for p in recorder.root.iterdir() if p.name != ".partial")
+    assert after == before and (recorder.root / "dataset.json").read_text() == index_before
+    assert not any((recorder.root / ".partial").iterdir())
+
+
+def test_a_truncated_bag_gives_an_error_naming_the_file(tmp_path):
+    path, _ = record(DatasetRecorder(tmp_path))
+    bag = next(path.glob("*.mcap"))
+    bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    with pytest.raises(BagError, match=str(path)):
+        read_run(path)
+
+
+def test_a_missing_topic_lists_the_topics_that_are_there():
+    with pytest.raises(MissingTopicError) as error:
+        read_run(REAL_MCAP)  # written by ros2 bag record, not by us
+    assert "/forkctl/top_view/image_raw" in str(error.value) and "/image" in str(error.value)
+    assert "/rosout" in str(error.value)
