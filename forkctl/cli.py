@@ -106,6 +106,37 @@ def _learn_online(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos(args: argparse.Namespace) -> int:
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+    from forkctl.data.demos import record_demonstrations
+    from forkctl.data.recorder import DatasetRecorder
+    from forkctl.planning.expert import MPCExpert
+    from forkctl.sim.camera import TopViewCamera
+    from forkctl.sim.kinematic import KinematicSim
+
+    episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.runs_per_situation)]
+    dataset = DatasetRecorder(root=args.out, storage=args.storage)
+    vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
+    executor = None
+    if args.workers is not None:
+        executor = ThreadPoolExecutor(1) if args.workers == 0 else ProcessPoolExecutor(args.workers)
+    counts = record_demonstrations(
+        MPCExpert,
+        vehicle,
+        episodes,
+        dataset,
+        "mpc",
+        executor=executor,
+        save_failures=args.save_failures,
+        progress=not args.no_progress,
+    )
+    print(
+        f"saved {counts['saved']} runs ({counts['dropped']} unsuccessful dropped) to {dataset.root}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="forkctl", description="Forklift pallet pick-up: simulate, evaluate."
@@ -146,6 +177,24 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--checkpoint", metavar="FILE", help="a learned policy's saved state")
     evaluate.add_argument("--no-progress", action="store_true")
     evaluate.set_defaults(run=_eval)
+
+    demos = commands.add_parser(
+        "demos",
+        help="record the MPC expert's demonstrations as ROS 2 bags",
+        description="The MPC expert drives every situation of a grid RUNS times (seed k, style k); "
+        "each run is recorded as a ROS 2 bag into the dataset folder OUT (created or extended).",
+    )
+    demos.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    demos.add_argument("--runs-per-situation", type=int, default=5)
+    demos.add_argument("--out", required=True, metavar="DIR")
+    demos.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
+    demos.add_argument("--resolution", type=int, default=160, help="camera image side, pixels")
+    demos.add_argument(
+        "--workers", type=int, help="processes (0: in this process); default all cores"
+    )
+    demos.add_argument("--save-failures", action="store_true", help="keep unsuccessful runs too")
+    demos.add_argument("--no-progress", action="store_true")
+    demos.set_defaults(run=_demos)
 
     online = commands.add_parser(
         "learn-online",

@@ -111,3 +111,72 @@ def test_a_missing_topic_lists_the_topics_that_are_there():
         read_run(REAL_MCAP)  # written by ros2 bag record, not by us
     assert "/forkctl/top_view/image_raw" in str(error.value) and "/image" in str(error.value)
     assert "/rosout" in str(error.value)
+
+
+def test_demonstrations_are_recorded_in_episode_order_and_failures_dropped(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+    from functools import partial
+
+    from forkctl.bench.baselines import StopPolicy
+    from forkctl.data import record_demonstrations
+    from forkctl.planning import MPCExpert
+
+    episodes = [(KNOWN[28], 0), (KNOWN[28], 1), (KNOWN[0], 0)]
+    recorder = DatasetRecorder(root=tmp_path / "demos")
+    counts = record_demonstrations(
+        MPCExpert,
+        partial(KinematicSim, timeout=30.0),
+        episodes,
+        recorder,
+        executor=ThreadPoolExecutor(2),
+        progress=False,
+    )
+    assert counts == {"saved": 3, "dropped": 0, "root": str(recorder.root)}
+    runs = recorder.runs
+    assert [(r["number"], r["seed"], r["outcome"]) for r in runs] == [
+        (1, 0, "success"),
+        (2, 1, "success"),
+        (3, 0, "success"),
+    ]
+    data = read_run(recorder.root / "run_0003")
+    assert len(data.commands) == runs[2]["length"] and data.images.shape[1:] == (160, 160, 3)
+    stopped = record_demonstrations(
+        StopPolicy,
+        partial(KinematicSim, timeout=2.0),
+        episodes[:1],
+        recorder,
+        policy_name="stop",
+        executor=ThreadPoolExecutor(1),
+        progress=False,
+    )
+    assert stopped["saved"] == 0 and stopped["dropped"] == 1 and len(recorder.runs) == 3
+    assert not any((recorder.root / ".partial").iterdir())
+
+
+def test_cli_demos_writes_a_dataset(tmp_path, capsys):
+    from forkctl.cli import main
+
+    out = tmp_path / "known"
+    assert (
+        main(
+            [
+                "demos",
+                "--grid",
+                "unknown-both",
+                "--runs-per-situation",
+                "1",
+                "--out",
+                str(out),
+                "--workers",
+                "0",
+                "--resolution",
+                "32",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    index = json.loads((out / "dataset.json").read_text())
+    assert len(index["runs"]) == 18 and all(r["outcome"] == "success" for r in index["runs"])
+    assert read_run(out / "run_0001").images.shape[1:] == (32, 32, 3)
+    assert "saved 18 runs" in capsys.readouterr().out

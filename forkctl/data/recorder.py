@@ -150,11 +150,18 @@ class RunRecorder:
             )
         self.steps += 1
 
-    def save(self, outcome: str) -> Path:
-        """Close the bag and add it to the dataset as the next numbered run."""
+    def close(self) -> Path:
+        """Close the bag but leave it outside the dataset (for ``DatasetRecorder.adopt``)."""
         self._writer.close()
         self._closed = True
-        return self.dataset._add(self, outcome)
+        return self._partial
+
+    def save(self, outcome: str) -> Path:
+        """Close the bag and add it to the dataset as the next numbered run."""
+        partial = self.close()
+        return self.dataset.adopt(
+            partial, self.situation, self.seed, self.policy, outcome, self.steps
+        )
 
     def discard(self) -> None:
         """Drop the run: the dataset stays exactly as it was."""
@@ -233,23 +240,22 @@ class DatasetRecorder:
         """Start recording a run (use it as a context manager)."""
         return RunRecorder(self, situation, seed, policy)
 
-    def _add(self, run: RunRecorder, outcome: str) -> Path:
+    def adopt(
+        self, partial: Path, situation: Situation, seed: int, policy: str, outcome: str, length: int
+    ) -> Path:
+        """Make a closed bag in ``.partial/`` the next numbered run (one rename, one index write)."""
         number = 1 + max((r["number"] for r in self.runs), default=0)
         target = self.root / f"run_{number:04d}"
-        os.replace(run._partial, target)
+        os.replace(partial, target)
         self.runs.append(
             {
                 "number": number,
                 "path": target.name,
-                "situation": {
-                    "x": run.situation.x,
-                    "y": run.situation.y,
-                    "yaw_deg": run.situation.yaw_deg,
-                },
-                "seed": run.seed,
-                "policy": run.policy,
+                "situation": {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
+                "seed": seed,
+                "policy": policy,
                 "outcome": outcome,
-                "length": run.steps,
+                "length": length,
             }
         )
         self._write_index()
