@@ -12,4 +12,5 @@ __all__ = [
     "RunRecorder",
     "Topics",
     "read_run",
+    "record_demonstrations",
 ]

@@ -73,7 +73,7 @@ def record_demonstrations(
     save_failures: bool = False,
     progress: bool = True,
 ) -> dict:
-    """Record ``episodes`` (``(situation, seed)`` pairs) into ``dataset``; counts of what was saved."""
+    """Record ``episodes`` (``(situation, seed)`` pairs) into ``dataset``; counts saved/dropped."""
     own = executor is None
     executor = executor or ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
     by_situation: dict[Situation, list[tuple[Situation, int]]] = {}

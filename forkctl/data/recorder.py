@@ -243,7 +243,7 @@ class DatasetRecorder:
     def adopt(
         self, partial: Path, situation: Situation, seed: int, policy: str, outcome: str, length: int
     ) -> Path:
-        """Make a closed bag in ``.partial/`` the next numbered run (one rename, one index write)."""
+        """Make a closed bag in ``.partial/`` the next numbered run (a rename, an index write)."""
         number = 1 + max((r["number"] for r in self.runs), default=0)
         target = self.root / f"run_{number:04d}"
         os.replace(partial, target)
