@@ -10,7 +10,12 @@ from rosbags.highlevel import AnyReader
 from forkctl import KNOWN, Command, KinematicSim
 from forkctl.data import BagError, DatasetRecorder, MissingTopicError, read_run
 
-REAL_MCAP = Path(__file__).resolve().parents[2] / "shared" / "realbags" / "ros2-record-mcap"
+ROOT = Path(__file__).resolve().parents[1]
+# shared/ lies beside the checkout (sessions and CI) or inside it (the device machine).
+REALBAGS = next(
+    (p for p in (ROOT.parent / "shared" / "realbags", ROOT / "shared" / "realbags") if p.is_dir()),
+    None,
+)
 
 
 def record(recorder, steps=15, situation=KNOWN[3], seed=1, save=True):
@@ -106,9 +111,10 @@ def test_a_truncated_bag_gives_an_error_naming_the_file(tmp_path):
         read_run(path)
 
 
+@pytest.mark.skipif(REALBAGS is None, reason="shared/realbags is not beside this checkout")
 def test_a_missing_topic_lists_the_topics_that_are_there():
     with pytest.raises(MissingTopicError) as error:
-        read_run(REAL_MCAP)  # written by ros2 bag record, not by us
+        read_run(REALBAGS / "ros2-record-mcap")  # written by ros2 bag record, not by us
     assert "/forkctl/top_view/image_raw" in str(error.value) and "/image" in str(error.value)
     assert "/rosout" in str(error.value)
 
