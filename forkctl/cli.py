@@ -6,11 +6,32 @@ forkctl eval --policy stop --grid known --attempts 5 --json results/stop.json
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 
 from forkctl.world.situations import DOMAIN, GRIDS
+
+
+@contextlib.contextmanager
+def _executor(workers: int | None) -> Iterator[Executor | None]:
+    """``--workers``: ``None`` lets the callee pick its default pool, 0 runs in this process,
+    N uses N processes; a pool made here is shut down afterwards."""
+    if workers is None:
+        yield None
+        return
+    executor = ThreadPoolExecutor(1) if workers == 0 else ProcessPoolExecutor(workers)
+    with executor:
+        yield executor
+
+
+def _add_workers(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--workers", type=int, help="processes (0: in this process); default all cores"
+    )
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -33,22 +54,16 @@ def _eval(args: argparse.Namespace) -> int:
     if args.checkpoint:
         factory = partial(factory, checkpoint=args.checkpoint)
     vehicle = partial(KinematicSim, noise=not args.no_noise, render=render)
-    executor = None
-    if args.workers is not None:
-        from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-
-        executor = ThreadPoolExecutor(1) if args.workers == 0 else ProcessPoolExecutor(args.workers)
-    result = evaluate(
-        factory,
-        vehicle,
-        situations,
-        attempts=args.attempts,
-        executor=executor,
-        progress=not args.no_progress,
-        grid_name=args.grid,
-    )
-    if executor is not None:
-        executor.shutdown()
+    with _executor(args.workers) as executor:
+        result = evaluate(
+            factory,
+            vehicle,
+            situations,
+            attempts=args.attempts,
+            executor=executor,
+            progress=not args.no_progress,
+            grid_name=args.grid,
+        )
     print(f"\npolicy {args.policy} on {args.grid} × {args.attempts} attempts")
     if args.grid == "domain":
         print(
@@ -107,8 +122,6 @@ def _learn_online(args: argparse.Namespace) -> int:
 
 
 def _demos(args: argparse.Namespace) -> int:
-    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-
     from forkctl.data.demos import record_demonstrations
     from forkctl.data.recorder import DatasetRecorder
     from forkctl.planning.expert import MPCExpert
@@ -118,19 +131,17 @@ def _demos(args: argparse.Namespace) -> int:
     episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.runs_per_situation)]
     dataset = DatasetRecorder(root=args.out, storage=args.storage)
     vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
-    executor = None
-    if args.workers is not None:
-        executor = ThreadPoolExecutor(1) if args.workers == 0 else ProcessPoolExecutor(args.workers)
-    counts = record_demonstrations(
-        MPCExpert,
-        vehicle,
-        episodes,
-        dataset,
-        "mpc",
-        executor=executor,
-        save_failures=args.save_failures,
-        progress=not args.no_progress,
-    )
+    with _executor(args.workers) as executor:
+        counts = record_demonstrations(
+            MPCExpert,
+            vehicle,
+            episodes,
+            dataset,
+            "mpc",
+            executor=executor,
+            save_failures=args.save_failures,
+            progress=not args.no_progress,
+        )
     print(
         f"saved {counts['saved']} runs ({counts['dropped']} unsuccessful dropped) to {dataset.root}"
     )
@@ -167,9 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="save the paths (paper's figure 3) and, beside, the command histograms "
         "(figures 4 and 5)",
     )
-    evaluate.add_argument(
-        "--workers", type=int, help="processes (0: in this process); default all cores"
-    )
+    _add_workers(evaluate)
     evaluate.add_argument("--no-noise", action="store_true", help="no start perturbation, no noise")
     evaluate.add_argument(
         "--no-render", action="store_true", help="skip camera images (blind policies)"
@@ -189,9 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     demos.add_argument("--out", required=True, metavar="DIR")
     demos.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     demos.add_argument("--resolution", type=int, default=160, help="camera image side, pixels")
-    demos.add_argument(
-        "--workers", type=int, help="processes (0: in this process); default all cores"
-    )
+    _add_workers(demos)
     demos.add_argument("--save-failures", action="store_true", help="keep unsuccessful runs too")
     demos.add_argument("--no-progress", action="store_true")
     demos.set_defaults(run=_demos)
