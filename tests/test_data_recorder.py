@@ -115,7 +115,7 @@ def test_a_truncated_bag_gives_an_error_naming_the_file(tmp_path):
 def test_a_missing_topic_lists_the_topics_that_are_there():
     with pytest.raises(MissingTopicError) as error:
         read_run(REALBAGS / "ros2-record-mcap")  # written by ros2 bag record, not by us
-    assert "/forkctl/top_view/image_raw" in str(error.value) and "/image" in str(error.value)
+    assert "/forkctl/twist" in str(error.value) and "/image" in str(error.value)
     assert "/rosout" in str(error.value)
 
 

@@ -35,11 +35,12 @@ def _record_batch(
     vehicle_factory,
     root: str,
     storage: str,
+    image_format: str,
     policy_name: str,
     episodes: Sequence[tuple[Situation, int]],
 ) -> list[_Recorded]:
     """Drive and record ``episodes`` in one worker; returns closed bags in ``.partial/``."""
-    dataset = DatasetRecorder(root=root, storage=storage)
+    dataset = DatasetRecorder(root=root, storage=storage, image_format=image_format)
     policy, vehicle = policy_factory(), vehicle_factory()
     results = []
     for situation, seed in episodes:
@@ -87,6 +88,7 @@ def record_demonstrations(
                 vehicle_factory,
                 str(dataset.root),
                 dataset.storage,
+                dataset.image_format,
                 policy_name,
                 batch,
             )

@@ -12,7 +12,9 @@ the dataset only on ``save()``; ``discard()``, an exception or Ctrl-C inside the
 Topics (``Topics``, configurable), all written once per control step with the same
 stamp, the paper's "lossless" alignment at the command rate:
 
-- ``/forkctl/top_view/image_raw``: ``sensor_msgs/msg/Image``, rgb8;
+- ``/forkctl/top_view/image_raw``: ``sensor_msgs/msg/Image``, rgb8 (or, with
+  ``image_format="jpeg"`` or ``"png"``, ``sensor_msgs/msg/CompressedImage`` on
+  ``/forkctl/top_view/image_raw/compressed``, the ``image_transport`` convention);
 - ``/forkctl/twist``: ``geometry_msgs/msg/TwistStamped`` (linear.x m/s, angular.z rad/s);
 - ``/forkctl/pose``: ``geometry_msgs/msg/PoseStamped`` (ground-truth front-axle pose);
 - ``/forkctl/command``: ``geometry_msgs/msg/TwistStamped`` carrying the normalized command,
@@ -22,6 +24,7 @@ stamp, the paper's "lossless" alignment at the command rate:
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -47,6 +50,7 @@ class Topics:
     """Topic names of a recorded run."""
 
     image: str = "/forkctl/top_view/image_raw"
+    compressed_image: str = "/forkctl/top_view/image_raw/compressed"
     twist: str = "/forkctl/twist"
     pose: str = "/forkctl/pose"
     command: str = "/forkctl/command"
@@ -57,7 +61,7 @@ class RunRecorder:
     """One run being recorded; a context manager that discards the run on any exception."""
 
     def __init__(
-        self, dataset: DatasetRecorder, situation: Situation, seed: int, policy: str
+        self, dataset: DatasetRecorder, situation: Situation | None, seed: int | None, policy: str
     ) -> None:
         self.dataset, self.situation, self.seed, self.policy = dataset, situation, seed, policy
         self.steps = 0
@@ -68,10 +72,8 @@ class RunRecorder:
         self._writer = Writer(self._partial, version=9, storage_plugin=plugin)
         self._writer.open()
         topics = dataset.topics
+        self._image_format = dataset.image_format
         self._connections = {
-            "image": self._writer.add_connection(
-                topics.image, "sensor_msgs/msg/Image", typestore=TYPESTORE
-            ),
             "twist": self._writer.add_connection(
                 topics.twist, "geometry_msgs/msg/TwistStamped", typestore=TYPESTORE
             ),
@@ -87,7 +89,9 @@ class RunRecorder:
         }
         self._info = json.dumps(
             {
-                "situation": {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
+                "situation": None
+                if situation is None
+                else {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
                 "seed": seed,
                 "policy": policy,
             }
@@ -106,8 +110,10 @@ class RunRecorder:
         )
         image = np.ascontiguousarray(observation.image, dtype=np.uint8)
         height, width = image.shape[:2]
-        messages = {
-            "image": (
+        if image.size == 0:  # no camera (rendering off, or an imported bag without images)
+            image_message = None
+        elif self._image_format == "raw":
+            image_message = (
                 _T["sensor_msgs/msg/Image"](
                     header=header,
                     height=height,
@@ -118,7 +124,25 @@ class RunRecorder:
                     data=image.reshape(-1),
                 ),
                 "sensor_msgs/msg/Image",
-            ),
+            )
+        else:
+            image_message = (
+                _T["sensor_msgs/msg/CompressedImage"](
+                    header=header,
+                    format=self._image_format,
+                    data=_compress(image, self._image_format),
+                ),
+                "sensor_msgs/msg/CompressedImage",
+            )
+        if image_message is not None and "image" not in self._connections:
+            topic = self.dataset.topics.image
+            if self._image_format != "raw":
+                topic = self.dataset.topics.compressed_image
+            self._connections["image"] = self._writer.add_connection(
+                topic, image_message[1], typestore=TYPESTORE
+            )
+        messages = {
+            "image": image_message,
             "twist": (
                 _twist(header, observation.twist.linear, observation.twist.angular),
                 "geometry_msgs/msg/TwistStamped",
@@ -144,7 +168,10 @@ class RunRecorder:
                 ),
                 "geometry_msgs/msg/PoseStamped",
             )
-        for key, (message, typename) in messages.items():
+        for key, entry in messages.items():
+            if entry is None:
+                continue
+            message, typename = entry
             self._writer.write(
                 self._connections[key], stamp, TYPESTORE.serialize_cdr(message, typename)
             )
@@ -156,11 +183,12 @@ class RunRecorder:
         self._closed = True
         return self._partial
 
-    def save(self, outcome: str) -> Path:
-        """Close the bag and add it to the dataset as the next numbered run."""
+    def save(self, outcome: str, **extra) -> Path:
+        """Close the bag and add it to the dataset as the next numbered run (``extra``
+        fields go into its ``dataset.json`` entry)."""
         partial = self.close()
         return self.dataset.adopt(
-            partial, self.situation, self.seed, self.policy, outcome, self.steps
+            partial, self.situation, self.seed, self.policy, outcome, self.steps, **extra
         )
 
     def discard(self) -> None:
@@ -182,6 +210,15 @@ class RunRecorder:
             self.discard()  # exceptions, KeyboardInterrupt included, and runs never saved
 
 
+def _compress(image: np.ndarray, image_format: str) -> np.ndarray:
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    options = {"quality": 95} if image_format == "jpeg" else {"compress_level": 1}
+    Image.fromarray(image).save(buffer, format=image_format.upper(), **options)
+    return np.frombuffer(buffer.getvalue(), dtype=np.uint8)
+
+
 def _twist(header, linear: float, angular: float):
     vector = _T["geometry_msgs/msg/Vector3"]
     twist = _T["geometry_msgs/msg/Twist"](
@@ -198,6 +235,9 @@ class DatasetRecorder:
             unless ``root`` names the folder itself.
         storage: ``mcap`` (default) or ``sqlite3``.
         topics: topic names.
+        image_format: ``raw`` (``sensor_msgs/Image`` rgb8, lossless, default), ``png``
+            (lossless, smaller, slower) or ``jpeg`` (quality 95, lossy) as
+            ``sensor_msgs/CompressedImage``.
     """
 
     def __init__(
@@ -206,12 +246,17 @@ class DatasetRecorder:
         root: str | Path | None = None,
         storage: str = "mcap",
         topics: Topics = Topics(),
+        image_format: str = "raw",
     ) -> None:
         if storage not in ("mcap", "sqlite3"):
             raise ValueError(
                 f"DatasetRecorder.storage must be 'mcap' or 'sqlite3', got {storage!r}"
             )
-        self.storage, self.topics = storage, topics
+        if image_format not in ("raw", "jpeg", "png"):
+            raise ValueError(
+                f"DatasetRecorder.image_format must be 'raw', 'jpeg' or 'png', got {image_format!r}"
+            )
+        self.storage, self.topics, self.image_format = storage, topics, image_format
         if root is None:
             stem = Path(parent) / time.strftime("dataset_%Y%m%d-%H%M%S")
             root, n = stem, 1
@@ -227,6 +272,7 @@ class DatasetRecorder:
             self.index = {
                 "format": "forkctl-dataset-1",
                 "storage": storage,
+                "image_format": image_format,
                 "topics": asdict(topics),
                 "runs": [],
             }
@@ -236,14 +282,26 @@ class DatasetRecorder:
     def runs(self) -> list[dict]:
         return self.index["runs"]
 
-    def new_run(self, situation: Situation, seed: int, policy: str) -> RunRecorder:
-        """Start recording a run (use it as a context manager)."""
+    def new_run(self, situation: Situation | None, seed: int | None, policy: str) -> RunRecorder:
+        """Start recording a run (use it as a context manager); ``situation`` and ``seed``
+        are ``None`` for a run that was not driven in our simulator."""
         return RunRecorder(self, situation, seed, policy)
 
     def adopt(
-        self, partial: Path, situation: Situation, seed: int, policy: str, outcome: str, length: int
+        self,
+        partial: Path,
+        situation: Situation | None,
+        seed: int | None,
+        policy: str,
+        outcome: str,
+        length: int,
+        **extra,
     ) -> Path:
-        """Make a closed bag in ``.partial/`` the next numbered run (a rename, an index write)."""
+        """Make a closed bag in ``.partial/`` the next numbered run (a rename, an index write).
+
+        ``situation`` and ``seed`` are ``None`` for runs not driven in our simulator
+        (imported bags); ``extra`` fields are stored in the run's index entry.
+        """
         number = 1 + max((r["number"] for r in self.runs), default=0)
         target = self.root / f"run_{number:04d}"
         os.replace(partial, target)
@@ -251,11 +309,14 @@ class DatasetRecorder:
             {
                 "number": number,
                 "path": target.name,
-                "situation": {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
+                "situation": None
+                if situation is None
+                else {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
                 "seed": seed,
                 "policy": policy,
                 "outcome": outcome,
                 "length": length,
+                **extra,
             }
         )
         self._write_index()

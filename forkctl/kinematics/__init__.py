@@ -3,7 +3,12 @@
 from forkctl.kinematics.actuators import ActuatorLags, ControllerLayer, DriveTrain, SetpointShaper
 from forkctl.kinematics.footprint import TruckFootprint, rectangle, transform_points
 from forkctl.kinematics.integration import exact_arc, midpoint, rk4
-from forkctl.kinematics.model import body_rates, pose_derivative, state_derivative
+from forkctl.kinematics.model import (
+    body_rates,
+    pose_derivative,
+    state_derivative,
+    wheel_from_body_rates,
+)
 from forkctl.kinematics.params import ForkliftParams
 
 __all__ = [
@@ -21,4 +26,5 @@ __all__ = [
     "rk4",
     "state_derivative",
     "transform_points",
+    "wheel_from_body_rates",
 ]

@@ -47,6 +47,14 @@ class ControllerLayer:
             self.clipped_commands += 1
         return speed * self.params.max_speed, -steer * self.params.max_swivel
 
+    def command_for(self, speed: float, swivel: float) -> Command:
+        """The normalized command whose set-points are ``speed`` m/s and ``swivel`` rad
+        (clipped to [−1, 1]): the inverse of ``setpoints``."""
+        return Command(
+            max(-1.0, min(1.0, speed / self.params.max_speed)),
+            max(-1.0, min(1.0, -swivel / self.params.max_swivel)),
+        )
+
 
 class SetpointShaper:
     """Shapes the raw set-points so the actuators see bounded rates, accelerations and jerks.

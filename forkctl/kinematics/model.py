@@ -50,6 +50,27 @@ def body_rates(v: Any, delta: Any, wheelbase: float) -> tuple[Any, Any]:
     return v * lib.cos(delta), -v * lib.sin(delta) / wheelbase
 
 
+def wheel_from_body_rates(forward: float, yaw_rate: float, wheelbase: float) -> tuple[float, float]:
+    """Inverse of ``body_rates``: the wheel speed and swivel angle that give a measured twist.
+
+    The swivel is kept in [−90°, 90°]; the wheel speed takes the sign of the forward
+    speed (reversing), and turning in place (``forward = 0``) comes out as ``δ = ±90°``.
+
+    >>> v, delta = wheel_from_body_rates(*body_rates(1.2, -0.4, 1.6), 1.6)
+    >>> round(v, 12), round(delta, 12)
+    (1.2, -0.4)
+    """
+    lateral = -yaw_rate * wheelbase  # v·sin δ
+    speed = math.hypot(forward, lateral)
+    if speed == 0.0:
+        return 0.0, 0.0
+    if forward == 0.0:
+        return speed, math.copysign(math.pi / 2, lateral)
+    if forward < 0.0:
+        speed = -speed
+    return speed, math.asin(max(-1.0, min(1.0, lateral / speed)))
+
+
 def pose_derivative(pose: Any, v: Any, delta: Any, wheelbase: float) -> Any:
     """``d/dt [x, y, yaw]`` of the front-axle reference point.
 

@@ -143,6 +143,7 @@ class MPCExpert:
         self.actuators.reset()
         self._plan: MPCSolution | None = None
         self._plan_step = 0
+        self._before_send: tuple[float, float] | None = None
         self.mpc.reset()
 
     def act(self, observation: Observation) -> Command:
@@ -180,6 +181,21 @@ class MPCExpert:
             speed + self._lead_speed * acceleration, swivel + self._lead_swivel * swivel_rate
         )
 
+    def executed(self, command: Command) -> None:
+        """Tell the expert that ``command``, not its own last one, drove the last step.
+
+        In DAgger the learner drives while the expert only labels; the expert's actuator
+        observer must then follow the executed command to predict the truck's wheel
+        speed and swivel from wherever the learner took it.
+        """
+        if self._before_send is None:
+            return
+        self.actuators.reset(*self._before_send)
+        speed = min(1.0, max(-1.0, command.speed)) * self.params.max_speed
+        swivel = -min(1.0, max(-1.0, command.steer)) * self.params.max_swivel
+        self.actuators.respond([speed], [swivel])
+        self._before_send = None
+
     # -- internals ------------------------------------------------------------------------------
     def _observed_speed(self, observation: Observation) -> float:
         """Wheel speed: the observer's prediction, corrected by the measured forward speed.
@@ -199,6 +215,7 @@ class MPCExpert:
         """Clip the set-points to the truck's limits, advance the observer, make the command."""
         speed = float(np.clip(speed, -self.params.max_speed, self.params.max_speed))
         swivel = float(np.clip(swivel, -self.params.max_swivel, self.params.max_swivel))
+        self._before_send = (self.actuators.speed, self.actuators.swivel)
         self.actuators.respond([speed], [swivel])
         return Command(speed / self.params.max_speed, -swivel / self.params.max_swivel)
 

@@ -1,0 +1,401 @@
+"""The parse-once cache: every bag of a dataset read once into memory-mapped arrays.
+
+The paper (section 3.2) trains from a cache built once from the recorded bags instead of
+parsing them every epoch. ``open_cache(dataset)`` returns that cache, building it on
+first use: each bag is read (``read_run``), its images decoded (raw rgb8/bgr8/mono8… or
+compressed jpeg/png), cropped, resized with an area filter to the training size and stored
+as ``uint8``, beside the twists, commands and poses, in flat files that are memory-mapped
+on open, with a JSON index of run boundaries::
+
+    DATASET/.cache/<key>/index.json   images.u8  twists.f32  commands.f32  poses.f32  times.f64
+
+The key is a hash of the preprocessing settings and of every bag's contents (SHA-256 of
+its files), so a changed bag or changed settings give another key and a rebuild; a
+stale cache is never served. Content hashes are remembered beside the file's size,
+mtime, ctime and inode (``.cache/hashes.json``, as git's index does) and recomputed when
+any of these changes; ``verify=True`` rehashes everything.
+
+A run that cannot be read (corrupt or truncated bag, missing topic) is left out and
+listed in ``Cache.skipped_runs`` with the reason; ``strict=True`` raises instead. Steps
+dropped inside runs are counted in ``Cache.skipped_messages``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import warnings
+from collections import Counter
+from collections.abc import Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from forkctl.data.reader import BagError, read_run
+from forkctl.data.recorder import Topics
+
+CACHE_FORMAT = "forkctl-cache-1"
+_ARRAYS = {"twists": ("f32", 2), "commands": ("f32", 2), "poses": ("f32", 3), "times": ("f64", 0)}
+
+
+@dataclass(frozen=True)
+class Preprocess:
+    """Image preprocessing of the cache (part of its key).
+
+    Attributes:
+        size: ``(height, width)`` of the stored images (the training size).
+        crop: ``(top, left, height, width)`` as fractions of the source image, applied
+            before resizing; ``None`` keeps the whole image. ``"square"`` takes the
+            largest centred square.
+    """
+
+    size: tuple[int, int] = (160, 160)
+    crop: tuple[float, float, float, float] | str | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.size) != 2 or min(self.size) < 1:
+            raise ValueError(f"Preprocess.size must be (height, width) ≥ 1, got {self.size}")
+        if isinstance(self.crop, str) and self.crop != "square":
+            raise ValueError(f"Preprocess.crop must be a box, 'square' or None, got {self.crop!r}")
+        if isinstance(self.crop, tuple):
+            top, left, height, width = self.crop
+            if not (0 <= top < 1 and 0 <= left < 1 and 0 < height and 0 < width) or (
+                top + height > 1 + 1e-9 or left + width > 1 + 1e-9
+            ):
+                raise ValueError(f"Preprocess.crop must lie inside the image, got {self.crop}")
+
+    def apply(self, images: np.ndarray) -> np.ndarray:
+        """``(N, H, W, 3) uint8`` source images → ``(N, *size, 3) uint8``."""
+        n, height, width, _ = images.shape
+        if self.crop == "square":
+            side = min(height, width)
+            box = ((height - side) // 2, (width - side) // 2, side, side)
+        elif self.crop is not None:
+            top, left, h, w = self.crop
+            box = (round(top * height), round(left * width), round(h * height), round(w * width))
+        else:
+            box = (0, 0, height, width)
+        y0, x0, h, w = box
+        images = images[:, y0 : y0 + h, x0 : x0 + w]
+        return resize_area(images, self.size)
+
+
+def resize_area(images: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize ``(N, H, W, C) uint8`` images with an area (box) filter.
+
+    Integer reduction factors average exact pixel blocks in numpy; other sizes use
+    Pillow's box filter, which is the same area average for fractional footprints.
+    """
+    n, height, width, channels = images.shape
+    out_h, out_w = size
+    if (height, width) == (out_h, out_w):
+        return np.ascontiguousarray(images)
+    if height % out_h == 0 and width % out_w == 0:
+        fy, fx = height // out_h, width // out_w
+        blocks = images.reshape(n, out_h, fy, out_w, fx, channels).astype(np.uint32)
+        total = blocks.sum(axis=(2, 4))
+        return ((total + (fy * fx) // 2) // (fy * fx)).astype(np.uint8)
+    from PIL import Image
+
+    return np.stack(
+        [
+            np.asarray(Image.fromarray(image).resize((out_w, out_h), Image.Resampling.BOX))
+            for image in images
+        ]
+    ).reshape(n, out_h, out_w, channels)
+
+
+@dataclass(frozen=True)
+class CachedRun:
+    """One run of the cache: rows ``start`` to ``stop`` (exclusive) of every array."""
+
+    name: str
+    start: int
+    stop: int
+    info: dict
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+
+class Cache:
+    """An opened cache: memory-mapped arrays (row k is one control step) and run bounds.
+
+    Attributes:
+        images: ``(N, H, W, 3) uint8`` (``None`` for a dataset without a camera).
+        twists, commands: ``(N, 2) float32``. poses: ``(N, 3) float32`` (NaN rows where
+        the run had no ground truth). times: ``(N,) float64`` s since the run's start.
+        runs: the ``CachedRun`` list. skipped_runs: runs left out, with the reason.
+        skipped_messages: counts of steps left out inside runs, by reason.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.index = json.loads((root / "index.json").read_text())
+        n = self.index["frames"]
+        self.runs = [CachedRun(**run) for run in self.index["runs"]]
+        shape = self.index["image_shape"]
+        self.images = (
+            np.memmap(root / "images.u8", dtype=np.uint8, mode="r", shape=(n, *shape))
+            if shape and n
+            else (np.zeros((0, *shape), np.uint8) if shape else None)
+        )
+        for name, (kind, width) in _ARRAYS.items():
+            dtype = np.float32 if kind == "f32" else np.float64
+            array = (
+                np.memmap(
+                    root / f"{name}.{kind}",
+                    dtype=dtype,
+                    mode="r",
+                    shape=(n, width) if width else (n,),
+                )
+                if n
+                else np.zeros((0, width) if width else (0,), dtype)
+            )
+            setattr(self, name, array)
+        self.skipped_runs: list[dict] = self.index["skipped_runs"]
+        self.skipped_messages: dict[str, int] = self.index["skipped_messages"]
+        self.preprocess = self.index["preprocess"]
+
+    def __len__(self) -> int:
+        return self.index["frames"]
+
+    @property
+    def key(self) -> str:
+        return self.root.name
+
+    def describe(self) -> str:
+        """A few lines: frames, runs, image shape, size on disk and anything skipped."""
+        size = sum(p.stat().st_size for p in self.root.iterdir())
+        lines = [
+            f"cache {self.root}",
+            f"  {len(self)} frames in {len(self.runs)} runs, images "
+            f"{'none' if self.images is None else '×'.join(map(str, self.images.shape[1:]))}, "
+            f"{size / 1e6:.1f} MB",
+        ]
+        for run in self.skipped_runs:
+            lines.append(f"  skipped run {run['name']}: {run['reason']}")
+        for reason, count in self.skipped_messages.items():
+            lines.append(f"  skipped {count} steps ({reason})")
+        return "\n".join(lines)
+
+
+def dataset_runs(dataset: str | Path) -> list[Path]:
+    """The run bags of a dataset folder, in the order of its ``dataset.json``."""
+    root = Path(dataset)
+    index = root / "dataset.json"
+    if not index.exists():
+        raise FileNotFoundError(f"{root}: not a forkctl dataset (no dataset.json)")
+    return [root / run["path"] for run in json.loads(index.read_text())["runs"]]
+
+
+def open_cache(
+    dataset: str | Path,
+    preprocess: Preprocess = Preprocess(),
+    *,
+    strict: bool = False,
+    rebuild: bool = False,
+    verify: bool = False,
+    executor: Executor | None = None,
+    progress: bool = True,
+) -> Cache:
+    """The cache of ``dataset`` for ``preprocess``, built first if it is missing or stale.
+
+    Args:
+        strict: raise on the first unreadable run instead of leaving it out.
+        rebuild: build again even if a valid cache exists.
+        verify: rehash every bag instead of trusting unchanged file stats.
+        executor: parses runs in parallel (default: a process pool on all cores).
+    """
+    root = Path(dataset)
+    runs = dataset_runs(root)
+    topics = Topics(**json.loads((root / "dataset.json").read_text()).get("topics", {}))
+    cache_root = root / ".cache"
+    cache_root.mkdir(exist_ok=True)
+    hashes = _content_hashes(runs, cache_root / "hashes.json", verify)
+    key = hashlib.sha256(
+        json.dumps(
+            {
+                "format": CACHE_FORMAT,
+                "preprocess": asdict(preprocess),
+                "topics": asdict(topics),
+                "runs": [[run.name, hashes[run.name]] for run in runs],
+            },
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()[:20]
+    target = cache_root / key
+    if (target / "index.json").exists() and not rebuild:
+        cache = Cache(target)
+        if strict and cache.skipped_runs:
+            raise BagError(
+                f"{root}: {cache.skipped_runs[0]['name']}: {cache.skipped_runs[0]['reason']}"
+            )
+        return cache
+    _build(runs, target, preprocess, topics, strict, executor, progress)
+    return Cache(target)
+
+
+def _content_hashes(runs: Sequence[Path], store: Path, verify: bool) -> dict[str, str]:
+    """SHA-256 over each run's files, reusing a stored hash while the file stats are unchanged."""
+    known = {} if verify or not store.exists() else json.loads(store.read_text())
+    result, updated, stale = {}, {}, {}
+    listing = {
+        run: sorted(p for p in run.rglob("*") if p.is_file()) if run.is_dir() else [run]
+        for run in runs
+        if run.exists()
+    }
+    for files in listing.values():
+        for file in files:
+            stat = file.stat()
+            signature = [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino]
+            name = str(file.relative_to(runs[0].parent))
+            entry = known.get(name)
+            if entry is None or entry[0] != signature:
+                stale[name] = (file, signature)
+            else:
+                updated[name] = entry
+    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # hashlib releases the GIL
+        digests = pool.map(_sha256, [file for file, _ in stale.values()])
+        for (name, (_, signature)), digest in zip(stale.items(), digests):
+            updated[name] = [signature, digest]
+    for run in runs:
+        digest = hashlib.sha256()
+        for file in listing.get(run, []):
+            digest.update(
+                f"{file.name}\0{updated[str(file.relative_to(run.parent))][1]}\0".encode()
+            )
+        result[run.name] = digest.hexdigest() if listing.get(run) else "missing"
+    partial = store.with_suffix(f".{os.getpid()}.partial")
+    partial.write_text(json.dumps(updated))
+    os.replace(partial, store)
+    return result
+
+
+def _sha256(file: Path) -> str:
+    digest = hashlib.sha256()
+    with file.open("rb") as handle:
+        while chunk := handle.read(1 << 22):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _load(path: str, topics: Topics, preprocess: Preprocess) -> dict:
+    """Read and preprocess one run (in a worker); an unreadable run returns its reason."""
+    try:
+        run = read_run(path, topics)
+    except BagError as error:
+        return {"error": str(error)}
+    images = None if run.images is None else preprocess.apply(run.images)
+    poses = run.poses if len(run.poses) == len(run) else np.full((len(run), 3), np.nan)
+    return {
+        "images": images,
+        "twists": run.twists.astype(np.float32),
+        "commands": run.commands.astype(np.float32),
+        "poses": poses.astype(np.float32),
+        "times": run.times - (run.times[0] if len(run) else 0.0),
+        "info": run.info,
+        "skipped": run.skipped,
+    }
+
+
+def _build(
+    runs: Sequence[Path],
+    target: Path,
+    preprocess: Preprocess,
+    topics: Topics,
+    strict: bool,
+    executor: Executor | None,
+    progress: bool,
+) -> None:
+    partial = target.with_name(f"{target.name}.{os.getpid()}-{time.monotonic_ns()}.partial")
+    partial.mkdir()
+    own = executor is None
+    if own:
+        executor = ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, max(1, len(runs))))
+    files = {
+        name: (partial / f"{name}.{kind}").open("wb")
+        for name, (kind, _) in {"images": ("u8", 0), **_ARRAYS}.items()
+    }
+    index: dict = {
+        "format": CACHE_FORMAT,
+        "preprocess": asdict(preprocess),
+        "image_shape": None,
+        "runs": [],
+        "skipped_runs": [],
+        "skipped_messages": {},
+    }
+    skipped: Counter[str] = Counter()
+    frames = 0
+    started = time.perf_counter()
+    try:
+        # Bounded look-ahead keeps memory flat: a window of runs in flight, written in order.
+        window = 2 * getattr(executor, "_max_workers", 2)
+        pending = [executor.submit(_load, str(run), topics, preprocess) for run in runs[:window]]
+        with tqdm(total=len(runs), disable=not progress, unit="run", desc="cache") as bar:
+            for k, run in enumerate(runs):
+                loaded = pending[k].result()
+                pending[k] = None  # free the run's arrays once written
+                if k + window < len(runs):
+                    pending.append(
+                        executor.submit(_load, str(runs[k + window]), topics, preprocess)
+                    )
+                bar.update()
+                if "error" in loaded:
+                    if strict:
+                        raise BagError(loaded["error"])
+                    warnings.warn(f"cache: left out {loaded['error']}", stacklevel=3)
+                    index["skipped_runs"].append({"name": run.name, "reason": loaded["error"]})
+                    continue
+                images, n = loaded["images"], len(loaded["twists"])
+                shape = None if images is None else list(images.shape[1:])
+                if k and index["runs"] and shape != index["image_shape"]:
+                    reason = f"{run}: images {shape}, the cache holds {index['image_shape']}"
+                    if strict:
+                        raise BagError(reason)
+                    index["skipped_runs"].append({"name": run.name, "reason": reason})
+                    continue
+                index["image_shape"] = shape
+                if images is not None:
+                    files["images"].write(images.tobytes())
+                for name in _ARRAYS:
+                    files[name].write(np.ascontiguousarray(loaded[name]).tobytes())
+                index["runs"].append(
+                    {"name": run.name, "start": frames, "stop": frames + n, "info": loaded["info"]}
+                )
+                frames += n
+                skipped.update(loaded["skipped"])
+    except BaseException:
+        for handle in files.values():
+            handle.close()
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    finally:
+        if own:
+            executor.shutdown(cancel_futures=True)
+    for handle in files.values():
+        handle.close()
+    index["frames"] = frames
+    index["skipped_messages"] = dict(skipped)
+    index["build_seconds"] = time.perf_counter() - started
+    (partial / "index.json").write_text(json.dumps(index, indent=1))
+    for other in target.parent.iterdir():  # older builds with these settings are stale now
+        other_index = other / "index.json"
+        if other not in (target, partial) and other.suffix != ".partial" and other_index.exists():
+            settings = json.loads(json.dumps(index["preprocess"]))
+            if json.loads(other_index.read_text())["preprocess"] == settings:
+                shutil.rmtree(other, ignore_errors=True)
+    if target.exists():
+        shutil.rmtree(target)  # rebuild=True
+    try:
+        os.replace(partial, target)
+    except OSError:  # another process built the same key meanwhile: keep theirs
+        if not (target / "index.json").exists():
+            raise
+        shutil.rmtree(partial, ignore_errors=True)

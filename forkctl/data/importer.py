@@ -1,0 +1,296 @@
+"""Importing a ROS 2 bag recorded elsewhere (MCAP or sqlite3) into a forkctl dataset.
+
+A real ROS 2 system publishes its topics at their own rates and stamps. ``import_bag``
+resamples them onto the fixed command rate (10 Hz by default): at each tick it takes the
+newest message of every mapped topic (zero-order hold on the bag's receive time, as
+``ros2 bag`` records it), writes one aligned step in forkctl's own layout, and counts
+what it could not use: messages superseded between two ticks, ticks before every mapped
+topic has spoken, undecodable images. The counts land in the report and in the run's
+``dataset.json`` entry.
+
+Accepted message types:
+
+- image: ``sensor_msgs/msg/Image`` (rgb8, bgr8, rgba8, bgra8, mono8, mono16),
+  ``sensor_msgs/msg/CompressedImage`` (jpeg, png); optional.
+- twist: ``geometry_msgs/msg/TwistStamped``, ``geometry_msgs/msg/Twist`` or
+  ``nav_msgs/msg/Odometry`` (``linear.x``, ``angular.z`` of the child frame).
+- pose: ``geometry_msgs/msg/PoseStamped``, ``PoseWithCovarianceStamped`` or
+  ``nav_msgs/msg/Odometry``; optional.
+- command: ``geometry_msgs/msg/TwistStamped`` or ``Twist`` (``linear.x`` = speed,
+  ``angular.z`` = steer, already normalized), or ``sensor_msgs/msg/Joy`` (two axes). With
+  no command topic, ``command_from_twist`` derives it from the measured twist through the
+  truck's inverse kinematics (what the truck must have been told to move like that).
+
+The mapping comes from arguments or a TOML/JSON file::
+
+    image = "/camera/image_raw/compressed"
+    odometry = "/odom"        # twist and pose from one nav_msgs/Odometry topic
+    command = "/joy"
+    joy_speed_axis = 1
+    joy_steer_axis = 0
+    rate_hz = 10.0
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import tomllib
+
+from forkctl.data.reader import BagError, MissingTopicError, decode_image, open_reader
+from forkctl.data.recorder import DatasetRecorder
+from forkctl.kinematics.actuators import ControllerLayer
+from forkctl.kinematics.model import wheel_from_body_rates
+from forkctl.kinematics.params import ForkliftParams
+from forkctl.types import Command, Observation, Pose2D, Privileged, Twist
+
+_ACCEPTED = {
+    "image": ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"),
+    "twist": ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist", "nav_msgs/msg/Odometry"),
+    "pose": (
+        "geometry_msgs/msg/PoseStamped",
+        "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "nav_msgs/msg/Odometry",
+    ),
+    "command": ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist", "sensor_msgs/msg/Joy"),
+}
+
+
+@dataclass(frozen=True)
+class BagMapping:
+    """Which topic of a foreign bag feeds which part of a forkctl run.
+
+    Attributes:
+        image, twist, pose, command: topic names (``None``: not mapped).
+        odometry: one ``nav_msgs/Odometry`` topic for both twist and pose.
+        joy_speed_axis, joy_steer_axis: axes of a ``sensor_msgs/Joy`` command.
+        command_from_twist: derive the command from the twist when none is mapped.
+        rate_hz: the command rate the topics are resampled to.
+    """
+
+    image: str | None = None
+    twist: str | None = None
+    pose: str | None = None
+    command: str | None = None
+    odometry: str | None = None
+    joy_speed_axis: int = 1
+    joy_steer_axis: int = 0
+    command_from_twist: bool = False
+    rate_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.odometry:
+            object.__setattr__(self, "twist", self.twist or self.odometry)
+            object.__setattr__(self, "pose", self.pose or self.odometry)
+        if not self.twist:
+            raise ValueError("BagMapping: a twist (or odometry) topic is required")
+        if not self.command and not self.command_from_twist:
+            raise ValueError(
+                "BagMapping: map a command topic, or set command_from_twist to derive it"
+            )
+        if not self.rate_hz > 0:
+            raise ValueError(f"BagMapping.rate_hz must be > 0, got {self.rate_hz}")
+
+    @classmethod
+    def from_file(cls, path: str | Path, **overrides) -> BagMapping:
+        """Read a TOML (``.toml``) or JSON mapping file; keyword arguments override it."""
+        path = Path(path)
+        text = path.read_text()
+        values = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {unknown}; known: {sorted(known)}")
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)
+
+    def topics(self) -> dict[str, str]:
+        return {
+            role: topic
+            for role in ("image", "twist", "pose", "command")
+            if (topic := getattr(self, role))
+        }
+
+
+@dataclass
+class ImportReport:
+    """What an import wrote and what it left out, with counts."""
+
+    bag: str
+    run: str | None
+    steps: int
+    duration_s: float
+    used: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        lines = [f"{self.bag}: {self.steps} steps over {self.duration_s:.1f} s → {self.run}"]
+        lines += [f"  used {count} messages of {topic}" for topic, count in self.used.items()]
+        lines += [f"  skipped {count}: {reason}" for reason, count in self.skipped.items()]
+        return "\n".join(lines)
+
+
+def import_bag(
+    path: str | Path,
+    dataset: DatasetRecorder,
+    mapping: BagMapping,
+    params: ForkliftParams = ForkliftParams(),
+    policy: str = "imported",
+) -> ImportReport:
+    """Resample the mapped topics of the bag at ``path`` into one new run of ``dataset``.
+
+    Raises ``MissingTopicError`` (listing the bag's topics) for a mapped topic the bag
+    lacks, ``BagError`` for a bag that cannot be read, ``ValueError`` for a topic of a
+    type that cannot feed its role.
+    """
+    path = Path(path)
+    wanted = mapping.topics()
+    reader = open_reader(path)
+    try:
+        present = {c.topic: c.msgtype for c in reader.connections}
+        missing = sorted({t for t in wanted.values() if t not in present})
+        if missing:
+            raise MissingTopicError(
+                f"{path}: no topic {', '.join(missing)}; the bag has "
+                + ", ".join(f"{t} ({present[t]})" for t in sorted(present))
+            )
+        for role, topic in wanted.items():
+            if present[topic] not in _ACCEPTED[role]:
+                raise ValueError(
+                    f"{path}: {topic} is {present[topic]}; the {role} must be one of "
+                    f"{', '.join(_ACCEPTED[role])}"
+                )
+        connections = [c for c in reader.connections if c.topic in set(wanted.values())]
+        streams: dict[str, list[tuple[int, object]]] = {t: [] for t in set(wanted.values())}
+        try:
+            for connection, stamp, raw in reader.messages(connections=connections):
+                streams[connection.topic].append((stamp, (raw, connection.msgtype)))
+        except Exception as error:
+            raise BagError(
+                f"{path}: corrupt or truncated ({type(error).__name__}: {error})"
+            ) from error
+        return _resample(path, reader, streams, wanted, present, dataset, mapping, params, policy)
+    finally:
+        reader.close()
+
+
+def _resample(path, reader, streams, wanted, present, dataset, mapping, params, policy):
+    skipped: Counter[str] = Counter()
+    used: Counter[str] = Counter()
+    empty = [t for t, messages in streams.items() if not messages]
+    if empty:
+        raise ValueError(f"{path}: topic {', '.join(sorted(empty))} holds no messages")
+    start = max(messages[0][0] for messages in streams.values())  # every topic has spoken
+    stop = max(messages[-1][0] for messages in streams.values())
+    period = int(round(1e9 / mapping.rate_hz))
+    ticks = np.arange(start, stop + 1, period, dtype=np.int64)
+    for topic, messages in streams.items():
+        early = sum(1 for stamp, _ in messages if stamp < start)
+        if early > 1:  # the newest early one is held into the first tick
+            skipped[f"{topic}: before every mapped topic had a message"] += early - 1
+    controller = ControllerLayer(params)
+    run = dataset.new_run(None, None, policy)
+    origin = int(ticks[0])
+    with run:
+        cursor = {t: -1 for t in streams}
+        last_used = {t: -1 for t in streams}
+        decoded: dict[str, object] = {}
+        for tick in ticks:
+            for topic, messages in streams.items():
+                k = cursor[topic]
+                while k + 1 < len(messages) and messages[k + 1][0] <= tick:
+                    k += 1
+                cursor[topic] = k
+            step_ok = True
+            for topic in streams:
+                k = cursor[topic]
+                if k != last_used[topic]:
+                    if last_used[topic] >= 0 and k - last_used[topic] > 1:
+                        skipped[f"{topic}: superseded within one tick"] += k - last_used[topic] - 1
+                    raw, msgtype = streams[topic][k][1]
+                    try:
+                        message = reader.deserialize(raw, msgtype)
+                        if topic == wanted.get("image"):
+                            message = decode_image(message, msgtype)
+                        decoded[topic] = message
+                        used[topic] += 1
+                    except ValueError as error:
+                        skipped[f"{topic}: undecodable ({error})"] += 1
+                        decoded.pop(topic, None)
+                    last_used[topic] = k
+                if topic not in decoded:
+                    step_ok = False
+            if not step_ok:
+                skipped["ticks without a usable message on every topic"] += 1
+                continue
+            observation, command = _step(
+                decoded, wanted, mapping, controller, params, tick - origin
+            )
+            run.record(observation, command)
+        for topic, messages in streams.items():
+            if len(messages) - 1 > cursor[topic]:
+                skipped[f"{topic}: after the last tick"] += len(messages) - 1 - cursor[topic]
+        if run.steps == 0:
+            raise ValueError(f"{path}: no step could be assembled from {sorted(wanted.values())}")
+        duration = (ticks[-1] - ticks[0]) * 1e-9
+        extra = {
+            "source": str(path),
+            "mapping": {k: v for k, v in mapping.__dict__.items() if v is not None},
+            "skipped": dict(skipped),
+        }
+        target = run.save("imported", **extra)
+    return ImportReport(str(path), target.name, run.steps, duration, dict(used), dict(skipped))
+
+
+def _step(decoded, wanted, mapping, controller, params, elapsed_ns):
+    twist_message = decoded[wanted["twist"]]
+    twist = _twist_of(twist_message)
+    pose = None
+    if "pose" in wanted:
+        pose = _pose_of(decoded[wanted["pose"]])
+    image = decoded.get(wanted.get("image"), np.zeros((0, 0, 3), np.uint8))
+    if "command" in wanted:
+        message = decoded[wanted["command"]]
+        if hasattr(message, "axes"):
+            axes = np.asarray(message.axes, dtype=float)
+            command = Command(
+                _axis(axes, mapping.joy_speed_axis), _axis(axes, mapping.joy_steer_axis)
+            )
+        else:
+            linear, angular = _twist_of(message)
+            command = Command(float(np.clip(linear, -1, 1)), float(np.clip(angular, -1, 1)))
+    else:
+        speed, swivel = wheel_from_body_rates(twist[0], twist[1], params.wheelbase)
+        command = controller.command_for(speed, swivel)
+    privileged = None if pose is None else Privileged(Pose2D(*pose), None)
+    observation = Observation(image, Twist(*twist), elapsed_ns * 1e-9, privileged)
+    return observation, command
+
+
+def _axis(axes: np.ndarray, index: int) -> float:
+    return float(np.clip(axes[index], -1, 1)) if index < len(axes) else 0.0
+
+
+def _twist_of(message) -> tuple[float, float]:
+    if hasattr(message, "child_frame_id"):  # Odometry
+        message = message.twist.twist
+    elif hasattr(message, "header"):  # TwistStamped
+        message = message.twist
+    return float(message.linear.x), float(message.angular.z)
+
+
+def _pose_of(message) -> tuple[float, float, float]:
+    pose = message.pose
+    while hasattr(pose, "pose"):  # Odometry and PoseWithCovarianceStamped nest it
+        pose = pose.pose
+    q = pose.orientation
+    yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+    return float(pose.position.x), float(pose.position.y), yaw
+
+
+__all__ = ["BagMapping", "ImportReport", "import_bag"]
