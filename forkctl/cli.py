@@ -129,7 +129,7 @@ def _demos(args: argparse.Namespace) -> int:
     from forkctl.sim.kinematic import KinematicSim
 
     episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.runs_per_situation)]
-    dataset = DatasetRecorder(root=args.out, storage=args.storage)
+    dataset = DatasetRecorder(root=args.out, storage=args.storage, image_format=args.image_format)
     vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
     with _executor(args.workers) as executor:
         counts = record_demonstrations(
@@ -145,6 +145,199 @@ def _demos(args: argparse.Namespace) -> int:
     print(
         f"saved {counts['saved']} runs ({counts['dropped']} unsuccessful dropped) to {dataset.root}"
     )
+    return 0
+
+
+def _cache(args: argparse.Namespace) -> int:
+    from forkctl.data.cache import Preprocess, open_cache
+    from forkctl.data.reader import BagError
+
+    crop = None
+    if args.crop == "square":
+        crop = "square"
+    elif args.crop:
+        crop = tuple(float(v) for v in args.crop.split(","))
+    preprocess = Preprocess(size=(args.size, args.size), crop=crop)
+    try:
+        with _executor(args.workers) as executor:
+            cache = open_cache(
+                args.dataset,
+                preprocess,
+                strict=args.strict,
+                rebuild=args.rebuild,
+                verify=args.verify,
+                executor=executor,
+                progress=not args.no_progress,
+            )
+    except (BagError, FileNotFoundError) as error:
+        print(f"forkctl cache: {error}", file=sys.stderr)
+        return 1
+    print(cache.describe())
+    seconds = cache.index.get("build_seconds")
+    if seconds:
+        print(f"  built in {seconds:.1f} s ({len(cache) / seconds:,.0f} frames/s)")
+    return 0
+
+
+def _import_bag(args: argparse.Namespace) -> int:
+    from forkctl.data.importer import BagMapping, import_bag
+    from forkctl.data.reader import BagError
+    from forkctl.data.recorder import DatasetRecorder
+
+    overrides = {
+        "image": args.image,
+        "twist": args.twist,
+        "pose": args.pose,
+        "odometry": args.odometry,
+        "command": args.command_topic,
+        "rate_hz": args.rate,
+        "command_from_twist": True if args.command_from_twist else None,
+    }
+    try:
+        if args.mapping:
+            mapping = BagMapping.from_file(args.mapping, **overrides)
+        else:
+            mapping = BagMapping(**{k: v for k, v in overrides.items() if v is not None})
+        dataset = DatasetRecorder(
+            root=args.out, storage=args.storage, image_format=args.image_format
+        )
+        for path in args.bags:
+            print(import_bag(path, dataset, mapping).summary())
+    except (BagError, ValueError, FileNotFoundError) as error:
+        print(f"forkctl import-bag: {error}", file=sys.stderr)
+        return 1
+    print(f"dataset {dataset.root}: {len(dataset.runs)} runs")
+    return 0
+
+
+def _teleop(args: argparse.Namespace) -> int:
+    from forkctl.data.recorder import DatasetRecorder
+    from forkctl.data.teleop import TeleopSession
+    from forkctl.sim.camera import TopViewCamera
+    from forkctl.sim.kinematic import KinematicSim
+
+    try:
+        import pygame  # noqa: F401
+    except ImportError:
+        print("forkctl teleop needs pygame: pip install 'forkctl[teleop]'", file=sys.stderr)
+        return 2
+    dataset = DatasetRecorder(root=args.out, storage=args.storage) if args.out else None
+    vehicle = KinematicSim(camera=TopViewCamera(resolution=args.resolution))
+    session = TeleopSession(vehicle, GRIDS[args.grid], dataset, scale=args.scale)
+    state = session.run()
+    print(f"saved {state.saved} runs, discarded {state.discarded}")
+    return 0
+
+
+def _open_caches(folders, size: int, progress: bool) -> list:
+    from forkctl.data.cache import Preprocess, open_cache
+
+    return [open_cache(f, Preprocess(size=(size, size)), progress=progress) for f in folders]
+
+
+def _rollout(args: argparse.Namespace):
+    from forkctl.learning.training import make_rollout
+    from forkctl.sim.kinematic import KinematicSim
+
+    if not args.rollouts:
+        return None
+    situations = DOMAIN.sample(args.rollouts, seed=args.rollout_seed)
+    return make_rollout(KinematicSim, [(s, 10_000 + k) for k, s in enumerate(situations)])
+
+
+def _train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from forkctl.learning.training import RECIPES, train
+
+    recipe = RECIPES[args.recipe]
+    if args.lr is not None:
+        recipe = replace(recipe, lr=args.lr)
+    caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
+    result = train(
+        caches,
+        recipe,
+        args.out,
+        epochs=args.epochs,
+        seed=args.seed,
+        device=args.device,
+        rollout=_rollout(args),
+        rollout_every=args.rollout_every,
+        resume=args.resume,
+        init=args.init,
+        threads=args.threads,
+        progress=not args.no_progress,
+    )
+    print(
+        f"trained {len(result.history)} epochs in {result.seconds / 60:.1f} min; best epoch "
+        f"{result.best_epoch} (rollout success {100 * result.best['success']:.0f} %, val loss "
+        f"{result.best['val_loss']:.5f}) → {Path(args.out) / 'best.pt'}; "
+        f"log {Path(args.out) / 'log.csv'}"
+    )
+    return 0
+
+
+def _dagger(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from forkctl.learning.cnn_lstm import load_checkpoint
+    from forkctl.learning.dagger import DaggerConfig, dagger
+    from forkctl.learning.training import recipe_from_dict, train
+    from forkctl.planning.expert import MPCExpert
+    from forkctl.sim.kinematic import KinematicSim
+
+    _, payload = load_checkpoint(args.checkpoint)
+    recipe = recipe_from_dict(payload["recipe"])
+    if args.lr is not None:
+        recipe = replace(recipe, lr=args.lr)
+    rollout = _rollout(args)
+
+    def retrain(datasets, init, out, epochs):
+        caches = _open_caches(datasets, recipe.image_size, not args.no_progress)
+        train(
+            caches,
+            recipe,
+            out,
+            epochs=epochs,
+            seed=args.seed,
+            rollout=rollout,
+            rollout_every=args.rollout_every,
+            init=init,
+            progress=not args.no_progress,
+        )
+        return out / "best.pt"
+
+    config = DaggerConfig(
+        rounds=args.rounds,
+        beta=args.beta,
+        beta_decay=args.beta_decay,
+        episodes_per_round=args.episodes_per_round,
+        max_steps_per_round=args.max_steps_per_round,
+        epochs_per_round=args.epochs_per_round,
+    )
+    history = dagger(
+        args.checkpoint,
+        args.demos,
+        args.out,
+        lambda: MPCExpert(style_seed=None),
+        KinematicSim,
+        GRIDS[args.grid],
+        config,
+        retrain=retrain,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    for stats in history:
+        print(stats.summary())
+    print(f"final checkpoint: {Path(args.out) / f'round_{config.rounds}' / 'train' / 'best.pt'}")
+    return 0
+
+
+def _export_onnx(args: argparse.Namespace) -> int:
+    from forkctl.learning.onnx_export import export_onnx
+
+    path = export_onnx(args.checkpoint, args.out)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 
 
@@ -198,10 +391,131 @@ def build_parser() -> argparse.ArgumentParser:
     demos.add_argument("--out", required=True, metavar="DIR")
     demos.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     demos.add_argument("--resolution", type=int, default=160, help="camera image side, pixels")
+    demos.add_argument(
+        "--image-format",
+        choices=["raw", "png", "jpeg"],
+        default="raw",
+        help="raw sensor_msgs/Image (default) or sensor_msgs/CompressedImage",
+    )
     _add_workers(demos)
     demos.add_argument("--save-failures", action="store_true", help="keep unsuccessful runs too")
     demos.add_argument("--no-progress", action="store_true")
     demos.set_defaults(run=_demos)
+
+    cache = commands.add_parser(
+        "cache",
+        help="build (or check) the parse-once training cache of a dataset",
+        description="Read every bag of DATASET once, decode, crop and resize the images and store "
+        "images, twists and commands memory-mapped in DATASET/.cache/<key>; the key hashes the "
+        "bags' contents and the settings, so a changed bag or setting rebuilds.",
+    )
+    cache.add_argument("dataset", metavar="DATASET")
+    cache.add_argument("--size", type=int, default=160, help="image side after resizing")
+    cache.add_argument(
+        "--crop", help="'square' (centred) or TOP,LEFT,HEIGHT,WIDTH fractions of the source"
+    )
+    cache.add_argument("--strict", action="store_true", help="fail on an unreadable run")
+    cache.add_argument("--rebuild", action="store_true")
+    cache.add_argument("--verify", action="store_true", help="rehash every bag")
+    _add_workers(cache)
+    cache.add_argument("--no-progress", action="store_true")
+    cache.set_defaults(run=_cache)
+
+    importer = commands.add_parser(
+        "import-bag",
+        help="import ROS 2 bags recorded elsewhere (MCAP or sqlite3) into a dataset",
+        description="Resample the mapped topics of each bag onto the command rate and write one "
+        "run per bag into the dataset OUT. Topics come from --mapping (TOML/JSON) or the options.",
+    )
+    importer.add_argument("bags", nargs="+", metavar="BAG")
+    importer.add_argument("--out", required=True, metavar="DIR")
+    importer.add_argument("--mapping", metavar="FILE", help="TOML or JSON topic mapping")
+    importer.add_argument("--image", help="sensor_msgs Image or CompressedImage topic")
+    importer.add_argument("--twist", help="TwistStamped, Twist or Odometry topic")
+    importer.add_argument("--pose", help="PoseStamped, PoseWithCovarianceStamped or Odometry")
+    importer.add_argument("--odometry", help="one nav_msgs/Odometry topic for twist and pose")
+    importer.add_argument(
+        "--command", dest="command_topic", help="TwistStamped/Twist (normalized) or Joy topic"
+    )
+    importer.add_argument(
+        "--command-from-twist",
+        action="store_true",
+        help="no command topic: derive it from the twist (inverse kinematics)",
+    )
+    importer.add_argument("--rate", type=float, help="command rate, Hz (default 10)")
+    importer.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
+    importer.add_argument("--image-format", choices=["raw", "png", "jpeg"], default="raw")
+    importer.set_defaults(run=_import_bag)
+
+    teleop = commands.add_parser(
+        "teleop",
+        help="drive the truck yourself (gamepad or keyboard) and record runs",
+        description="A pygame window shows the top view. Gamepad: left stick drives; A record, "
+        "B discard, X save, Y next situation. Keyboard: arrows/WASD (Shift: full speed), R record, "
+        "Enter save, Backspace discard, N next, Esc quit.",
+    )
+    teleop.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    teleop.add_argument("--out", metavar="DIR", help="dataset to record into (none: just drive)")
+    teleop.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
+    teleop.add_argument("--resolution", type=int, default=160)
+    teleop.add_argument("--scale", type=int, default=4, help="window pixels per image pixel")
+    teleop.set_defaults(run=_teleop)
+
+    trainer = commands.add_parser(
+        "train",
+        help="train the CNN-LSTM by behaviour cloning on cached datasets",
+        description="Train the CNN-LSTM (MSE on normalized speed and steer) on the caches of "
+        "DATASET folders (built on first use). best.pt is chosen by closed-loop rollout success "
+        "on --rollouts situations drawn from the domain; last.pt resumes; log.csv has the curve.",
+    )
+    trainer.add_argument("datasets", nargs="+", metavar="DATASET")
+    trainer.add_argument("--recipe", choices=["default", "default-160", "paper"], default="default")
+    trainer.add_argument("--epochs", type=int, help="override the recipe's epochs")
+    trainer.add_argument("--lr", type=float, help="override the recipe's learning rate")
+    trainer.add_argument("--out", required=True, metavar="DIR")
+    trainer.add_argument("--seed", type=int, default=0)
+    trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
+    trainer.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    trainer.add_argument("--rollouts", type=int, default=20, help="validation rollouts (0: none)")
+    trainer.add_argument("--rollout-seed", type=int, default=7)
+    trainer.add_argument("--rollout-every", type=int, default=1, help="epochs between rollouts")
+    trainer.add_argument("--resume", metavar="LAST.pt")
+    trainer.add_argument("--init", metavar="CHECKPOINT", help="start from these weights")
+    trainer.add_argument("--no-progress", action="store_true")
+    trainer.set_defaults(run=_train)
+
+    dagger = commands.add_parser(
+        "dagger",
+        help="DAgger: the MPC expert labels the states the learner visits; retrain",
+        description="Roll out the CNN-LSTM on the grid's situations (β-mixed with the MPC "
+        "expert), record the expert's label of every visited state, aggregate with the "
+        "demonstrations and retrain from the previous weights; repeat for ROUNDS rounds.",
+    )
+    dagger.add_argument("--checkpoint", required=True, help="the behaviour-cloned start")
+    dagger.add_argument("--demos", nargs="+", required=True, metavar="DATASET")
+    dagger.add_argument("--out", required=True, metavar="DIR")
+    dagger.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    dagger.add_argument("--rounds", type=int, default=3)
+    dagger.add_argument("--beta", type=float, default=0.3)
+    dagger.add_argument("--beta-decay", type=float, default=0.5)
+    dagger.add_argument("--episodes-per-round", type=int, default=114)
+    dagger.add_argument("--max-steps-per-round", type=int)
+    dagger.add_argument("--epochs-per-round", type=int, default=6)
+    dagger.add_argument("--lr", type=float, help="override the recipe's learning rate")
+    dagger.add_argument("--seed", type=int, default=0)
+    dagger.add_argument("--rollouts", type=int, default=20)
+    dagger.add_argument("--rollout-seed", type=int, default=7)
+    dagger.add_argument("--rollout-every", type=int, default=2)
+    dagger.add_argument("--no-progress", action="store_true")
+    dagger.set_defaults(run=_dagger)
+
+    export = commands.add_parser(
+        "export-onnx",
+        help="export one step of a CNN-LSTM checkpoint (LSTM state as inputs/outputs) to ONNX",
+    )
+    export.add_argument("checkpoint")
+    export.add_argument("out", metavar="OUT.onnx")
+    export.set_defaults(run=_export_onnx)
 
     online = commands.add_parser(
         "learn-online",

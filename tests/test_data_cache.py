@@ -151,3 +151,16 @@ def test_split_is_by_run_or_by_situation(tmp_path):
     held = {repr(cache.runs[k].info["situation"]) for k in validation}
     assert len(validation) == 2 and len(held) == 1
     assert not held & {repr(cache.runs[k].info["situation"]) for k in train}
+
+
+def test_the_cache_command_builds_and_reports(tmp_path, capsys):
+    from forkctl.cli import main
+
+    recorder, _ = record_dataset(tmp_path / "ds", runs=2)
+    assert (
+        main(["cache", str(recorder.root), "--size", "16", "--workers", "0", "--no-progress"]) == 0
+    )
+    out = capsys.readouterr().out
+    assert "24 frames in 2 runs, images 16×16×3" in out and "frames/s" in out
+    assert main(["cache", str(tmp_path / "nowhere"), "--no-progress"]) == 1
+    assert "not a forkctl dataset" in capsys.readouterr().err

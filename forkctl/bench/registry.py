@@ -15,6 +15,8 @@ POLICIES: dict[str, str] = {
     "mpc": "forkctl.planning.expert:MPCExpert",
     "qhebb": "forkctl.learning.hebbian_policy:qhebb_policy",
     "solar": "forkctl.learning.hebbian_policy:solar_policy",
+    "cnn-lstm": "forkctl.learning.cnn_lstm:cnn_lstm_policy",
+    "onnx": "forkctl.learning.onnx_export:onnx_policy",
 }
 """Registered policy names → ``module:factory``."""
 

@@ -40,7 +40,7 @@ from tqdm.auto import tqdm
 from forkctl.data.reader import BagError, read_run
 from forkctl.data.recorder import Topics
 
-CACHE_FORMAT = "forkctl-cache-1"
+CACHE_FORMAT = "forkctl-cache-2"  # bump when preprocessing changes its output
 _ARRAYS = {"twists": ("f32", 2), "commands": ("f32", 2), "poses": ("f32", 3), "times": ("f64", 0)}
 
 
@@ -87,28 +87,27 @@ class Preprocess:
 
 
 def resize_area(images: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Resize ``(N, H, W, C) uint8`` images with an area (box) filter.
+    """Resize ``(N, H, W, 3) uint8`` images with an area (box) filter.
 
-    Integer reduction factors average exact pixel blocks in numpy; other sizes use
-    Pillow's box filter, which is the same area average for fractional footprints.
+    Pillow does it: ``Image.reduce`` averages exact pixel blocks for integer factors
+    (rounded, within one grey level of the exact mean), the ``BOX`` filter averages the
+    fractional footprints otherwise.
     """
+    from PIL import Image
+
     n, height, width, channels = images.shape
     out_h, out_w = size
     if (height, width) == (out_h, out_w):
         return np.ascontiguousarray(images)
     if height % out_h == 0 and width % out_w == 0:
-        fy, fx = height // out_h, width // out_w
-        blocks = images.reshape(n, out_h, fy, out_w, fx, channels).astype(np.uint32)
-        total = blocks.sum(axis=(2, 4))
-        return ((total + (fy * fx) // 2) // (fy * fx)).astype(np.uint8)
-    from PIL import Image
-
-    return np.stack(
-        [
-            np.asarray(Image.fromarray(image).resize((out_w, out_h), Image.Resampling.BOX))
-            for image in images
-        ]
-    ).reshape(n, out_h, out_w, channels)
+        factor = (width // out_w, height // out_h)
+        resize = lambda picture: picture.reduce(factor)  # noqa: E731
+    else:
+        resize = lambda picture: picture.resize((out_w, out_h), Image.Resampling.BOX)  # noqa: E731
+    out = np.empty((n, out_h, out_w, channels), np.uint8)
+    for k in range(n):
+        out[k] = np.asarray(resize(Image.fromarray(images[k]))).reshape(out_h, out_w, channels)
+    return out
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,111 @@
+"""CNN-LSTM single-step inference on one CPU thread, torch beside onnxruntime; training rate.
+
+    python benchmarks/cnn_lstm.py [CHECKPOINT]
+
+One step is what ``CNNLSTMPolicy.act`` does per control period: one image (already at
+the model's size) and one twist through the CNN, the velocity MLP, both LSTM layers and
+the head, the LSTM state carried. Measured for the ``default`` and the ``paper``
+recipes' architectures (random weights: the rate does not depend on them) or for a
+given checkpoint, torch (inference mode) and onnxruntime interleaved, medians of 7
+repeats. Training: frames/s of forward + backward + AdamW step on 32-step chunks of 16
+runs (the default recipe's batches), all cores. Goal: ≥ 1,000 Hz single-step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from _timing import pin_one_core, rates
+
+from forkctl.learning.cnn_lstm import CNNLSTM, load_checkpoint, save_checkpoint
+from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
+from forkctl.learning.training import RECIPES
+
+STEPS = 200
+
+
+def torch_steps(model: CNNLSTM) -> int:
+    size = model.config.image_size
+    image = torch.randint(0, 255, (1, 3, size, size), dtype=torch.uint8)
+    twist = torch.zeros(1, 2)
+    h, c = model.initial_state()
+    with torch.inference_mode():
+        for _ in range(STEPS):
+            _, h, c = model.step(image, twist, h, c)
+    return STEPS
+
+
+def onnx_steps(policy: OnnxPolicy) -> int:
+    size = policy.image_size
+    image = np.random.default_rng(0).integers(0, 255, (size, size, 3), dtype=np.uint8)
+    twist = np.zeros(2)
+    for _ in range(STEPS):
+        policy.step(image, twist)
+    return STEPS
+
+
+def training_rate(model: CNNLSTM, seconds: float = 20.0) -> float:
+    import time
+
+    size = model.config.image_size
+    images = torch.randint(0, 255, (16, 32, 3, size, size), dtype=torch.uint8)
+    twists, commands = torch.randn(16, 32, 2), torch.rand(16, 32, 2) * 2 - 1
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    model.train()
+    frames, started = 0, time.perf_counter()
+    while time.perf_counter() - started < seconds:
+        prediction, _ = model(images, twists)
+        loss = ((prediction - commands) ** 2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        frames += images.shape[0] * images.shape[1]
+    return frames / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", nargs="?")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        models = {}
+        if args.checkpoint:
+            models[Path(args.checkpoint).name] = (
+                load_checkpoint(args.checkpoint)[0],
+                args.checkpoint,
+            )
+        else:
+            for name in ("default", "paper"):
+                torch.manual_seed(0)
+                model = CNNLSTM(RECIPES[name].model).eval()
+                path = Path(tmp) / f"{name}.pt"
+                save_checkpoint(path, model)
+                models[f"{name} recipe"] = (model, path)
+        training = {name: training_rate(model) for name, (model, _) in models.items()}
+        pin_one_core()
+        torch.set_num_threads(1)
+        print("single-step inference, one CPU thread (median of 7 interleaved repeats)")
+        for name, (model, path) in models.items():
+            model.eval()
+            onnx = OnnxPolicy(export_onnx(path, Path(tmp) / f"{Path(path).stem}.onnx"))
+            result = rates(
+                {"torch": lambda m=model: torch_steps(m), "onnx": lambda p=onnx: onnx_steps(p)}
+            )
+            size = model.config.image_size
+            print(
+                f"  {name} ({size}² input, {sum(p.numel() for p in model.parameters()):,} "
+                f"parameters): torch {result['torch']:,.0f} Hz, "
+                f"onnxruntime {result['onnx']:,.0f} Hz"
+            )
+        print(f"training, all {os.cpu_count()} cores, 16 × 32-step chunks per batch:")
+        for name, rate in training.items():
+            print(f"  {name}: {rate:,.0f} frames/s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,450 @@
+"""Behaviour cloning of the CNN-LSTM on cached datasets (``forkctl train``).
+
+Two named recipes:
+
+- ``paper``: the paper's section 3.3 — MSE loss, Adagrad with a fixed learning rate of
+  0.0005, 300 epochs, 160 × 160 images; shuffled fixed-length windows (16 steps), each
+  starting from a zero LSTM state.
+- ``default``: ours, sized for a 2-core CPU. 80 × 80 images (the 160² recording
+  area-averaged 2 × 2: the pallet still spans several pixels from 12 m), AdamW with a
+  cosine learning-rate decay and gradient clipping, and truncated back-propagation
+  through whole runs: a batch holds whole runs, cut into 32-step chunks, the LSTM state
+  carried (detached) from chunk to chunk, so training sees the state sequence the policy
+  meets when it drives an episode from reset. With DAgger (``forkctl dagger``) on top.
+
+The checkpoint kept as ``best.pt`` is chosen by closed-loop rollout success on
+validation situations (robomimic found loss-selected checkpoints 50–100 % worse), the
+validation loss breaking ties; ``last.pt`` can be resumed. Every epoch appends a row to
+``log.csv`` (losses, rollout success, seconds). Training is seeded.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from forkctl.data.cache import Cache
+from forkctl.data.datasets import SequenceDataset, split_runs
+from forkctl.learning.cnn_lstm import (
+    CNNLSTM,
+    CNNLSTMConfig,
+    Normalization,
+    default_device,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How to train: optimizer, schedule, sequences, image size, model sizes."""
+
+    name: str
+    optimizer: str = "adamw"  # "adagrad" | "adamw"
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    epochs: int = 30
+    schedule: str = "cosine"  # "constant" | "cosine"
+    sequence_length: int = 32
+    batch_size: int = 16  # sequences (stateful: runs) per batch
+    stateful: bool = True  # truncated BPTT through whole runs, else shuffled windows
+    grad_clip: float | None = 1.0
+    model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
+
+    @property
+    def image_size(self) -> int:
+        return self.model.image_size
+
+
+RECIPES = {
+    "paper": Recipe(
+        "paper",
+        optimizer="adagrad",
+        lr=5e-4,
+        epochs=300,
+        schedule="constant",
+        sequence_length=16,
+        batch_size=32,
+        stateful=False,
+        grad_clip=None,
+        model=CNNLSTMConfig(
+            image_size=160, conv_channels=(24, 36, 48, 64, 64), conv_kernels=(5, 5, 5, 3, 3)
+        ),
+    ),
+    "default": Recipe("default"),
+    "default-160": Recipe(
+        "default-160",
+        model=CNNLSTMConfig(image_size=160, conv_kernels=(8, 3, 3, 3), conv_strides=(4, 2, 2, 2)),
+    ),
+}
+
+
+@dataclass
+class TrainResult:
+    """Where the checkpoints went and the per-epoch history."""
+
+    out: Path
+    history: list[dict]
+    best_epoch: int
+    best: dict
+    seconds: float
+
+
+def _loss(
+    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None
+) -> torch.Tensor:
+    error = (prediction - target) ** 2
+    if mask is None:
+        return error.mean()
+    return (error * mask[..., None]).sum() / (2 * mask.sum().clamp(min=1))
+
+
+class RunChunks:
+    """Batches of whole runs cut into chunks of ``length`` steps (truncated BPTT).
+
+    ``epoch(rng)`` yields ``(images, twists, commands, mask, first)`` per chunk, where
+    ``first`` marks the first chunk of a batch (start from a zero LSTM state) and ``mask``
+    is 0 past a run's end.
+    """
+
+    def __init__(self, items: Sequence[tuple[Cache, int]], length: int, batch_size: int) -> None:
+        self.items, self.length, self.batch_size = list(items), length, batch_size
+
+    def frames(self) -> int:
+        return sum(len(cache.runs[k]) for cache, k in self.items)
+
+    def epoch(self, rng: np.random.Generator) -> Iterator[tuple]:
+        order = rng.permutation(len(self.items))
+        for b in range(0, len(order), self.batch_size):
+            batch = [self.items[i] for i in order[b : b + self.batch_size]]
+            longest = max(len(cache.runs[k]) for cache, k in batch)
+            for start in range(0, longest, self.length):
+                yield (*self._chunk(batch, start), start == 0)
+
+    def _chunk(self, batch, start):
+        cache0 = batch[0][0]
+        n, t = len(batch), self.length
+        shape = cache0.images.shape[1:]
+        images = np.zeros((n, t, *shape), np.uint8)
+        twists = np.zeros((n, t, 2), np.float32)
+        commands = np.zeros((n, t, 2), np.float32)
+        mask = np.zeros((n, t), np.float32)
+        for i, (cache, k) in enumerate(batch):
+            run = cache.runs[k]
+            a = run.start + start
+            b = min(run.stop, a + t)
+            if b <= a:
+                continue
+            images[i, : b - a] = cache.images[a:b]
+            twists[i, : b - a] = cache.twists[a:b]
+            commands[i, : b - a] = cache.commands[a:b]
+            mask[i, : b - a] = 1.0
+        return (
+            torch.from_numpy(images).permute(0, 1, 4, 2, 3),
+            torch.from_numpy(twists),
+            torch.from_numpy(commands),
+            torch.from_numpy(mask),
+        )
+
+
+def _windows(items: Sequence[tuple[Cache, int]], length: int) -> list[tuple[SequenceDataset, int]]:
+    by_cache: dict[int, list[int]] = {}
+    caches: dict[int, Cache] = {}
+    for cache, k in items:
+        by_cache.setdefault(id(cache), []).append(k)
+        caches[id(cache)] = cache
+    return [SequenceDataset(caches[c], length, length, runs) for c, runs in by_cache.items()]
+
+
+def _window_batches(datasets, batch_size, rng) -> Iterator[tuple]:
+    index = [(d, w) for d, dataset in enumerate(datasets) for w in range(len(dataset))]
+    order = rng.permutation(len(index))
+    for b in range(0, len(order), batch_size):
+        items = [datasets[index[i][0]][index[i][1]] for i in order[b : b + batch_size]]
+        yield (
+            torch.stack([it["image"] for it in items]),
+            torch.stack([it["twist"] for it in items]),
+            torch.stack([it["command"] for it in items]),
+            None,
+            True,
+        )
+
+
+def _optimizer(recipe: Recipe, model: nn.Module) -> torch.optim.Optimizer:
+    if recipe.optimizer == "adagrad":
+        return torch.optim.Adagrad(model.parameters(), lr=recipe.lr)
+    if recipe.optimizer == "adamw":
+        return torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
+    raise ValueError(f"Recipe.optimizer must be 'adagrad' or 'adamw', got {recipe.optimizer!r}")
+
+
+def train(
+    caches: Sequence[Cache],
+    recipe: Recipe,
+    out: str | Path,
+    *,
+    epochs: int | None = None,
+    seed: int = 0,
+    device: str | torch.device | None = None,
+    validation: float = 0.1,
+    rollout: Callable[[CNNLSTM], dict] | None = None,
+    rollout_every: int = 1,
+    resume: str | Path | None = None,
+    init: str | Path | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train the CNN-LSTM on ``caches`` (their images at ``recipe.image_size``).
+
+    Args:
+        epochs: override the recipe's epoch count (the schedule follows it).
+        validation: fraction of runs held out for the validation loss.
+        rollout: ``model → {"success": rate, ...}``, closed-loop success on validation
+            situations; picks ``best.pt``. Without it the validation loss picks.
+        rollout_every: epochs between rollouts (and always after the last epoch).
+        resume: continue from a ``last.pt`` (model, optimizer, schedule, RNG, history).
+        init: start from another checkpoint's weights (e.g. the previous DAgger round).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    epochs = recipe.epochs if epochs is None else epochs
+    device = torch.device(device) if device is not None else default_device()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    for cache in caches:
+        if cache.images is None or cache.images.shape[1:3] != (recipe.image_size,) * 2:
+            shape = None if cache.images is None else cache.images.shape[1:3]
+            raise ValueError(
+                f"train: cache {cache.root} holds images {shape}; the recipe needs "
+                f"{recipe.image_size}² (build it with Preprocess(size=({recipe.image_size}, "
+                f"{recipe.image_size})))"
+            )
+    train_items, val_items = [], []
+    for cache in caches:
+        t, v = split_runs(cache, validation, seed=seed)
+        train_items += [(cache, k) for k in t]
+        val_items += [(cache, k) for k in v]
+    if not train_items:
+        raise ValueError("train: no training runs")
+    all_images = np.concatenate([np.asarray(c.images[:: max(1, len(c) // 4000)]) for c in caches])
+    all_twists = np.concatenate([np.asarray(c.twists) for c in caches])
+    model = CNNLSTM(recipe.model, Normalization.from_arrays(all_images, all_twists, seed=seed))
+    if init is not None:
+        initial, _ = load_checkpoint(init)
+        model.load_state_dict(initial.state_dict())
+    model.to(device)
+    optimizer = _optimizer(recipe, model)
+    epoch_frames = _frames_per_epoch(recipe, train_items)
+
+    def learning_rate(progress: float) -> float:
+        """The schedule over training progress in epochs (fractions count)."""
+        if recipe.schedule == "cosine":
+            return recipe.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress / epochs)))
+        return recipe.lr
+
+    history: list[dict] = []
+    start_epoch, best, best_epoch = 0, {"success": -1.0, "val_loss": math.inf}, -1
+    if resume is not None:
+        payload = torch.load(resume, map_location="cpu", weights_only=False)
+        model.load_state_dict(payload["state_dict"])
+        optimizer.load_state_dict(payload["optimizer"])
+        rng.bit_generator.state = payload["rng"]
+        torch.set_rng_state(payload["torch_rng"])
+        history, start_epoch = payload["history"], payload["epoch"] + 1
+        best, best_epoch = payload["best"], payload["best_epoch"]
+    started = time.perf_counter()
+    log = out / "log.csv"
+    for epoch in range(start_epoch, epochs):
+        t0 = time.perf_counter()
+        model.train()
+        losses, frames = [], 0
+        batches = _batches(recipe, train_items, rng)
+        bar = tqdm(
+            total=epoch_frames,
+            disable=not progress,
+            desc=f"epoch {epoch + 1}/{epochs}",
+            unit="frame",
+            leave=False,
+        )
+        state = None
+        for images, twists, commands, mask, first in batches:
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(epoch + frames / epoch_frames)
+            images, twists, commands = images.to(device), twists.to(device), commands.to(device)
+            mask = None if mask is None else mask.to(device)
+            if first or not recipe.stateful:
+                state = None
+            prediction, state = model(images, twists, state)
+            state = tuple(s.detach() for s in state)
+            loss = _loss(prediction, commands, mask)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if recipe.grad_clip:
+                nn.utils.clip_grad_norm_(model.parameters(), recipe.grad_clip)
+            optimizer.step()
+            losses.append(loss.item())
+            done = int(mask.sum().item()) if mask is not None else images.shape[0] * images.shape[1]
+            frames += done
+            bar.update(done)
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+        bar.close()
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)),
+            "val_loss": evaluate_loss(model, recipe, val_items, device) if val_items else math.nan,
+            "lr": optimizer.param_groups[0]["lr"],
+            "frames_per_s": frames / (time.perf_counter() - t0),
+        }
+        if rollout is not None and ((epoch + 1) % rollout_every == 0 or epoch + 1 == epochs):
+            model.eval()
+            row.update({f"rollout_{k}": v for k, v in rollout(model).items()})
+        row["seconds"] = time.perf_counter() - t0
+        history.append(row)
+        # Rollout success picks the checkpoint; the validation loss (the training loss
+        # when nothing is held out) breaks ties and picks when there are no rollouts.
+        loss = row["val_loss"] if math.isfinite(row["val_loss"]) else row["train_loss"]
+        score = (row.get("rollout_success", -1.0), -loss)
+        if "rollout_success" in row or rollout is None:
+            if score > (best.get("success", -1.0), -best.get("loss", math.inf)):
+                best = {
+                    "success": row.get("rollout_success", -1.0),
+                    "val_loss": row["val_loss"],
+                    "loss": loss,
+                }
+                best_epoch = epoch + 1
+                save_checkpoint(
+                    out / "best.pt", model, recipe=_recipe_dict(recipe), epoch=epoch, row=row
+                )
+        _write_csv(log, history)
+        save_checkpoint(
+            out / "last.pt",
+            model,
+            recipe=_recipe_dict(recipe),
+            epoch=epoch,
+            optimizer=optimizer.state_dict(),
+            rng=rng.bit_generator.state,
+            torch_rng=torch.get_rng_state(),
+            history=history,
+            best=best,
+            best_epoch=best_epoch,
+        )
+        if progress:
+            tqdm.write(_format_row(row))
+    return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
+
+
+def _batches(recipe: Recipe, items, rng):
+    if recipe.stateful:
+        return RunChunks(items, recipe.sequence_length, recipe.batch_size).epoch(rng)
+    return _window_batches(_windows(items, recipe.sequence_length), recipe.batch_size, rng)
+
+
+def _frames_per_epoch(recipe: Recipe, items) -> int:
+    """Frames one epoch trains on: every step of every run, or of every window."""
+    if recipe.stateful:
+        return sum(len(c.runs[k]) for c, k in items)
+    return recipe.sequence_length * sum(len(d) for d in _windows(items, recipe.sequence_length))
+
+
+@torch.no_grad()
+def evaluate_loss(model: CNNLSTM, recipe: Recipe, items, device) -> float:
+    """Mean squared error over whole runs, each driven from a zero state (as deployed)."""
+    model.eval()
+    total, count = 0.0, 0.0
+    chunks = RunChunks(items, recipe.sequence_length, max(1, recipe.batch_size))
+    state = None
+    for images, twists, commands, mask, first in chunks.epoch(np.random.default_rng(0)):
+        if first:
+            state = None
+        prediction, state = model(images.to(device), twists.to(device), state)
+        error = ((prediction.cpu() - commands) ** 2).sum(-1) * mask
+        total += float(error.sum())
+        count += float(mask.sum()) * 2
+    return total / max(count, 1.0)
+
+
+def _recipe_dict(recipe: Recipe) -> dict:
+    return asdict(recipe)
+
+
+def recipe_from_dict(values: dict) -> Recipe:
+    values = dict(values)
+    values["model"] = CNNLSTMConfig(**values["model"])
+    return Recipe(**values)
+
+
+def _write_csv(path: Path, history: list[dict]) -> None:
+    """The whole history as CSV (rewritten each epoch: rollout columns join when they appear)."""
+    fields: list[str] = []
+    for row in history:
+        fields += [k for k in row if k not in fields]
+    partial = path.with_suffix(".csv.partial")
+    with partial.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(history)
+    partial.replace(path)
+
+
+def _format_row(row: dict) -> str:
+    parts = [
+        f"epoch {row['epoch']}",
+        f"train {row['train_loss']:.5f}",
+        f"val {row['val_loss']:.5f}",
+    ]
+    if "rollout_success" in row:
+        parts.append(f"rollout success {100 * row['rollout_success']:.0f} %")
+    parts.append(f"{row['frames_per_s']:,.0f} frames/s")
+    parts.append(f"{row['seconds']:.0f} s")
+    return ", ".join(parts)
+
+
+__all__ = [
+    "RECIPES",
+    "Recipe",
+    "RunChunks",
+    "TrainResult",
+    "evaluate_loss",
+    "recipe_from_dict",
+    "train",
+]
+
+
+def make_rollout(
+    vehicle_factory: Callable[[], object], episodes: Sequence[tuple], progress: bool = False
+) -> Callable[[CNNLSTM], dict]:
+    """A ``rollout`` for ``train``: closed-loop success of the model on ``episodes``
+    (``(situation, seed)`` pairs), driven on CPU in this process."""
+    import copy
+
+    from forkctl.learning.cnn_lstm import CNNLSTMPolicy
+
+    vehicle = vehicle_factory()
+
+    def rollout(model: CNNLSTM) -> dict:
+        policy = CNNLSTMPolicy(model=copy.deepcopy(model).cpu(), device="cpu", threads=None)
+        successes = steps = 0
+        for situation, seed in tqdm(episodes, disable=not progress, desc="rollout", leave=False):
+            observation = vehicle.reset(situation, seed=seed)
+            policy.reset()
+            while True:
+                result = vehicle.step(policy.act(observation.without_privileged()))
+                observation = result.observation
+                steps += 1
+                if result.done:
+                    successes += result.outcome.value == "success"
+                    break
+        return {"success": successes / max(1, len(episodes)), "steps": steps}
+
+    return rollout

@@ -1,0 +1,243 @@
+"""The CNN-LSTM policy: shapes, bounds, state, training, checkpoints, ONNX, DAgger."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from forkctl import KNOWN, Command, KinematicSim  # noqa: E402
+from forkctl.data import DatasetRecorder  # noqa: E402
+from forkctl.data.cache import Preprocess, open_cache  # noqa: E402
+from forkctl.learning.cnn_lstm import (  # noqa: E402
+    CNNLSTM,
+    CNNLSTMConfig,
+    CNNLSTMPolicy,
+    load_checkpoint,
+    save_checkpoint,
+)
+from forkctl.learning.training import Recipe, RunChunks, train  # noqa: E402
+from forkctl.sim.camera import TopViewCamera  # noqa: E402
+from forkctl.types import Observation, Pose2D, Privileged, Twist  # noqa: E402
+
+SMALL = CNNLSTMConfig(
+    image_size=32,
+    conv_channels=(8, 16, 16),
+    conv_kernels=(5, 3, 3),
+    image_features=32,
+    velocity_hidden=(16,),
+    lstm_hidden=32,
+    head_hidden=16,
+)
+
+
+def test_shapes_and_bounds():
+    model = CNNLSTM(SMALL)
+    images = torch.randint(0, 255, (3, 7, 3, 32, 32), dtype=torch.uint8)
+    commands, (h, c) = model(images, 50 * torch.randn(3, 7, 2))
+    assert commands.shape == (3, 7, 2) and h.shape == c.shape == (2, 3, 32)
+    assert commands.abs().max() <= 1.0
+    with torch.no_grad():
+        model.head[-1].bias.fill_(100.0)  # a saturated head still stays in [−1, 1]
+    assert model(images, torch.zeros(3, 7, 2))[0].abs().max() <= 1.0
+
+
+def test_the_step_equals_the_sequence_and_the_state_is_carried_and_reset():
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL).eval()
+    images = torch.randint(0, 255, (1, 6, 3, 32, 32), dtype=torch.uint8)
+    twists = torch.randn(1, 6, 2)
+    with torch.no_grad():
+        sequence, _ = model(images, twists)
+    policy = CNNLSTMPolicy(model=model, device="cpu")
+    outputs = []
+    for t in range(6):
+        observation = Observation(
+            images[0, t].permute(1, 2, 0).numpy(), Twist(*twists[0, t].tolist()), 0.1 * t
+        )
+        command = policy.act(observation)
+        outputs.append([command.speed, command.steer])
+    assert np.allclose(outputs, sequence[0].numpy(), atol=1e-5)
+    assert policy.state[0].abs().sum() > 0  # carried
+    second = policy.act(
+        Observation(images[0, 0].permute(1, 2, 0).numpy(), Twist(*twists[0, 0].tolist()), 0)
+    )
+    policy.reset()
+    assert float(policy.state[0].abs().sum()) == 0.0
+    first = policy.act(
+        Observation(images[0, 0].permute(1, 2, 0).numpy(), Twist(*twists[0, 0].tolist()), 0)
+    )
+    assert np.allclose([first.speed, first.steer], outputs[0], atol=1e-6)
+    assert not np.allclose([second.speed, second.steer], outputs[0], atol=1e-4)
+
+
+def test_the_policy_never_reads_the_ground_truth():
+    policy = CNNLSTMPolicy(model=CNNLSTM(SMALL), device="cpu")
+    image = np.full((32, 32, 3), 90, np.uint8)
+    a = policy.act(
+        Observation(image, Twist(0.3, 0.1), 0.0, Privileged(Pose2D(0, 0, 0), Pose2D(1, 2, 3)))
+    )
+    policy.reset()
+    b = policy.act(Observation(image, Twist(0.3, 0.1), 0.0, None))
+    assert a == b and policy.uses_privileged is False
+
+
+@pytest.fixture(scope="module")
+def tiny_cache(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny") / "ds"
+    recorder = DatasetRecorder(root=root)
+    sim = KinematicSim(camera=TopViewCamera(resolution=32))
+    for r in range(4):
+        observation = sim.reset(KNOWN[10 * r], seed=r)
+        with recorder.new_run(KNOWN[10 * r], r, "scripted") as run:
+            for k in range(20):
+                command = Command(0.5 + 0.4 * np.sin(0.3 * k + r), 0.6 * np.cos(0.2 * k - r))
+                run.record(observation, command)
+                observation = sim.step(command).observation
+            run.save("timeout")
+    return open_cache(root, Preprocess(size=(32, 32)), progress=False)
+
+
+def test_a_tiny_dataset_is_overfit_in_seconds(tmp_path, tiny_cache):
+    recipe = Recipe(
+        "test",
+        lr=3e-3,
+        epochs=250,
+        schedule="constant",
+        sequence_length=10,
+        batch_size=4,
+        model=SMALL,
+    )
+    result = train([tiny_cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    losses = [row["train_loss"] for row in result.history]
+    assert losses[-1] < losses[0] / 100
+    model, payload = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert payload["recipe"]["name"] == "test" and (tmp_path / "run" / "log.csv").exists()
+
+
+def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
+    recipe = Recipe(
+        "test",
+        lr=3e-3,
+        epochs=4,
+        schedule="constant",
+        sequence_length=10,
+        batch_size=2,
+        model=SMALL,
+    )
+    whole = train([tiny_cache], recipe, tmp_path / "a", validation=0.25, progress=False)
+    train([tiny_cache], recipe, tmp_path / "b", epochs=2, validation=0.25, progress=False)
+    resumed = train(
+        [tiny_cache],
+        recipe,
+        tmp_path / "b",
+        validation=0.25,
+        progress=False,
+        resume=tmp_path / "b" / "last.pt",
+    )
+    assert len(resumed.history) == 4
+    assert [r["train_loss"] for r in resumed.history] == pytest.approx(
+        [r["train_loss"] for r in whole.history], rel=1e-5
+    )
+
+
+def test_chunks_carry_whole_runs_with_a_mask(tiny_cache):
+    chunks = list(
+        RunChunks([(tiny_cache, k) for k in range(4)], 8, 4).epoch(np.random.default_rng(0))
+    )
+    assert len(chunks) == 3 and [c[4] for c in chunks] == [True, False, False]
+    assert chunks[-1][3].sum() == 4 * 4  # 20 = 8 + 8 + 4 steps per run
+    assert chunks[0][0].shape == (4, 8, 3, 32, 32)
+
+
+def test_a_checkpoint_round_trips(tmp_path):
+    model = CNNLSTM(SMALL)
+    save_checkpoint(tmp_path / "m.pt", model, recipe={"name": "x"})
+    loaded, payload = load_checkpoint(tmp_path / "m.pt")
+    images = torch.randint(0, 255, (1, 3, 3, 32, 32), dtype=torch.uint8)
+    twists = torch.randn(1, 3, 2)
+    with torch.no_grad():
+        assert torch.equal(model.eval()(images, twists)[0], loaded(images, twists)[0])
+    assert loaded.config == SMALL and payload["recipe"] == {"name": "x"}
+
+
+def test_onnx_equals_torch_over_a_whole_episode(tmp_path):
+    pytest.importorskip("onnxruntime")
+    from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
+
+    torch.manual_seed(3)
+    save_checkpoint(tmp_path / "m.pt", CNNLSTM(SMALL))
+    export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
+    torch_policy = CNNLSTMPolicy(tmp_path / "m.pt", device="cpu")
+    onnx_policy = OnnxPolicy(tmp_path / "m.onnx")
+    sim = KinematicSim(camera=TopViewCamera(resolution=64))  # resized to 32² by both
+    observation = sim.reset(KNOWN[5], seed=0)
+    worst = 0.0
+    for _ in range(120):
+        a = torch_policy.act(observation.without_privileged())
+        b = onnx_policy.act(observation.without_privileged())
+        worst = max(worst, abs(a.speed - b.speed), abs(a.steer - b.steer))
+        result = sim.step(a)
+        observation = result.observation
+        if result.done:
+            break
+    assert worst < 1e-5
+
+
+def test_dagger_records_the_experts_labels_of_learner_visited_states(tmp_path):
+    from forkctl.learning.dagger import collect_round
+
+    class Learner:  # drives straight ahead
+        def reset(self):
+            pass
+
+        def act(self, observation):
+            return Command(0.6, 0.0)
+
+    class Expert:  # a labeller whose answer depends on the visited state
+        def __init__(self):
+            self.seen, self.executed_commands = [], []
+
+        def reset(self):
+            pass
+
+        def act(self, observation):
+            self.seen.append(observation.privileged.truck)
+            return Command(0.0, float(np.tanh(observation.privileged.truck.x)))
+
+        def executed(self, command):
+            self.executed_commands.append(command)
+
+    expert = Expert()
+    dataset = DatasetRecorder(root=tmp_path / "round")
+    sim = KinematicSim(noise=False, render=False, timeout=3.0)
+    stats = collect_round(
+        Learner(),
+        expert,
+        sim,
+        [(KNOWN[3], 0)],
+        beta=0.0,
+        dataset=dataset,
+        max_steps=None,
+        progress=False,
+    )
+    from forkctl.data import read_run
+
+    data = read_run(dataset.root / "run_0001")
+    assert stats.learner_steps == stats.steps == len(data) == len(expert.executed_commands)
+    # The labels are the expert's answers at the states the learner drove through.
+    assert np.allclose(data.commands[:, 1], np.tanh(data.poses[:, 0]), atol=1e-6)
+    assert np.allclose(data.commands[:, 0], 0.0)
+    assert data.twists[-1, 0] > 0.5  # the learner's command moved the truck, not the label's
+
+
+def test_the_cli_exports_and_evaluates_a_checkpoint(tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    from forkctl.bench.registry import resolve_factory
+    from forkctl.cli import main
+
+    save_checkpoint(tmp_path / "m.pt", CNNLSTM(SMALL))
+    assert main(["export-onnx", str(tmp_path / "m.pt"), str(tmp_path / "m.onnx")]) == 0
+    assert (tmp_path / "m.onnx").exists()
+    policy = resolve_factory("cnn-lstm")(checkpoint=str(tmp_path / "m.pt"))
+    assert isinstance(policy, CNNLSTMPolicy)
+    assert resolve_factory("onnx")(checkpoint=str(tmp_path / "m.onnx")).image_size == 32
