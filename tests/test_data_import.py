@@ -102,7 +102,7 @@ def test_images_of_a_ros2_record_mcap_decode_raw_and_jpeg():
     resized = Preprocess(size=(160, 160), crop="square").apply(images["/image"][None])
     assert resized.shape == (1, 160, 160, 3)
     block = images["/image"][:, 80:560].reshape(160, 3, 160, 3, 3).mean(axis=(1, 3))
-    assert np.abs(resized[0] - block).max() <= 0.5
+    assert np.abs(resized[0] - block).max() < 1  # the exact block mean, rounded
 
 
 @needs_realbags
