@@ -128,7 +128,11 @@ def _demos(args: argparse.Namespace) -> int:
     from forkctl.sim.camera import TopViewCamera
     from forkctl.sim.kinematic import KinematicSim
 
-    episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.runs_per_situation)]
+    if args.grid == "domain":
+        situations = DOMAIN.sample(args.samples, seed=args.sample_seed)
+    else:
+        situations = GRIDS[args.grid]
+    episodes = [(s, k) for s in situations for k in range(args.runs_per_situation)]
     dataset = DatasetRecorder(root=args.out, storage=args.storage, image_format=args.image_format)
     vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
     with _executor(args.workers) as executor:
@@ -141,6 +145,7 @@ def _demos(args: argparse.Namespace) -> int:
             executor=executor,
             save_failures=args.save_failures,
             progress=not args.no_progress,
+            command_noise=args.command_noise,
         )
     print(
         f"saved {counts['saved']} runs ({counts['dropped']} unsuccessful dropped) to {dataset.root}"
@@ -386,8 +391,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="The MPC expert drives every situation of a grid RUNS times (seed k, style k); "
         "each run is recorded as a ROS 2 bag into the dataset folder OUT (created or extended).",
     )
-    demos.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    demos.add_argument("--grid", choices=[*sorted(GRIDS), "domain"], default="known")
+    demos.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
+    demos.add_argument("--sample-seed", type=int, default=1, help="seed of --grid domain")
     demos.add_argument("--runs-per-situation", type=int, default=5)
+    demos.add_argument(
+        "--command-noise",
+        type=float,
+        default=0.0,
+        help="DART: execute the expert's command plus correlated noise of this std (labels stay)",
+    )
     demos.add_argument("--out", required=True, metavar="DIR")
     demos.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     demos.add_argument("--resolution", type=int, default=160, help="camera image side, pixels")

@@ -186,3 +186,48 @@ def test_cli_demos_writes_a_dataset(tmp_path, capsys):
     assert len(index["runs"]) == 18 and all(r["outcome"] == "success" for r in index["runs"])
     assert read_run(out / "run_0001").images.shape[1:] == (32, 32, 3)
     assert "saved 18 runs" in capsys.readouterr().out
+
+
+class _Straight:
+    uses_privileged = True
+
+    def reset(self):
+        pass
+
+    def act(self, observation):
+        return Command(0.5, 0.0)
+
+
+def test_noise_injected_demonstrations_record_the_teachers_label(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+    from functools import partial
+
+    from forkctl.data import record_demonstrations
+
+    recorder = DatasetRecorder(root=tmp_path / "dart")
+    record_demonstrations(
+        _Straight,
+        partial(KinematicSim, timeout=6.0, noise=False, render=False),
+        [(KNOWN[9], 0)],
+        recorder,
+        executor=ThreadPoolExecutor(1),
+        save_failures=True,
+        progress=False,
+        command_noise=0.3,
+    )
+    data = read_run(recorder.root / "run_0001")
+    assert np.allclose(data.commands, [0.5, 0.0])  # the label, not what was executed
+    assert np.abs(data.twists[:, 1]).max() > 0.02  # the executed steer was perturbed
+
+
+def test_the_noise_envelope_fades_near_the_pallet():
+    from forkctl.data.demos import _noise_envelope
+    from forkctl.types import Observation, Pose2D, Privileged, Twist
+
+    def at(distance):
+        truck, pallet = Pose2D(0.0, -10.0 + distance, 0.0), Pose2D(0.0, -10.0, 0.0)
+        return _noise_envelope(
+            Observation(np.zeros((0, 0, 3)), Twist(0, 0), 0, Privileged(truck, pallet))
+        )
+
+    assert at(8.0) == 1.0 and at(2.0) == 0.0 and 0 < at(3.5) < 1

@@ -1,5 +1,16 @@
 """Demonstrations: a teacher policy's runs recorded into a dataset, in parallel.
 
+With ``command_noise`` > 0 the demonstrations are noise-injected (DART, Laskey et al.
+2017): the truck executes the teacher's command plus seeded, temporally correlated noise
+(AR(1), correlation 0.9 per step, standard deviation ``command_noise`` on steer and half
+of it on speed), the bag records the teacher's own command as the label. The runs then show how the
+teacher recovers from small deviations, which plain demonstrations never contain. The
+noise fades out within 4.5 m of the pallet (none within 2.5 m): during the final
+insertion any deviation pushes a tine into a block. The MPC expert is not told the
+executed command (``MPCExpert.executed``): measured on 4 domain situations with noise
+0.05 everywhere, it succeeded in all 4 this way and collided in all 4 with an observer
+that followed the noisy commands.
+
 Workers drive and record each run into the dataset's ``.partial/`` folder; the calling
 process then numbers and indexes them in the order of the requested episodes, so the
 dataset is the same whatever the executor and the finishing order. Unsaved runs
@@ -10,16 +21,18 @@ from __future__ import annotations
 
 import os
 import shutil
+import zlib
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle, uses_privileged
-from forkctl.types import Outcome
+from forkctl.types import Command, Outcome
 from forkctl.world.situations import Situation
 
 
@@ -38,6 +51,7 @@ def _record_batch(
     image_format: str,
     policy_name: str,
     episodes: Sequence[tuple[Situation, int]],
+    command_noise: float = 0.0,
 ) -> list[_Recorded]:
     """Drive and record ``episodes`` in one worker; returns closed bags in ``.partial/``."""
     dataset = DatasetRecorder(root=root, storage=storage, image_format=image_format)
@@ -47,13 +61,24 @@ def _record_batch(
         observation = vehicle.reset(situation, seed=seed)
         policy.reset()
         run = dataset.new_run(situation, seed, policy_name)
+        rng = np.random.default_rng([seed, 7919, zlib.crc32(repr(situation).encode())])
+        noise = np.zeros(2)
         try:
             while True:
                 command = policy.act(
                     observation if uses_privileged(policy) else observation.without_privileged()
                 )
                 run.record(observation, command)
-                result = vehicle.step(command)
+                executed = command
+                if command_noise > 0:
+                    scale = command_noise * np.array([0.5, 1.0]) * np.sqrt(1 - 0.9**2)
+                    noise = 0.9 * noise + scale * rng.standard_normal(2)
+                    noise *= _noise_envelope(observation)
+                    executed = Command(
+                        float(np.clip(command.speed + noise[0], -1, 1)),
+                        float(np.clip(command.steer + noise[1], -1, 1)),
+                    )
+                result = vehicle.step(executed)
                 observation = result.observation
                 if result.done:
                     break
@@ -62,6 +87,16 @@ def _record_batch(
             run.discard()
             raise
     return results
+
+
+def _noise_envelope(observation) -> float:
+    """1 far from the pallet, fading to 0 within 2.5 m of its centre: noise during the
+    final insertion would only push the tines into the blocks."""
+    if observation.privileged is None:
+        return 1.0
+    truck, pallet = observation.privileged.truck, observation.privileged.pallet
+    distance = float(np.hypot(truck.x - pallet.x, truck.y - pallet.y))
+    return float(np.clip((distance - 2.5) / 2.0, 0.0, 1.0))
 
 
 def record_demonstrations(
@@ -73,6 +108,7 @@ def record_demonstrations(
     executor: Executor | None = None,
     save_failures: bool = False,
     progress: bool = True,
+    command_noise: float = 0.0,
 ) -> dict:
     """Record ``episodes`` (``(situation, seed)`` pairs) into ``dataset``; counts saved/dropped."""
     own = executor is None
@@ -91,6 +127,7 @@ def record_demonstrations(
                 dataset.image_format,
                 policy_name,
                 batch,
+                command_noise,
             )
             for batch in by_situation.values()
         ]
