@@ -482,7 +482,11 @@ def build_parser() -> argparse.ArgumentParser:
         "on --rollouts situations drawn from the domain; last.pt resumes; log.csv has the curve.",
     )
     trainer.add_argument("datasets", nargs="+", metavar="DATASET")
-    trainer.add_argument("--recipe", choices=["default", "default-160", "paper"], default="default")
+    trainer.add_argument(
+        "--recipe",
+        choices=["default", "default-160", "default-images-only", "paper"],
+        default="default",
+    )
     trainer.add_argument("--epochs", type=int, help="override the recipe's epochs")
     trainer.add_argument("--lr", type=float, help="override the recipe's learning rate")
     trainer.add_argument("--out", required=True, metavar="DIR")

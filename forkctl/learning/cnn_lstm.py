@@ -46,6 +46,8 @@ class CNNLSTMConfig:
         lstm_hidden, lstm_layers: the LSTM (two layers in the paper).
         head_hidden: width of the head MLP's hidden layer.
         dropout: between the LSTM layers and before the head (training only).
+        use_twist: feed the twist through the velocity MLP (the paper's design); off, the
+            policy sees only images (an ablation against copying the current velocity).
     """
 
     image_size: int = 80
@@ -58,6 +60,7 @@ class CNNLSTMConfig:
     lstm_layers: int = 2
     head_hidden: int = 64
     dropout: float = 0.0
+    use_twist: bool = True
 
     def __post_init__(self) -> None:
         if len(self.conv_channels) != len(self.conv_kernels):
@@ -139,7 +142,7 @@ class CNNLSTM(nn.Module):
             width = hidden
         self.velocity = nn.Sequential(*velocity)
         self.lstm = nn.LSTM(
-            config.image_features + width,
+            config.image_features + (width if config.use_twist else 0),
             config.lstm_hidden,
             num_layers=config.lstm_layers,
             batch_first=True,
@@ -174,9 +177,10 @@ class CNNLSTM(nn.Module):
         x = (x - self.image_mean) / self.image_std
         if x.shape[-1] != self.config.image_size or x.shape[-2] != self.config.image_size:
             x = F.interpolate(x, size=(self.config.image_size,) * 2, mode="area")
-        image_features = self.image_head(self.cnn(x))
-        v = (twists.reshape(-1, 2).float() - self.twist_mean) / self.twist_std
-        features = torch.cat([image_features, self.velocity(v)], dim=-1)
+        features = self.image_head(self.cnn(x))
+        if self.config.use_twist:
+            v = (twists.reshape(-1, 2).float() - self.twist_mean) / self.twist_std
+            features = torch.cat([features, self.velocity(v)], dim=-1)
         return features.reshape(*lead, -1)
 
     def forward(

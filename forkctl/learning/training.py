@@ -81,6 +81,7 @@ RECIPES = {
         ),
     ),
     "default": Recipe("default"),
+    "default-images-only": Recipe("default-images-only", model=CNNLSTMConfig(use_twist=False)),
     "default-160": Recipe(
         "default-160",
         model=CNNLSTMConfig(image_size=160, conv_kernels=(8, 3, 3, 3), conv_strides=(4, 2, 2, 2)),
