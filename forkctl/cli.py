@@ -273,6 +273,13 @@ def _train(args: argparse.Namespace) -> int:
         threads=args.threads,
         progress=not args.no_progress,
     )
+    from forkctl.learning.training import save_learning_curve
+
+    save_learning_curve(
+        Path(args.out) / "log.csv",
+        Path(args.out) / "learning_curve.png",
+        title=f"CNN-LSTM, {args.recipe} recipe",
+    )
     print(
         f"trained {len(result.history)} epochs in {result.seconds / 60:.1f} min; best epoch "
         f"{result.best_epoch} (rollout success {100 * result.best['success']:.0f} %, val loss "

@@ -168,7 +168,9 @@ def test_json_output_round_trips(tmp_path):
 def test_registry_resolves_names_and_module_paths():
     assert resolve_factory("stop") is StopPolicy
     assert resolve_factory("forkctl.bench.baselines:ScriptedPolicy") is ScriptedPolicy
-    with pytest.raises(UnknownPolicyError, match="registered: cnn-lstm, mpc, onnx, qhebb, solar, stop"):
+    with pytest.raises(
+        UnknownPolicyError, match="registered: cnn-lstm, mpc, onnx, qhebb, solar, stop"
+    ):
         resolve_factory("nonsense")
     with pytest.raises(UnknownPolicyError, match="cannot import"):
         resolve_factory("no_such_module:thing")

@@ -241,3 +241,39 @@ def test_the_cli_exports_and_evaluates_a_checkpoint(tmp_path, capsys):
     policy = resolve_factory("cnn-lstm")(checkpoint=str(tmp_path / "m.pt"))
     assert isinstance(policy, CNNLSTMPolicy)
     assert resolve_factory("onnx")(checkpoint=str(tmp_path / "m.onnx")).image_size == 32
+
+
+@pytest.mark.slow
+def test_demonstrations_to_an_onnx_policy_end_to_end(tmp_path):
+    """The whole chain at small size: MPC demos → cache → default recipe → ONNX → drive."""
+    from dataclasses import replace
+
+    from forkctl.data import record_demonstrations
+    from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
+    from forkctl.learning.training import RECIPES, make_rollout
+    from forkctl.planning import MPCExpert
+
+    dataset = DatasetRecorder(root=tmp_path / "demos")
+    episodes = [(s, 0) for s in KNOWN[::4]]
+    counts = record_demonstrations(MPCExpert, KinematicSim, episodes, dataset, progress=False)
+    assert counts["saved"] == len(episodes)
+    cache = open_cache(dataset.root, Preprocess(size=(80, 80)), progress=False)
+    rollout = make_rollout(KinematicSim, [(KNOWN[9], 0)])
+    result = train(
+        [cache],
+        replace(RECIPES["default"], epochs=3),
+        tmp_path / "train",
+        rollout=rollout,
+        progress=False,
+    )
+    assert result.history[-1]["train_loss"] < result.history[0]["train_loss"]
+    assert "rollout_success" in result.history[-1]
+    policy = OnnxPolicy(export_onnx(tmp_path / "train" / "best.pt", tmp_path / "p.onnx"))
+    sim = KinematicSim()
+    observation = sim.reset(KNOWN[9], seed=0)
+    for _ in range(50):
+        result = sim.step(policy.act(observation.without_privileged()))
+        observation = result.observation
+        if result.done:
+            break
+    assert observation.privileged.truck.y < -1.0  # it drove towards the pallet (y = −10)

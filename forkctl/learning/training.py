@@ -449,3 +449,39 @@ def make_rollout(
         return {"success": successes / max(1, len(episodes)), "steps": steps}
 
     return rollout
+
+
+def save_learning_curve(log: str | Path, out: str | Path, title: str = "") -> Path:
+    """Plot a ``log.csv`` of ``train``: losses (log scale) and rollout success per epoch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with Path(log).open() as handle:
+        rows = list(csv.DictReader(handle))
+    epochs = [int(r["epoch"]) for r in rows]
+    figure, loss_axis = plt.subplots(figsize=(7, 3.6), dpi=120)
+    for key, label in (("train_loss", "training MSE"), ("val_loss", "validation MSE")):
+        values = [float(r[key]) if r.get(key) not in (None, "", "nan") else math.nan for r in rows]
+        loss_axis.plot(epochs, values, marker=".", label=label)
+    loss_axis.set_yscale("log")
+    loss_axis.set_xlabel("epoch")
+    loss_axis.set_ylabel("MSE (normalized commands)")
+    rollout = [
+        (e, float(r["rollout_success"])) for e, r in zip(epochs, rows) if r.get("rollout_success")
+    ]
+    if rollout:
+        success_axis = loss_axis.twinx()
+        success_axis.plot(*zip(*rollout), "s-", color="tab:green", label="rollout success")
+        success_axis.set_ylim(0, 1)
+        success_axis.set_ylabel("validation rollout success")
+        success_axis.legend(loc="upper center")
+    loss_axis.legend(loc="upper right")
+    loss_axis.set_title(title)
+    figure.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out)
+    plt.close(figure)
+    return out
