@@ -137,7 +137,7 @@ def _demos(args: argparse.Namespace) -> int:
     vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
     with _executor(args.workers) as executor:
         counts = record_demonstrations(
-            MPCExpert,
+            partial(MPCExpert, style_seed=None) if args.nominal_style else MPCExpert,
             vehicle,
             episodes,
             dataset,
@@ -402,6 +402,11 @@ def build_parser() -> argparse.ArgumentParser:
     demos.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
     demos.add_argument("--sample-seed", type=int, default=1, help="seed of --grid domain")
     demos.add_argument("--runs-per-situation", type=int, default=5)
+    demos.add_argument(
+        "--nominal-style",
+        action="store_true",
+        help="the expert drives its nominal style every run (default: a style drawn per run)",
+    )
     demos.add_argument(
         "--command-noise",
         type=float,

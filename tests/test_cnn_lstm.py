@@ -277,3 +277,13 @@ def test_demonstrations_to_an_onnx_policy_end_to_end(tmp_path):
         if result.done:
             break
     assert observation.privileged.truck.y < -1.0  # it drove towards the pallet (y = −10)
+
+
+def test_the_train_command_offers_every_recipe():
+    from forkctl.cli import build_parser
+    from forkctl.learning.training import RECIPES
+
+    parser = build_parser()
+    train_parser = parser._subparsers._group_actions[0].choices["train"]
+    recipe = next(a for a in train_parser._actions if a.dest == "recipe")
+    assert sorted(recipe.choices) == sorted(RECIPES)
