@@ -34,7 +34,6 @@ The mapping comes from arguments or a TOML/JSON file::
 from __future__ import annotations
 
 import json
-import math
 from collections import Counter
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -42,7 +41,7 @@ from pathlib import Path
 import numpy as np
 import tomllib
 
-from forkctl.data.reader import BagError, MissingTopicError, decode_image, open_reader
+from forkctl.data.reader import BagError, MissingTopicError, decode_image, open_reader, pose_of
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.kinematics.actuators import ControllerLayer
 from forkctl.kinematics.model import wheel_from_body_rates
@@ -252,7 +251,7 @@ def _step(decoded, wanted, mapping, controller, params, elapsed_ns):
     twist = _twist_of(twist_message)
     pose = None
     if "pose" in wanted:
-        pose = _pose_of(decoded[wanted["pose"]])
+        pose = pose_of(decoded[wanted["pose"]])
     image = decoded.get(wanted.get("image"), np.zeros((0, 0, 3), np.uint8))
     if "command" in wanted:
         message = decoded[wanted["command"]]
@@ -282,15 +281,6 @@ def _twist_of(message) -> tuple[float, float]:
     elif hasattr(message, "header"):  # TwistStamped
         message = message.twist
     return float(message.linear.x), float(message.angular.z)
-
-
-def _pose_of(message) -> tuple[float, float, float]:
-    pose = message.pose
-    while hasattr(pose, "pose"):  # Odometry and PoseWithCovarianceStamped nest it
-        pose = pose.pose
-    q = pose.orientation
-    yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-    return float(pose.position.x), float(pose.position.y), yaw
 
 
 __all__ = ["BagMapping", "ImportReport", "import_bag"]

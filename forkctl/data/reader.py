@@ -122,7 +122,7 @@ def read_run(path: str | Path, topics: Topics = Topics()) -> RunData:
     twists = _pairs(columns[topics.twist], stamps)
     commands = _pairs(columns[topics.command], stamps)
     poses_by_stamp = columns.get(topics.pose, {})
-    poses = np.array([_pose(poses_by_stamp[s]) for s in stamps if s in poses_by_stamp])
+    poses = np.array([pose_of(poses_by_stamp[s]) for s in stamps if s in poses_by_stamp])
     info_messages = columns.get(topics.run_info, {})
     info = json.loads(next(iter(info_messages.values())).data) if info_messages else {}
     return RunData(
@@ -191,8 +191,11 @@ def decode_image(message, msgtype: str) -> np.ndarray:
     raise ValueError(f"unsupported image encoding {message.encoding!r}")
 
 
-def _pose(message) -> tuple[float, float, float]:
-    pose = message.pose.pose if hasattr(message.pose, "pose") else message.pose
+def pose_of(message) -> tuple[float, float, float]:
+    """``(x, y, yaw)`` of a PoseStamped, PoseWithCovarianceStamped or Odometry message."""
+    pose = message.pose
+    while hasattr(pose, "pose"):  # Odometry and PoseWithCovarianceStamped nest it
+        pose = pose.pose
     q = pose.orientation
     yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
     return pose.position.x, pose.position.y, yaw

@@ -89,9 +89,7 @@ class RunRecorder:
         }
         self._info = json.dumps(
             {
-                "situation": None
-                if situation is None
-                else {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
+                "situation": _situation_record(situation),
                 "seed": seed,
                 "policy": policy,
             }
@@ -210,6 +208,12 @@ class RunRecorder:
             self.discard()  # exceptions, KeyboardInterrupt included, and runs never saved
 
 
+def _situation_record(situation: Situation | None) -> dict | None:
+    if situation is None:
+        return None
+    return {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg}
+
+
 def _compress(image: np.ndarray, image_format: str) -> np.ndarray:
     from PIL import Image
 
@@ -309,9 +313,7 @@ class DatasetRecorder:
             {
                 "number": number,
                 "path": target.name,
-                "situation": None
-                if situation is None
-                else {"x": situation.x, "y": situation.y, "yaw_deg": situation.yaw_deg},
+                "situation": _situation_record(situation),
                 "seed": seed,
                 "policy": policy,
                 "outcome": outcome,
