@@ -34,6 +34,12 @@ def _add_workers(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
+    parser.add_argument("--rollouts", type=int, default=20, help="validation rollouts (0: none)")
+    parser.add_argument("--rollout-seed", type=int, default=7)
+    parser.add_argument("--rollout-every", type=int, default=every, help="epochs between rollouts")
+
+
 def _eval(args: argparse.Namespace) -> int:
     from forkctl.bench.evaluate import evaluate
     from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
@@ -505,9 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--seed", type=int, default=0)
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     trainer.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
-    trainer.add_argument("--rollouts", type=int, default=20, help="validation rollouts (0: none)")
-    trainer.add_argument("--rollout-seed", type=int, default=7)
-    trainer.add_argument("--rollout-every", type=int, default=1, help="epochs between rollouts")
+    _add_rollouts(trainer, every=1)
     trainer.add_argument("--resume", metavar="LAST.pt")
     trainer.add_argument("--init", metavar="CHECKPOINT", help="start from these weights")
     trainer.add_argument("--no-progress", action="store_true")
@@ -532,9 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     dagger.add_argument("--epochs-per-round", type=int, default=6)
     dagger.add_argument("--lr", type=float, help="override the recipe's learning rate")
     dagger.add_argument("--seed", type=int, default=0)
-    dagger.add_argument("--rollouts", type=int, default=20)
-    dagger.add_argument("--rollout-seed", type=int, default=7)
-    dagger.add_argument("--rollout-every", type=int, default=2)
+    _add_rollouts(dagger, every=2)
     dagger.add_argument("--no-progress", action="store_true")
     dagger.set_defaults(run=_dagger)
 

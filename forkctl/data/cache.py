@@ -188,10 +188,14 @@ class Cache:
 def dataset_runs(dataset: str | Path) -> list[Path]:
     """The run bags of a dataset folder, in the order of its ``dataset.json``."""
     root = Path(dataset)
+    return [root / run["path"] for run in _dataset_index(root)["runs"]]
+
+
+def _dataset_index(root: Path) -> dict:
     index = root / "dataset.json"
     if not index.exists():
         raise FileNotFoundError(f"{root}: not a forkctl dataset (no dataset.json)")
-    return [root / run["path"] for run in json.loads(index.read_text())["runs"]]
+    return json.loads(index.read_text())
 
 
 def open_cache(
@@ -213,8 +217,9 @@ def open_cache(
         executor: parses runs in parallel (default: a process pool on all cores).
     """
     root = Path(dataset)
-    runs = dataset_runs(root)
-    topics = Topics(**json.loads((root / "dataset.json").read_text()).get("topics", {}))
+    index = _dataset_index(root)
+    runs = [root / run["path"] for run in index["runs"]]
+    topics = Topics(**index.get("topics", {}))
     cache_root = root / ".cache"
     cache_root.mkdir(exist_ok=True)
     hashes = _content_hashes(runs, cache_root / "hashes.json", verify)
