@@ -34,6 +34,10 @@ def _add_workers(parser: argparse.ArgumentParser) -> None:
     )
 
 
+RECIPE_NAMES = ["default", "keypoints", "default-160", "default-images-only", "paper"]
+"""``forkctl.learning.training.RECIPES``' names, listed here so that ``--help`` needs no torch."""
+
+
 def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
     parser.add_argument("--rollouts", type=int, default=20, help="validation rollouts (0: none)")
     parser.add_argument("--rollout-seed", type=int, default=7)
@@ -502,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("datasets", nargs="+", metavar="DATASET")
     trainer.add_argument(
         "--recipe",
-        choices=["default", "default-160", "default-images-only", "paper"],
+        choices=RECIPE_NAMES,
         default="default",
     )
     trainer.add_argument("--epochs", type=int, help="override the recipe's epochs")

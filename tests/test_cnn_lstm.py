@@ -28,10 +28,26 @@ SMALL = CNNLSTMConfig(
     lstm_hidden=32,
     head_hidden=16,
 )
+SMALL_KEYPOINTS = CNNLSTMConfig(
+    image_size=32,
+    conv_channels=(8, 16),
+    conv_kernels=(5, 3),
+    conv_strides=(2, 1),
+    readout="spatial-softmax",
+    keypoints=8,
+    image_features=32,
+    velocity_hidden=(16,),
+    lstm_hidden=32,
+    head_hidden=16,
+)
+BOTH_READOUTS = pytest.mark.parametrize(
+    "config", [SMALL, SMALL_KEYPOINTS], ids=["flatten", "keypoints"]
+)
 
 
-def test_shapes_and_bounds():
-    model = CNNLSTM(SMALL)
+@BOTH_READOUTS
+def test_shapes_and_bounds(config):
+    model = CNNLSTM(config)
     images = torch.randint(0, 255, (3, 7, 3, 32, 32), dtype=torch.uint8)
     commands, (h, c) = model(images, 50 * torch.randn(3, 7, 2))
     assert commands.shape == (3, 7, 2) and h.shape == c.shape == (2, 3, 32)
@@ -149,23 +165,41 @@ def test_chunks_carry_whole_runs_with_a_mask(tiny_cache):
     assert chunks[0][0].shape == (4, 8, 3, 32, 32)
 
 
-def test_a_checkpoint_round_trips(tmp_path):
-    model = CNNLSTM(SMALL)
+@BOTH_READOUTS
+def test_a_checkpoint_round_trips(tmp_path, config):
+    model = CNNLSTM(config)
     save_checkpoint(tmp_path / "m.pt", model, recipe={"name": "x"})
     loaded, payload = load_checkpoint(tmp_path / "m.pt")
     images = torch.randint(0, 255, (1, 3, 3, 32, 32), dtype=torch.uint8)
     twists = torch.randn(1, 3, 2)
     with torch.no_grad():
         assert torch.equal(model.eval()(images, twists)[0], loaded(images, twists)[0])
-    assert loaded.config == SMALL and payload["recipe"] == {"name": "x"}
+    assert loaded.config == config and payload["recipe"] == {"name": "x"}
 
 
-def test_onnx_equals_torch_over_a_whole_episode(tmp_path):
+def test_spatial_softmax_finds_a_peak_with_sub_pixel_precision():
+    from forkctl.learning.cnn_lstm import SpatialSoftmax
+
+    keypoints = SpatialSoftmax(20)
+    maps = torch.full((1, 2, 20, 20), -50.0)
+    maps[0, 0, 4, 13] = 0.0  # one hot pixel: row 4, column 13
+    maps[0, 1, 10, 6:8] = 0.0  # two equal pixels: halfway between columns 6 and 7
+    x0, x1, y0, y1 = keypoints(maps)[0].tolist()
+    centre = lambda i: (i + 0.5) / 20 * 2 - 1  # noqa: E731
+    assert x0 == pytest.approx(centre(13)) and y0 == pytest.approx(centre(4))
+    assert x1 == pytest.approx(centre(6.5)) and y1 == pytest.approx(centre(10))
+    assert CNNLSTM(SMALL_KEYPOINTS).image_head[0].in_features == 2 * SMALL_KEYPOINTS.keypoints
+    with pytest.raises(ValueError, match="readout"):
+        CNNLSTMConfig(readout="pool")
+
+
+@BOTH_READOUTS
+def test_onnx_equals_torch_over_a_whole_episode(tmp_path, config):
     pytest.importorskip("onnxruntime")
     from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
 
     torch.manual_seed(3)
-    save_checkpoint(tmp_path / "m.pt", CNNLSTM(SMALL))
+    save_checkpoint(tmp_path / "m.pt", CNNLSTM(config))
     export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
     torch_policy = CNNLSTMPolicy(tmp_path / "m.pt", device="cpu")
     onnx_policy = OnnxPolicy(tmp_path / "m.onnx")

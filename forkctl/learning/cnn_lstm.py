@@ -9,8 +9,13 @@ head projects onto the two normalized commands, speed and steer, bounded to [−
 The paper gives no layer sizes; ours (``CNNLSTMConfig``) are documented defaults, all
 configurable. The CNN is a stack of stride-2 convolutions with ReLU (a PilotNet-like
 design), flattened, not pooled, so that where the pallet lies in the image reaches the
-LSTM. Normalization statistics (per-channel image mean and std, twist mean and std) are
-buffers of the module and travel with its checkpoint.
+LSTM. Or, ``readout="spatial-softmax"``, the last feature maps are read out as keypoints:
+the expected image coordinates of each map's spatial softmax (Levine, Finn, Darrell &
+Abbeel 2016, "End-to-end training of deep visuomotor policies"; robomimic's default),
+which turns *where* the pallet's corners and pockets lie into numbers with sub-pixel
+precision that vary smoothly with the truck's pose. Normalization statistics
+(per-channel image mean and std, twist mean and std) are buffers of the module and
+travel with its checkpoint.
 
 ``CNNLSTMPolicy`` implements ``Policy``: it uses only the image and the twist (never the
 privileged ground truth), carries the LSTM state from step to step and resets it per
@@ -46,6 +51,10 @@ class CNNLSTMConfig:
         lstm_hidden, lstm_layers: the LSTM (two layers in the paper).
         head_hidden: width of the head MLP's hidden layer.
         dropout: between the LSTM layers and before the head (training only).
+        readout: ``"flatten"`` (the paper's kind of CNN: the last feature maps flattened)
+            or ``"spatial-softmax"`` (a 1 × 1 convolution to ``keypoints`` maps, each read
+            out as the expected ``(x, y)`` of its spatial softmax, in [−1, 1]).
+        keypoints: number of keypoint maps of the spatial-softmax readout.
         use_twist: feed the twist through the velocity MLP (the paper's design); off, the
             policy sees only images (an ablation against copying the current velocity).
     """
@@ -60,6 +69,8 @@ class CNNLSTMConfig:
     lstm_layers: int = 2
     head_hidden: int = 64
     dropout: float = 0.0
+    readout: str = "flatten"
+    keypoints: int = 32
     use_twist: bool = True
 
     def __post_init__(self) -> None:
@@ -68,6 +79,11 @@ class CNNLSTMConfig:
         strides = self.conv_strides or (2,) * len(self.conv_kernels)
         if len(strides) != len(self.conv_kernels):
             raise ValueError("CNNLSTMConfig: one stride per convolution")
+        if self.readout not in ("flatten", "spatial-softmax"):
+            raise ValueError(
+                "CNNLSTMConfig.readout must be 'flatten' or 'spatial-softmax', "
+                f"got {self.readout!r}"
+            )
         object.__setattr__(self, "conv_strides", tuple(strides))
         object.__setattr__(self, "conv_channels", tuple(self.conv_channels))
         object.__setattr__(self, "conv_kernels", tuple(self.conv_kernels))
@@ -106,6 +122,26 @@ class Normalization:
         )
 
 
+class SpatialSoftmax(nn.Module):
+    """Feature maps ``(N, C, H, W)`` → keypoints ``(N, 2C)``: per map the expected ``x`` and
+    ``y`` (each in [−1, 1], pixel centres) of its softmax over the image, with a learned
+    temperature (Levine et al. 2016)."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        centres = (torch.arange(size, dtype=torch.float32) + 0.5) / size * 2.0 - 1.0
+        self.register_buffer("centres", centres)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        n, c, h, w = maps.shape
+        weights = torch.softmax(maps.reshape(n, c, h * w) / self.log_temperature.exp(), dim=-1)
+        weights = weights.reshape(n, c, h, w)
+        x = (weights.sum(dim=2) * self.centres).sum(dim=-1)
+        y = (weights.sum(dim=3) * self.centres).sum(dim=-1)
+        return torch.cat([x, y], dim=-1)
+
+
 class CNNLSTM(nn.Module):
     """Image + twist sequence → command sequence.
 
@@ -132,8 +168,16 @@ class CNNLSTM(nn.Module):
             padding = (kernel - stride + 1) // 2
             layers += [nn.Conv2d(channels, out, kernel, stride=stride, padding=padding), nn.ReLU()]
             channels = out
-        self.cnn = nn.Sequential(*layers, nn.Flatten())
-        flat = channels * config.feature_map_size**2
+        if config.readout == "spatial-softmax":
+            layers += [
+                nn.Conv2d(channels, config.keypoints, 1),
+                SpatialSoftmax(config.feature_map_size),
+            ]
+            flat = 2 * config.keypoints
+        else:
+            layers.append(nn.Flatten())
+            flat = channels * config.feature_map_size**2
+        self.cnn = nn.Sequential(*layers)
         self.image_head = nn.Sequential(nn.Linear(flat, config.image_features), nn.ReLU())
         velocity: list[nn.Module] = []
         width = 2

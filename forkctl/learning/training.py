@@ -82,6 +82,16 @@ RECIPES = {
     ),
     "default": Recipe("default"),
     "default-images-only": Recipe("default-images-only", model=CNNLSTMConfig(use_twist=False)),
+    "keypoints": Recipe(
+        "keypoints",
+        model=CNNLSTMConfig(
+            conv_channels=(16, 32, 32),
+            conv_kernels=(5, 3, 3),
+            conv_strides=(2, 2, 1),
+            readout="spatial-softmax",
+            keypoints=32,
+        ),
+    ),
     "default-160": Recipe(
         "default-160",
         model=CNNLSTMConfig(image_size=160, conv_kernels=(8, 3, 3, 3), conv_strides=(4, 2, 2, 2)),
