@@ -34,7 +34,15 @@ def _add_workers(parser: argparse.ArgumentParser) -> None:
     )
 
 
-RECIPE_NAMES = ["default", "keypoints", "default-160", "default-images-only", "paper"]
+RECIPE_NAMES = [
+    "default",
+    "keypoints",
+    "default-linear",
+    "keypoints-linear",
+    "default-160",
+    "default-images-only",
+    "paper",
+]
 """``forkctl.learning.training.RECIPES``' names, listed here so that ``--help`` needs no torch."""
 
 

@@ -177,6 +177,22 @@ def test_a_checkpoint_round_trips(tmp_path, config):
     assert loaded.config == config and payload["recipe"] == {"name": "x"}
 
 
+def test_without_the_angular_rate_only_the_forward_speed_reaches_the_model():
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    model = CNNLSTM(replace(SMALL, use_angular=False)).eval()
+    images = torch.randint(0, 255, (2, 5, 3, 32, 32), dtype=torch.uint8)
+    twists = torch.randn(2, 5, 2)
+    other_rate, other_speed = twists.clone(), twists.clone()
+    other_rate[..., 1] += 3.0
+    other_speed[..., 0] += 3.0
+    with torch.no_grad():
+        base = model(images, twists)[0]
+        assert torch.equal(base, model(images, other_rate)[0])
+        assert not torch.allclose(base, model(images, other_speed)[0])
+
+
 def test_spatial_softmax_finds_a_peak_with_sub_pixel_precision():
     from forkctl.learning.cnn_lstm import SpatialSoftmax
 

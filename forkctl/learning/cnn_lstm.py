@@ -57,6 +57,13 @@ class CNNLSTMConfig:
         keypoints: number of keypoint maps of the spatial-softmax readout.
         use_twist: feed the twist through the velocity MLP (the paper's design); off, the
             policy sees only images (an ablation against copying the current velocity).
+        use_angular: with the twist, feed its angular rate too. The angular rate is the
+            truck's swivel angle in disguise (ω = v·sin δ / wheelbase), and the swivel
+            follows the steer command with a lag, so a model fed it can predict the
+            expert's steer from it alone and ignore the image: the "copycat" shortcut of
+            behaviour cloning with observation histories (Wen et al. 2020), which
+            fits the demonstrations and fails in closed loop. Off, the velocity MLP sees
+            the forward speed only (the angular input is zeroed).
     """
 
     image_size: int = 80
@@ -72,6 +79,7 @@ class CNNLSTMConfig:
     readout: str = "flatten"
     keypoints: int = 32
     use_twist: bool = True
+    use_angular: bool = True
 
     def __post_init__(self) -> None:
         if len(self.conv_channels) != len(self.conv_kernels):
@@ -160,6 +168,7 @@ class CNNLSTM(nn.Module):
         self.register_buffer("image_std", torch.tensor(normalization.image_std).view(3, 1, 1))
         self.register_buffer("twist_mean", torch.tensor(normalization.twist_mean))
         self.register_buffer("twist_std", torch.tensor(normalization.twist_std))
+        self.register_buffer("twist_mask", torch.tensor([1.0, 0.0]), persistent=False)
         layers: list[nn.Module] = []
         channels = 3
         for out, kernel, stride in zip(
@@ -224,6 +233,8 @@ class CNNLSTM(nn.Module):
         features = self.image_head(self.cnn(x))
         if self.config.use_twist:
             v = (twists.reshape(-1, 2).float() - self.twist_mean) / self.twist_std
+            if not self.config.use_angular:
+                v = v * self.twist_mask
             features = torch.cat([features, self.velocity(v)], dim=-1)
         return features.reshape(*lead, -1)
 
