@@ -156,6 +156,18 @@ def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
     )
 
 
+def test_input_reliance_sees_which_inputs_a_model_ignores(tiny_cache):
+    from dataclasses import replace
+
+    from forkctl.learning.training import input_reliance
+
+    torch.manual_seed(0)
+    blind_to_twist = CNNLSTM(replace(SMALL, use_twist=False))
+    reliance = input_reliance(blind_to_twist, tiny_cache, runs=4)
+    assert reliance["twist of another run"] == pytest.approx(reliance["true inputs"])
+    assert reliance["images of another run"] != pytest.approx(reliance["true inputs"])
+
+
 def test_chunks_carry_whole_runs_with_a_mask(tiny_cache):
     chunks = list(
         RunChunks([(tiny_cache, k) for k in range(4)], 8, 4).epoch(np.random.default_rng(0))

@@ -397,6 +397,47 @@ def evaluate_loss(model: CNNLSTM, recipe: Recipe, items, device) -> float:
     return total / max(count, 1.0)
 
 
+@torch.no_grad()
+def input_reliance(model: CNNLSTM, cache: Cache, runs: int = 12, seed: int = 0) -> dict:
+    """How much the model's predictions rest on each input: the RMS error (speed, steer)
+    against the labels of ``runs`` demonstration runs with true inputs, and with one
+    input taken from another run (a different situation) while the rest stay true.
+
+    A model that ignores the image keeps its error when the images are swapped; one
+    that copies the command from the twist (the copycat shortcut) fits well with true
+    inputs and loses most when the twist is swapped. Returns ``{case: (speed, steer)}``.
+    """
+    model.eval()
+    rng = np.random.default_rng(seed)
+    picks = rng.choice(len(cache.runs), size=min(runs, len(cache.runs)), replace=False)
+    errors: dict[str, list] = {
+        "true inputs": [],
+        "images of another run": [],
+        "twist of another run": [],
+    }
+    device = model.image_mean.device
+    for k in picks:
+        run = cache.runs[k]
+        other = cache.runs[(k + len(cache.runs) // 2) % len(cache.runs)]
+        n = min(len(run), len(other))
+
+        def frames(r, field, n=n):
+            values = torch.from_numpy(np.array(getattr(cache, field)[r.start : r.start + n]))
+            return values.permute(0, 3, 1, 2)[None] if field == "images" else values[None]
+
+        images, twists = frames(run, "images"), frames(run, "twists")
+        labels = np.asarray(cache.commands[run.start : run.start + n])
+        cases = {
+            "true inputs": (images, twists),
+            "images of another run": (frames(other, "images"), twists),
+            "twist of another run": (images, frames(other, "twists")),
+        }
+        for case, (i, t) in cases.items():
+            prediction = model(i.to(device), t.to(device))[0][0].cpu().numpy()
+            errors[case].append(((prediction - labels) ** 2).mean(axis=0))
+    return {case: tuple(np.sqrt(np.mean(v, axis=0)).tolist()) for case, v in errors.items()}
+
+
 def _recipe_dict(recipe: Recipe) -> dict:
     return asdict(recipe)
 
@@ -439,6 +480,7 @@ __all__ = [
     "RunChunks",
     "TrainResult",
     "evaluate_loss",
+    "input_reliance",
     "recipe_from_dict",
     "train",
 ]
