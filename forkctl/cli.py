@@ -318,8 +318,7 @@ def _dagger(args: argparse.Namespace) -> int:
 
     _, payload = load_checkpoint(args.checkpoint)
     recipe = recipe_from_dict(payload["recipe"])
-    if args.lr is not None:
-        recipe = replace(recipe, lr=args.lr)
+    recipe = replace(recipe, lr=args.lr)
     rollout = _rollout(args)
 
     def retrain(datasets, init, out, epochs):
@@ -541,12 +540,20 @@ def build_parser() -> argparse.ArgumentParser:
     dagger.add_argument("--out", required=True, metavar="DIR")
     dagger.add_argument("--grid", choices=sorted(GRIDS), default="known")
     dagger.add_argument("--rounds", type=int, default=3)
-    dagger.add_argument("--beta", type=float, default=0.3)
-    dagger.add_argument("--beta-decay", type=float, default=0.5)
+    dagger.add_argument("--beta", type=float, default=0.5, help="round 1's expert share")
+    dagger.add_argument(
+        "--beta-decay", type=float, default=0.0, help="β of round r: BETA · BETA_DECAY^(r−1)"
+    )
     dagger.add_argument("--episodes-per-round", type=int, default=114)
     dagger.add_argument("--max-steps-per-round", type=int)
-    dagger.add_argument("--epochs-per-round", type=int, default=6)
-    dagger.add_argument("--lr", type=float, help="override the recipe's learning rate")
+    dagger.add_argument("--epochs-per-round", type=int, default=8)
+    dagger.add_argument(
+        "--lr",
+        type=float,
+        default=3e-4,
+        help="peak rate of each round's fine-tuning (cosine to 0; the recipe's 1e-3 is for "
+        "training from scratch)",
+    )
     dagger.add_argument("--seed", type=int, default=0)
     _add_rollouts(dagger, every=2)
     dagger.add_argument("--no-progress", action="store_true")

@@ -349,3 +349,11 @@ def test_the_train_command_offers_every_recipe():
     train_parser = parser._subparsers._group_actions[0].choices["train"]
     recipe = next(a for a in train_parser._actions if a.dest == "recipe")
     assert sorted(recipe.choices) == sorted(RECIPES)
+
+
+def test_dagger_mixes_the_expert_in_round_one_only_by_default():
+    from forkctl.learning.dagger import DaggerConfig
+
+    config = DaggerConfig()
+    assert config.beta_of(1) == 0.5 and config.beta_of(2) == config.beta_of(3) == 0.0
+    assert DaggerConfig(beta=0.4, beta_decay=0.5).beta_of(3) == pytest.approx(0.1)

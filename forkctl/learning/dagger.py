@@ -44,18 +44,19 @@ class DaggerConfig:
     Attributes:
         rounds: aggregation rounds after the initial behaviour cloning.
         beta, beta_decay: probability that the expert's command is executed in round r
-            is ``beta * beta_decay^(r−1)``.
+            is ``beta * beta_decay^(r−1)`` (default: half the steps in round 1, then the
+            learner alone, so that later rounds visit the learner's own mistakes).
         episodes_per_round: learner rollouts per round (situations cycled, new seeds).
         max_steps_per_round: budget of labelled steps per round (``None``: no cap).
         epochs_per_round: retraining epochs after each round.
     """
 
     rounds: int = 3
-    beta: float = 0.3
-    beta_decay: float = 0.5
+    beta: float = 0.5
+    beta_decay: float = 0.0
     episodes_per_round: int = 114
     max_steps_per_round: int | None = None
-    epochs_per_round: int = 6
+    epochs_per_round: int = 8
 
     def beta_of(self, round_index: int) -> float:
         return self.beta * self.beta_decay ** (round_index - 1)
