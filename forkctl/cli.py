@@ -298,11 +298,12 @@ def _train(args: argparse.Namespace) -> int:
         Path(args.out) / "learning_curve.png",
         title=f"CNN-LSTM, {args.recipe} recipe",
     )
+    success = result.best["success"]
+    picked = f"rollout success {100 * success:.0f} %, " if success >= 0 else "no rollouts, "
     print(
         f"trained {len(result.history)} epochs in {result.seconds / 60:.1f} min; best epoch "
-        f"{result.best_epoch} (rollout success {100 * result.best['success']:.0f} %, val loss "
-        f"{result.best['val_loss']:.5f}) → {Path(args.out) / 'best.pt'}; "
-        f"log {Path(args.out) / 'log.csv'}"
+        f"{result.best_epoch} ({picked}val loss {result.best['val_loss']:.5f}) → "
+        f"{Path(args.out) / 'best.pt'}; log {Path(args.out) / 'log.csv'}"
     )
     return 0
 
