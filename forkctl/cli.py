@@ -38,7 +38,6 @@ RECIPE_NAMES = [
     "default",
     "keypoints",
     "default-linear",
-    "keypoints-linear",
     "default-160",
     "default-images-only",
     "paper",

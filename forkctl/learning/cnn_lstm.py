@@ -61,9 +61,10 @@ class CNNLSTMConfig:
             truck's swivel angle in disguise (ω = v·sin δ / wheelbase), and the swivel
             follows the steer command with a lag, so a model fed it can predict the
             expert's steer from it alone and ignore the image: the "copycat" shortcut of
-            behaviour cloning with observation histories (Wen et al. 2020), which
-            fits the demonstrations and fails in closed loop. Off, the velocity MLP sees
-            the forward speed only (the angular input is zeroed).
+            behaviour cloning with observation histories (Wen et al. 2020), which can
+            fit the demonstrations and fail in closed loop (the ``keypoints`` recipe
+            does). Off, the velocity MLP sees the forward speed only (the angular input
+            is zeroed).
     """
 
     image_size: int = 80

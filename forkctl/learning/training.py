@@ -93,17 +93,6 @@ RECIPES = {
         ),
     ),
     "default-linear": Recipe("default-linear", model=CNNLSTMConfig(use_angular=False)),
-    "keypoints-linear": Recipe(
-        "keypoints-linear",
-        model=CNNLSTMConfig(
-            conv_channels=(16, 32, 32),
-            conv_kernels=(5, 3, 3),
-            conv_strides=(2, 2, 1),
-            readout="spatial-softmax",
-            keypoints=32,
-            use_angular=False,
-        ),
-    ),
     "default-160": Recipe(
         "default-160",
         model=CNNLSTMConfig(image_size=160, conv_kernels=(8, 3, 3, 3), conv_strides=(4, 2, 2, 2)),
