@@ -270,7 +270,7 @@ def _rollout(args: argparse.Namespace):
 def _train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from forkctl.learning.training import RECIPES, train
+    from forkctl.learning.training import RECIPES, save_learning_curve, train
 
     recipe = RECIPES[args.recipe]
     if args.lr is not None:
@@ -290,8 +290,6 @@ def _train(args: argparse.Namespace) -> int:
         threads=args.threads,
         progress=not args.no_progress,
     )
-    from forkctl.learning.training import save_learning_curve
-
     save_learning_curve(
         Path(args.out) / "log.csv",
         Path(args.out) / "learning_curve.png",

@@ -188,7 +188,11 @@ class Cache:
 def dataset_runs(dataset: str | Path) -> list[Path]:
     """The run bags of a dataset folder, in the order of its ``dataset.json``."""
     root = Path(dataset)
-    return [root / run["path"] for run in _dataset_index(root)["runs"]]
+    return _run_paths(root, _dataset_index(root))
+
+
+def _run_paths(root: Path, index: dict) -> list[Path]:
+    return [root / run["path"] for run in index["runs"]]
 
 
 def _dataset_index(root: Path) -> dict:
@@ -218,7 +222,7 @@ def open_cache(
     """
     root = Path(dataset)
     index = _dataset_index(root)
-    runs = [root / run["path"] for run in index["runs"]]
+    runs = _run_paths(root, index)
     topics = Topics(**index.get("topics", {}))
     cache_root = root / ".cache"
     cache_root.mkdir(exist_ok=True)

@@ -409,22 +409,26 @@ def input_reliance(model: CNNLSTM, cache: Cache, runs: int = 12, seed: int = 0) 
         run = cache.runs[k]
         other = cache.runs[(k + len(cache.runs) // 2) % len(cache.runs)]
         n = min(len(run), len(other))
-
-        def frames(r, field, n=n):
-            values = torch.from_numpy(np.array(getattr(cache, field)[r.start : r.start + n]))
-            return values.permute(0, 3, 1, 2)[None] if field == "images" else values[None]
-
-        images, twists = frames(run, "images"), frames(run, "twists")
+        images, twists = _run_inputs(cache, run.start, n)
+        other_images, other_twists = _run_inputs(cache, other.start, n)
         labels = np.asarray(cache.commands[run.start : run.start + n])
         cases = {
             "true inputs": (images, twists),
-            "images of another run": (frames(other, "images"), twists),
-            "twist of another run": (images, frames(other, "twists")),
+            "images of another run": (other_images, twists),
+            "twist of another run": (images, other_twists),
         }
         for case, (i, t) in cases.items():
             prediction = model(i.to(device), t.to(device))[0][0].cpu().numpy()
             errors[case].append(((prediction - labels) ** 2).mean(axis=0))
     return {case: tuple(np.sqrt(np.mean(v, axis=0)).tolist()) for case, v in errors.items()}
+
+
+def _run_inputs(cache: Cache, start: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` frames from ``start`` as one sequence: images ``(1, n, 3, H, W)``, twists
+    ``(1, n, 2)``."""
+    images = torch.from_numpy(np.array(cache.images[start : start + n])).permute(0, 3, 1, 2)
+    twists = torch.from_numpy(np.array(cache.twists[start : start + n]))
+    return images[None], twists[None]
 
 
 def _recipe_dict(recipe: Recipe) -> dict:
