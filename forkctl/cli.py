@@ -28,6 +28,16 @@ def _executor(workers: int | None) -> Iterator[Executor | None]:
         yield executor
 
 
+def _add_state_feedback(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--state-feedback",
+        action="store_true",
+        help="the expert plans a new path from the truck's pose every step, so that its "
+        "command depends on the current state alone (default: it tracks the path planned "
+        "at the start, replanning only far off it)",
+    )
+
+
 def _add_workers(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--workers", type=int, help="processes (0: in this process); default all cores"
@@ -154,7 +164,11 @@ def _demos(args: argparse.Namespace) -> int:
     vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
     with _executor(args.workers) as executor:
         counts = record_demonstrations(
-            partial(MPCExpert, style_seed=None) if args.nominal_style else MPCExpert,
+            partial(
+                MPCExpert,
+                style_seed=None if args.nominal_style else 0,
+                state_feedback=args.state_feedback,
+            ),
             vehicle,
             episodes,
             dataset,
@@ -346,7 +360,7 @@ def _dagger(args: argparse.Namespace) -> int:
         args.checkpoint,
         args.demos,
         args.out,
-        lambda: MPCExpert(style_seed=None),
+        partial(MPCExpert, style_seed=None, state_feedback=args.state_feedback),
         KinematicSim,
         GRIDS[args.grid],
         config,
@@ -422,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the expert drives its nominal style every run (default: a style drawn per run)",
     )
+    _add_state_feedback(demos)
     demos.add_argument(
         "--command-noise",
         type=float,
@@ -553,6 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
         "training from scratch)",
     )
     dagger.add_argument("--seed", type=int, default=0)
+    _add_state_feedback(dagger)
     _add_rollouts(dagger, every=2)
     dagger.add_argument("--no-progress", action="store_true")
     dagger.set_defaults(run=_dagger)

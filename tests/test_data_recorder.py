@@ -188,6 +188,22 @@ def test_cli_demos_writes_a_dataset(tmp_path, capsys):
     assert "saved 18 runs" in capsys.readouterr().out
 
 
+def test_cli_demos_state_feedback_records_the_replanning_expert(tmp_path):
+    from forkctl.cli import main
+
+    def record(out, *flags):
+        arguments = ["demos", "--grid", "unknown-both", "--runs-per-situation", "1"]
+        arguments += ["--out", str(out), "--workers", "0", "--resolution", "32"]
+        assert main([*arguments, "--no-progress", *flags]) == 0
+        return read_run(out / "run_0003")
+
+    tracking = record(tmp_path / "tracking")
+    feedback = record(tmp_path / "feedback", "--state-feedback")
+    index = json.loads((tmp_path / "feedback" / "dataset.json").read_text())
+    assert len(index["runs"]) == 18 and all(r["outcome"] == "success" for r in index["runs"])
+    assert not np.allclose(tracking.commands[:100], feedback.commands[:100], atol=1e-3)
+
+
 class _Straight:
     uses_privileged = True
 

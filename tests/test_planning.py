@@ -210,3 +210,84 @@ def test_expert_is_perfect_on_100_random_situations_of_the_domain():
         progress=False,
     )
     assert result.success_rate == 1.0 and result.clean_success_rate == 1.0
+
+
+def test_reference_path_continues_the_turn_it_starts_in():
+    pallet_pose = Situation(5.0, -10.0, -45.0).pallet_pose
+    turning = ReferencePath.plan(START_POSE, pallet_pose, start_curvature=0.3)
+    assert turning.curvature[0] == pytest.approx(0.3, abs=0.01)
+    assert abs(ReferencePath.plan(START_POSE, pallet_pose).curvature[0]) < 1e-6
+
+
+def test_reference_path_starts_at_the_given_speed():
+    pallet_pose = Situation(0.0, -10.0, 0.0).pallet_pose
+    assert ReferencePath.plan(START_POSE, pallet_pose).speed[0] == pytest.approx(0.15)
+    assert ReferencePath.plan(START_POSE, pallet_pose, start_speed=0.8).speed[0] == 0.8
+
+
+def test_staging_lead_gives_a_truck_near_the_pallet_the_straight_remainder():
+    pallet_pose = Situation(0.0, -10.0, 20.0).pallet_pose
+    goal = final_pose(pallet_pose, ApproachShape(), ForkliftParams(), EuroPallet())
+    on_axis = Pose2D(goal.x - 1.5 * math.cos(goal.yaw), goal.y - 1.5 * math.sin(goal.yaw), goal.yaw)
+    straight = ReferencePath.plan(on_axis, pallet_pose, staging_lead=0.5)
+    assert straight.length == pytest.approx(1.5, abs=0.02)
+    assert np.max(np.abs(straight.curvature)) < 1e-6
+    # Without the lead the staging pose lies behind this truck: the path loops back to it.
+    assert ReferencePath.plan(on_axis, pallet_pose).length > 3.0
+    # Beside the axis: a short lane change that ends on the axis at the final pose.
+    lateral = (-math.sin(goal.yaw), math.cos(goal.yaw))
+    beside = Pose2D(on_axis.x + 0.1 * lateral[0], on_axis.y + 0.1 * lateral[1], goal.yaw)
+    change = ReferencePath.plan(beside, pallet_pose, staging_lead=0.5)
+    assert change.length < 1.55
+    assert (change.x[-1], change.y[-1]) == pytest.approx((goal.x, goal.y), abs=1e-9)
+    # Far out, the lead changes nothing.
+    far = ReferencePath.plan(START_POSE, pallet_pose, staging_lead=0.5)
+    assert np.array_equal(far.x, ReferencePath.plan(START_POSE, pallet_pose).x)
+
+
+def _pushed_aside(expert_factory, situation, steps=40, push=0.3):
+    """Drive ``steps`` with one expert, push the truck ``push`` m sideways; the commands of
+    that expert and of a fresh one (same observer state) at the pushed pose."""
+    vehicle = KinematicSim(render=False)
+    observation = vehicle.reset(situation, seed=0)
+    driven = expert_factory()
+    driven.reset()
+    for _ in range(steps):
+        observation = vehicle.step(driven.act(observation)).observation
+    truck = observation.privileged.truck
+    left = truck.yaw + math.pi / 2
+    start = Pose2D(truck.x + push * math.cos(left), truck.y + push * math.sin(left), truck.yaw)
+    observation = vehicle.reset(situation, seed=0, start=start)
+    actuators = (driven.actuators.speed, driven.actuators.swivel)
+    fresh = expert_factory()
+    fresh.reset()
+    fresh.actuators.reset(*actuators)
+    return driven.act(observation), fresh.act(observation)
+
+
+def test_state_feedback_expert_labels_a_state_whatever_led_to_it():
+    situation = Situation(0.0, -10.0, 30.0)
+    driven, fresh = _pushed_aside(
+        partial(MPCExpert, style_seed=None, state_feedback=True), situation
+    )
+    assert driven.speed == pytest.approx(fresh.speed, abs=1e-3)
+    assert driven.steer == pytest.approx(fresh.steer, abs=1e-3)
+    # The path-tracking expert steers back to the path it planned at the start instead.
+    driven, fresh = _pushed_aside(partial(MPCExpert, style_seed=None), situation)
+    assert abs(driven.steer - fresh.steer) > 0.05
+
+
+@pytest.mark.parametrize("situation", REPRESENTATIVE)
+def test_state_feedback_expert_picks_up(situation):
+    expert = MPCExpert(state_feedback=True)
+    record = run_episode(expert, KinematicSim(), situation, seed=0)
+    assert record.outcome.value == "success"
+    assert expert.stats.fallback_steps == 0 and expert.stats.stops == 0
+
+
+def test_state_feedback_expert_holds_still_at_the_final_pose():
+    situation = Situation(0.0, -10.0, 0.0)
+    expert = MPCExpert(style_seed=None, state_feedback=True)
+    goal = final_pose(situation.pallet_pose, expert.style.shape, ForkliftParams(), EuroPallet())
+    observation = KinematicSim(render=False).reset(situation, seed=0, start=goal)
+    assert expert.act(observation).speed == 0.0

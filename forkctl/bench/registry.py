@@ -13,6 +13,7 @@ from collections.abc import Callable
 POLICIES: dict[str, str] = {
     "stop": "forkctl.bench.baselines:StopPolicy",
     "mpc": "forkctl.planning.expert:MPCExpert",
+    "mpc-feedback": "forkctl.planning.expert:state_feedback_expert",
     "qhebb": "forkctl.learning.hebbian_policy:qhebb_policy",
     "solar": "forkctl.learning.hebbian_policy:solar_policy",
     "cnn-lstm": "forkctl.learning.cnn_lstm:cnn_lstm_policy",

@@ -34,7 +34,7 @@ from forkctl.planning.mpc import (
     PathTrackingMPC,
     TrackingWeights,
 )
-from forkctl.planning.path import ApproachShape, ReferencePath
+from forkctl.planning.path import ApproachShape, ReferencePath, final_pose
 from forkctl.types import Command, Observation, Pose2D
 from forkctl.world.pallet import EuroPallet
 
@@ -92,6 +92,15 @@ class MPCExpert:
         nominal_style: the style used when ``style_seed`` is ``None``.
         replan_distance, replan_heading_deg: off-path errors that trigger a new path
             from wherever the truck is (e.g. after a learner drove it, in DAgger).
+        state_feedback: plan a new path from the truck's pose at every step (with
+            ``staging_lead``, see ``ReferencePath.plan``), so that the command is a
+            function of the current state (relative pose, speed, swivel, style) alone,
+            not of where the episode started. This is the expert DAgger assumes: two
+            alike scenes get alike labels, whatever path led to them.
+        staging_lead: with ``state_feedback``, how far ahead of the truck's projection
+            onto the pallet's axis the staging pose may lie at the least, m.
+        arrival_distance: with ``state_feedback``, the expert stops once the truck is
+            this close to the final pose along the pallet's axis (or past it), m.
         odometry_gain: weight of the measured speed against the observer's prediction.
 
     >>> from forkctl import KinematicSim, Situation
@@ -114,6 +123,9 @@ class MPCExpert:
         replan_distance: float = 0.5,
         replan_heading_deg: float = 35.0,
         odometry_gain: float = 0.5,
+        state_feedback: bool = False,
+        staging_lead: float = 0.5,
+        arrival_distance: float = 0.01,
     ) -> None:
         self.style_seed = style_seed
         self.params, self.pallet, self.config = params, pallet, config
@@ -121,6 +133,9 @@ class MPCExpert:
         self.replan_distance = replan_distance
         self.replan_heading = math.radians(replan_heading_deg)
         self.odometry_gain = odometry_gain
+        self.state_feedback = state_feedback
+        self.staging_lead = staging_lead
+        self.arrival_distance = arrival_distance
         self.mpc = PathTrackingMPC(params, config, nominal_style.weights)
         self.actuators = ActuatorLags(params, config.dt)
         self._lead_speed = config.dt / 2 + params.drive_time_constant
@@ -151,15 +166,35 @@ class MPCExpert:
             raise ValueError("MPCExpert needs the privileged truck and pallet poses")
         truck, pallet_pose = observation.privileged.truck, observation.privileged.pallet
         self.stats.steps += 1
-        if self.path is None:
-            self._replan(truck, pallet_pose)
-        self._index = self.path.project(truck.x, truck.y, self._index)
-        lateral, heading = self.path.errors(truck, self._index)
-        if abs(lateral) > self.replan_distance or abs(heading) > self.replan_heading:
-            self._replan(truck, pallet_pose)
+        speed = self._observed_speed(observation)
+        if self.state_feedback:
+            goal = final_pose(pallet_pose, self.style.shape, self.params, self.pallet)
+            to_goal = (goal.x - truck.x) * math.cos(goal.yaw) + (goal.y - truck.y) * math.sin(
+                goal.yaw
+            )
+            if to_goal < self.arrival_distance:  # at (or past) the final pose: hold still
+                self._plan = None
+                return self._send(0.0, self.actuators.swivel)
+            self.path = ReferencePath.plan(
+                truck,
+                pallet_pose,
+                self.style.shape,
+                self.params,
+                self.pallet,
+                start_speed=max(0.15, speed),
+                staging_lead=self.staging_lead,
+                start_curvature=self._curvature(),
+            )
+            self._index = 0
+        else:
+            if self.path is None:
+                self._replan(truck, pallet_pose)
+            self._index = self.path.project(truck.x, truck.y, self._index)
+            lateral, heading = self.path.errors(truck, self._index)
+            if abs(lateral) > self.replan_distance or abs(heading) > self.replan_heading:
+                self._replan(truck, pallet_pose)
         reference = self.path.walk(self._index, self.config.dt, self.config.horizon)
         yaw = reference[0, 2] + math.remainder(truck.yaw - reference[0, 2], 2 * math.pi)
-        speed = self._observed_speed(observation)
         state = np.array([truck.x, truck.y, yaw, speed, self.actuators.swivel])
         solution = self.mpc.solve(state, reference, self.style.weights)
         self.stats.solves += 1
@@ -211,6 +246,11 @@ class MPCExpert:
         self.actuators.speed = speed
         return speed
 
+    def _curvature(self) -> float:
+        """The front-axle path's curvature at the observer's swivel, ``−tan δ / L`` (clipped)."""
+        swivel = max(-1.2, min(1.2, self.actuators.swivel))  # |δ| ≤ 69°: |κ| ≤ 1.7 / L
+        return -math.tan(swivel) / self.params.wheelbase
+
     def _send(self, speed: float, swivel: float) -> Command:
         """Clip the set-points to the truck's limits, advance the observer, make the command."""
         speed = float(np.clip(speed, -self.params.max_speed, self.params.max_speed))
@@ -227,3 +267,8 @@ class MPCExpert:
         )
         self._index = 0
         self.mpc.reset()
+
+
+def state_feedback_expert(**kwargs) -> MPCExpert:
+    """``MPCExpert(state_feedback=True)``: replans from the truck's pose every step."""
+    return MPCExpert(state_feedback=True, **kwargs)

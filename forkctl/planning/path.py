@@ -71,25 +71,31 @@ def final_pose(
     return Pose2D(x, y, pallet_pose.yaw)
 
 
-def _quintic_hermite(p0, t0, p1, t1, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points, first and second derivatives of the quintic Hermite with zero end accelerations."""
+def _quintic_hermite(p0, t0, p1, t1, n: int, a0=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points, first and second derivatives of the quintic Hermite curve.
+
+    Its second derivative is ``a0`` at the start (zero by default) and zero at the end.
+    """
     t = np.linspace(0.0, 1.0, n)[:, None]
     t2, t3, t4, t5 = t**2, t**3, t**4, t**5
     h0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
     h1 = t - 6 * t3 + 8 * t4 - 3 * t5
+    h2 = 0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5
     h4 = -4 * t3 + 7 * t4 - 3 * t5
     h5 = 10 * t3 - 15 * t4 + 6 * t5
     d0 = -30 * t2 + 60 * t3 - 30 * t4
     d1 = 1 - 18 * t2 + 32 * t3 - 15 * t4
+    d2 = t - 4.5 * t2 + 6 * t3 - 2.5 * t4
     d4 = -12 * t2 + 28 * t3 - 15 * t4
     d5 = 30 * t2 - 60 * t3 + 30 * t4
     s0 = -60 * t + 180 * t2 - 120 * t3
     s1 = -36 * t + 96 * t2 - 60 * t3
+    s2 = 1 - 9 * t + 18 * t2 - 10 * t3
     s4 = -24 * t + 84 * t2 - 60 * t3
     s5 = 60 * t - 180 * t2 + 120 * t3
-    points = h0 * p0 + h1 * t0 + h4 * t1 + h5 * p1
-    first = d0 * p0 + d1 * t0 + d4 * t1 + d5 * p1
-    second = s0 * p0 + s1 * t0 + s4 * t1 + s5 * p1
+    points = h0 * p0 + h1 * t0 + h2 * a0 + h4 * t1 + h5 * p1
+    first = d0 * p0 + d1 * t0 + d2 * a0 + d4 * t1 + d5 * p1
+    second = s0 * p0 + s1 * t0 + s2 * a0 + s4 * t1 + s5 * p1
     return points, first, second
 
 
@@ -134,20 +140,42 @@ class ReferencePath:
         params: ForkliftParams = ForkliftParams(),
         pallet: EuroPallet = EuroPallet(),
         ds: float = 0.02,
+        start_speed: float = 0.15,
+        staging_lead: float | None = None,
+        start_curvature: float = 0.0,
     ) -> ReferencePath:
-        """The approach from ``start`` into the pallet at ``pallet_pose``."""
+        """The approach from ``start`` into the pallet at ``pallet_pose``.
+
+        Args:
+            start_speed: the reference speed at the start (never zero: the truck must get
+                going); a replanning caller passes the truck's current speed.
+            staging_lead: ``None`` keeps the staging pose where the shape puts it. A
+                distance makes the path a function of the start pose for a truck already
+                near or on the straight run: the staging pose then moves to at most this
+                far ahead of the truck's projection onto the pallet's axis, so that a
+                truck on the axis gets the straight remainder and one beside it a short
+                lane change, continuous with the full approach further out.
+            start_curvature: the path's curvature at the start, 1/m (left positive); a
+                replanning caller passes the truck's, so that the new path continues
+                the turn the truck is in instead of asking for a straight wheel first.
+        """
         goal = final_pose(pallet_pose, shape, params, pallet)
         heading = np.array([math.cos(goal.yaw), math.sin(goal.yaw)])
-        staging = np.array([goal.x, goal.y]) - shape.staging_distance * heading
         p0 = np.array([start.x, start.y])
+        staging_distance = shape.staging_distance
+        if staging_lead is not None:
+            to_goal = float(np.dot(np.array([goal.x, goal.y]) - p0, heading))
+            staging_distance = min(staging_distance, max(0.0, to_goal - staging_lead))
+        staging = np.array([goal.x, goal.y]) - staging_distance * heading
         distance = float(np.linalg.norm(staging - p0))
         pieces_xy, pieces_yaw, pieces_kappa = [], [], []
         if distance > 1e-3:
             scale = shape.tangent_scale * distance
             t0 = scale * np.array([math.cos(start.yaw), math.sin(start.yaw)])
             t1 = scale * heading
+            a0 = start_curvature * scale**2 * np.array([-math.sin(start.yaw), math.cos(start.yaw)])
             n = max(50, int(8 * distance / ds))
-            points, first, second = _quintic_hermite(p0, t0, staging, t1, n)
+            points, first, second = _quintic_hermite(p0, t0, staging, t1, n, a0)
             speed = np.hypot(first[:, 0], first[:, 1])
             kappa = (first[:, 0] * second[:, 1] - first[:, 1] * second[:, 0]) / np.maximum(
                 speed, 1e-9
@@ -155,8 +183,8 @@ class ReferencePath:
             pieces_xy.append(points)
             pieces_yaw.append(np.arctan2(first[:, 1], first[:, 0]))
             pieces_kappa.append(kappa)
-        n_line = max(2, int(math.ceil(shape.staging_distance / ds)) + 1)
-        line = staging + np.linspace(0.0, shape.staging_distance, n_line)[:, None] * heading
+        n_line = max(2, int(math.ceil(staging_distance / ds)) + 1)
+        line = staging + np.linspace(0.0, staging_distance, n_line)[:, None] * heading
         pieces_xy.append(line if not pieces_xy else line[1:])
         pieces_yaw.append(np.full(len(pieces_xy[-1]), goal.yaw))
         pieces_kappa.append(np.zeros(len(pieces_xy[-1])))
@@ -174,8 +202,8 @@ class ReferencePath:
         y = np.interp(s, s_raw, xy[:, 1])
         yaw = np.interp(s, s_raw, yaw)
         kappa = np.interp(s, s_raw, kappa)
-        staging_s = float(s[-1] - shape.staging_distance)
-        speed = _speed_profile(s, kappa, staging_s, shape)
+        staging_s = float(s[-1] - staging_distance)
+        speed = _speed_profile(s, kappa, staging_s, shape, start_speed)
         return ReferencePath(s, x, y, yaw, kappa, speed, staging_s)
 
     def project(self, x: float, y: float, hint: int = 0, window: int = 400) -> int:
@@ -206,7 +234,11 @@ class ReferencePath:
 
 
 def _speed_profile(
-    s: np.ndarray, kappa: np.ndarray, staging_s: float, shape: ApproachShape
+    s: np.ndarray,
+    kappa: np.ndarray,
+    staging_s: float,
+    shape: ApproachShape,
+    start_speed: float = 0.15,
 ) -> np.ndarray:
     """Cruise, slow in curves, creep on the insertion run, stop at the end; accel/decel bounded."""
     limit = np.full_like(s, shape.cruise_speed)
@@ -223,7 +255,6 @@ def _speed_profile(
     )
     for i in range(len(s) - 2, -1, -1):  # braking: v² ≤ v_next² + 2·a·ds
         speed[i] = min(speed[i], math.sqrt(speed[i + 1] ** 2 + 2 * braking[i] * ds[i]))
-    start_speed = 0.15  # never a zero reference at the start: the truck must get going
     speed[0] = min(speed[0], start_speed)
     for i in range(1, len(s)):  # acceleration
         speed[i] = min(speed[i], math.sqrt(speed[i - 1] ** 2 + 2 * shape.acceleration * ds[i - 1]))
