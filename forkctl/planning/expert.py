@@ -14,6 +14,9 @@ dispersion"): with ``style_seed`` set, every episode draws its own ``ExpertStyle
 (staging distance, curve shape, speeds, weights) from ``(style_seed, episode)``, so
 the attempts of a situation take visibly different but successful paths, reproducibly.
 
+With ``state_feedback`` the expert plans anew from the truck's pose at every step, so
+its command depends on the current state alone, the expert that DAgger assumes.
+
 Failures never raise: a solve that does not succeed is counted, the rest of the last
 good plan is played out, and when that is used up the expert stops.
 """
@@ -97,8 +100,8 @@ class MPCExpert:
             function of the current state (relative pose, speed, swivel, style) alone,
             not of where the episode started. This is the expert DAgger assumes: two
             alike scenes get alike labels, whatever path led to them.
-        staging_lead: with ``state_feedback``, how far ahead of the truck's projection
-            onto the pallet's axis the staging pose may lie at the least, m.
+        staging_lead: with ``state_feedback``, the staging pose lies at least this far
+            ahead of the truck's projection onto the pallet's axis, m.
         arrival_distance: with ``state_feedback``, the expert stops once the truck is
             this close to the final pose along the pallet's axis (or past it), m.
         odometry_gain: weight of the measured speed against the observer's prediction.
@@ -248,7 +251,7 @@ class MPCExpert:
 
     def _curvature(self) -> float:
         """The front-axle path's curvature at the observer's swivel, ``−tan δ / L`` (clipped)."""
-        swivel = max(-1.2, min(1.2, self.actuators.swivel))  # |δ| ≤ 69°: |κ| ≤ 1.7 / L
+        swivel = max(-1.2, min(1.2, self.actuators.swivel))  # |δ| ≤ 69°: |κ| ≤ 2.6 / L
         return -math.tan(swivel) / self.params.wheelbase
 
     def _send(self, speed: float, swivel: float) -> Command:

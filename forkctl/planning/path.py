@@ -151,7 +151,7 @@ class ReferencePath:
                 going); a replanning caller passes the truck's current speed.
             staging_lead: ``None`` keeps the staging pose where the shape puts it. A
                 distance makes the path a function of the start pose for a truck already
-                near or on the straight run: the staging pose then moves to at most this
+                near or on the straight run: the staging pose then stays at least this
                 far ahead of the truck's projection onto the pallet's axis, so that a
                 truck on the axis gets the straight remainder and one beside it a short
                 lane change, continuous with the full approach further out.
