@@ -134,16 +134,27 @@ def _learn_online(args: argparse.Namespace) -> int:
     from forkctl.sim.kinematic import KinematicSim
 
     overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
-    learner = HebbianPolicy(HebbianConfig(variant=args.variant, **overrides))
+    if args.init:
+        learner = HebbianPolicy.load(args.init, **overrides)
+    else:
+        config = HebbianConfig(variant=args.variant, features=args.features, **overrides)
+        learner = HebbianPolicy(config)
     episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.attempts)]
     stats = learn_online(
-        learner, MPCExpert(style_seed=0), KinematicSim(), episodes, progress=not args.no_progress
+        learner,
+        MPCExpert(style_seed=0, state_feedback=args.state_feedback),
+        KinematicSim(),
+        episodes,
+        progress=not args.no_progress,
+        beta=args.beta,
+        seed=args.seed,
     )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     learner.save(args.out)
     print(
-        f"learned from {stats['frames']} frames of {stats['episodes']} expert runs "
-        f"({stats['teacher_successes']} successful); wrote {args.out}"
+        f"learned from {stats['frames']} frames of {stats['episodes']} runs "
+        f"({stats['learner_frames']} frames driven by the learner; {stats['successes']} "
+        f"runs successful); wrote {args.out}"
     )
     return 0
 
@@ -589,10 +600,26 @@ def build_parser() -> argparse.ArgumentParser:
         "saved to OUT.",
     )
     online.add_argument("--variant", choices=["qhebb", "solar"], default="solar")
+    online.add_argument(
+        "--features",
+        choices=["gist", "pallet-pose"],
+        default="gist",
+        help="the paper's GIST, or the pallet's pose read off the image, coded jointly",
+    )
+    _add_state_feedback(online)
     online.add_argument("--grid", choices=sorted(GRIDS), default="known")
     online.add_argument("--attempts", type=int, default=5)
     online.add_argument("--gamma", type=float, default=None, help="qHebb learning rate γ")
     online.add_argument("--q", type=float, default=None, help="qHebb power q")
+    online.add_argument(
+        "--beta",
+        type=float,
+        default=1.0,
+        help="share of steps the expert drives (1: it demonstrates; below 1 the learner "
+        "drives the rest and the expert labels the states it reaches)",
+    )
+    online.add_argument("--init", metavar="FILE.npz", help="go on teaching this saved learner")
+    online.add_argument("--seed", type=int, default=0, help="seed of the β draws")
     online.add_argument("--out", required=True, metavar="FILE.npz")
     online.add_argument("--no-progress", action="store_true")
     online.set_defaults(run=_learn_online)

@@ -153,3 +153,102 @@ def test_learn_online_learns_every_frame_the_teacher_drives():
 
 def test_learned_policies_never_ask_for_the_ground_truth():
     assert HebbianPolicy.uses_privileged is False
+
+
+POSE = None
+
+
+def pallet_pose_features():
+    global POSE
+    if POSE is None:
+        from forkctl.learning import PalletPoseFeatures
+
+        POSE = PalletPoseFeatures()
+    return POSE
+
+
+@pytest.mark.parametrize(
+    "along, lateral, heading_deg", [(1.0, 0.0, 0.0), (2.5, 0.3, -8.0), (6.0, -1.5, 25.0)]
+)
+def test_pallet_pose_features_read_the_trucks_pose_in_the_pallet_frame(along, lateral, heading_deg):
+    # The pallet at the origin facing +x; the truck `along` before its centre.
+    truck = Pose2D(-along, lateral, math.radians(heading_deg))
+    image = TopViewCamera().render(truck, Pose2D(0.0, 0.0, 0.0))
+    estimate = pallet_pose_features().pose(image)
+    assert estimate[0] == pytest.approx(along, abs=0.03)
+    assert estimate[1] == pytest.approx(lateral, abs=0.03 + 0.01 * along)
+    assert math.degrees(estimate[2]) == pytest.approx(heading_deg, abs=1.0)
+
+
+def test_pallet_pose_features_say_when_no_pallet_is_in_view():
+    image = TopViewCamera().render(START_POSE, Pose2D(50.0, 50.0, 0.0))
+    features = pallet_pose_features()
+    assert features.pose(image) is None
+    assert np.all((features(image) >= 0) & (features(image) <= 1))
+    with pytest.raises(ValueError, match="expects"):
+        features.pose(image[:80])
+
+
+def test_joint_channel_features_code_pose_and_speed_as_one_sparse_product():
+    from forkctl.learning import JointChannelFeatures
+
+    joint = JointChannelFeatures(pallet_pose_features())
+    assert joint.size == 24 * 24 * 16 * 8 + 7
+    near = TopViewCamera().render(Pose2D(-1.5, 0.0, 0.0), Pose2D(0.0, 0.0, 0.0))
+    far = TopViewCamera().render(Pose2D(-7.0, 2.0, 0.3), Pose2D(0.0, 0.0, 0.0))
+    indices, weights = joint.encode(near, Twist(0.4, 0.0))
+    assert len(indices) == 3**4 and np.all(np.diff(indices) > 0)
+    assert weights.sum() == pytest.approx(1.0)  # a product of partitions of unity
+    assert indices.max() < joint.size
+    far_indices, _ = joint.encode(far, Twist(0.4, 0.0))
+    fast_indices, _ = joint.encode(near, Twist(1.4, 0.0))
+    assert not set(indices) & set(far_indices) and not set(indices) & set(fast_indices)
+    with pytest.raises(ValueError, match="channel counts"):
+        JointChannelFeatures(pallet_pose_features(), channels=(8, 8))
+
+
+def test_hebbian_policy_with_pallet_pose_features_saves_its_coding(tmp_path):
+    policy = HebbianPolicy(HebbianConfig(variant="qhebb", features="pallet-pose", q=1.0))
+    assert policy.linkage.shape == (56, 24 * 24 * 16 * 8 + 7)
+    observation = KinematicSim(noise=False).reset(Situation(0, -10, 0))
+    policy.learn(observation, Command(0.6, -0.2))
+    policy.save(tmp_path / "pose.npz")
+    loaded = HebbianPolicy.load(tmp_path / "pose.npz")
+    assert loaded.config.features == "pallet-pose"
+    command = loaded.act(observation)
+    assert command.speed == pytest.approx(0.6, abs=0.02)
+    assert command.steer == pytest.approx(-0.2, abs=0.02)
+    with pytest.raises(ValueError, match="features"):
+        HebbianConfig(features="sift")
+
+
+class _Teacher(ScriptedPolicy):
+    def __init__(self, commands):
+        super().__init__(commands)
+        self.told = []
+
+    def executed(self, command):
+        self.told.append(command)
+
+
+def test_learn_online_lets_the_learner_drive_and_the_teacher_label():
+    learner = HebbianPolicy(HebbianConfig(variant="qhebb"))
+    teacher = _Teacher([Command(0.5, 0.3)] * 100)
+    vehicle = KinematicSim(noise=False, timeout=3.0)
+    episodes = [(Situation(0, -10, 0), 0)]
+    stats = learn_online(learner, teacher, vehicle, episodes, progress=False, beta=0.0)
+    # The learner drives the whole run and is taught every frame: it stands still, untaught,
+    # then drives as taught; the teacher is told each command that ran.
+    assert stats["frames"] == stats["learner_frames"] == 30 == learner.learner.updates
+    assert len(teacher.told) == 30 and teacher.told[0] == Command.stop()
+    assert teacher.told[-1].speed == pytest.approx(0.5, abs=0.05)
+    assert stats["successes"] == 0
+    mixed = learn_online(
+        HebbianPolicy(HebbianConfig(variant="qhebb")),
+        _Teacher([Command(0.5, 0.3)] * 100),
+        KinematicSim(noise=False, timeout=3.0),
+        episodes,
+        progress=False,
+        beta=0.5,
+    )
+    assert 0 < mixed["learner_frames"] < mixed["frames"]

@@ -4,7 +4,13 @@
 """
 
 from forkctl.learning.channels import ChannelBasis, outer_encode
-from forkctl.learning.features import ChannelEncodedFeatures, FeatureExtractor, GistFeatures
+from forkctl.learning.features import (
+    ChannelEncodedFeatures,
+    FeatureExtractor,
+    GistFeatures,
+    JointChannelFeatures,
+    PalletPoseFeatures,
+)
 from forkctl.learning.hebbian import PredictiveCoding, QHebb, absolute_prior
 from forkctl.learning.hebbian_policy import (
     CommandChannels,
@@ -25,6 +31,8 @@ __all__ = [
     "GistFeatures",
     "HebbianConfig",
     "HebbianPolicy",
+    "JointChannelFeatures",
+    "PalletPoseFeatures",
     "PredictiveCoding",
     "QHebb",
     "absolute_prior",

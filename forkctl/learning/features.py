@@ -21,7 +21,7 @@ import numpy as np
 import scipy.fft
 
 from forkctl.learning.channels import ChannelBasis
-from forkctl.types import Twist
+from forkctl.types import Pose2D, Twist
 
 
 class FeatureExtractor(Protocol):
@@ -183,3 +183,165 @@ class ChannelEncodedFeatures:
         indices, weights = np.concatenate(parts_i), np.concatenate(parts_w)
         keep = weights > 0
         return indices[keep], weights[keep]
+
+
+@dataclass(frozen=True)
+class PalletPoseFeatures:
+    """Where the pallet lies, read off the image: the truck's pose in the pallet's frame.
+
+    A classical perception front end for the associative learners, which GIST serves
+    badly here: the pallet covers about 13 × 9 of the 160² pixels, so nearly all of the
+    2048 GIST values describe the constant floor and vote for the commands' marginal.
+    Instead, the egocentric view without a pallet (floor, truck body, forks) is rendered
+    once; pallet pixels are those that differ from it, weighted by how much (which
+    gives the anti-aliased edges their coverage); the red entry mark's pixels give the
+    direction the pallet faces. From the two centroids come the truck's distance
+    along the pallet's axis (front axle to pallet centre), its lateral offset and its
+    heading relative to the axis, the quantities the expert's path is a function of.
+
+    Values are warped before they are scaled into [0, 1], so that the fixed channel
+    spacing is fine where precision matters: ``log(along − along_offset)`` (the stop in
+    front of the carriage face), ``asinh(lateral / lateral_scale)`` and
+    ``asinh(heading / heading_scale)`` (alignment on the axis).
+
+    Args:
+        resolution: the image side it expects.
+        along_range, lateral_range, heading_range_deg: the warped ranges' ends, in metres
+            and degrees before warping; values outside are clipped.
+    """
+
+    resolution: int = 160
+    along_range: tuple[float, float] = (0.85, 13.0)
+    along_offset: float = 0.8
+    lateral_range: tuple[float, float] = (-10.0, 10.0)
+    lateral_scale: float = 0.25
+    heading_range_deg: tuple[float, float] = (-110.0, 110.0)
+    heading_scale_deg: float = 8.0
+    size: int = 3
+
+    def __post_init__(self) -> None:
+        from forkctl.sim.camera import TopViewCamera  # the scene's geometry and colours
+
+        camera = TopViewCamera(resolution=self.resolution)
+        empty = camera.render(Pose2D(0.0, 0.0, 0.0), Pose2D(1e4, 1e4, 0.0))
+        rows = camera.pixel_to_truck(np.arange(self.resolution) + 0.5, 0.0)[0]
+        cols = camera.pixel_to_truck(0.0, np.arange(self.resolution) + 0.5)[1]
+        object.__setattr__(self, "_empty", empty.astype(np.int16))
+        object.__setattr__(self, "_x_of_row", np.asarray(rows, dtype=np.float64))
+        object.__setattr__(self, "_y_of_col", np.asarray(cols, dtype=np.float64))
+        low = (
+            math.log(self.along_range[0] - self.along_offset),
+            math.asinh(self.lateral_range[0] / self.lateral_scale),
+            math.asinh(self.heading_range_deg[0] / self.heading_scale_deg),
+        )
+        high = (
+            math.log(self.along_range[1] - self.along_offset),
+            math.asinh(self.lateral_range[1] / self.lateral_scale),
+            math.asinh(self.heading_range_deg[1] / self.heading_scale_deg),
+        )
+        object.__setattr__(self, "_low", np.array(low))
+        object.__setattr__(self, "_span", np.array(high) - np.array(low))
+
+    def pose(self, image: np.ndarray) -> tuple[float, float, float] | None:
+        """``(along m, lateral m, heading rad)`` of the truck in the pallet's frame, or
+        ``None`` when no pallet (or no entry mark) is in view."""
+        if image.shape != self._empty.shape:
+            raise ValueError(
+                f"PalletPoseFeatures expects {self._empty.shape} images, got {image.shape}"
+            )
+        pixels = image.astype(np.int16)
+        change = np.abs(pixels - self._empty).sum(axis=-1)
+        weight = np.clip(change / 90.0, 0.0, 1.0)
+        red = pixels[..., 0] - pixels[..., 1]
+        mark = np.clip((red - 40) / 70.0, 0.0, 1.0) * (change > 20)
+        centre, entry = self._centroid(weight), self._centroid(mark)
+        if centre is None or entry is None:
+            return None
+        # The long (x) axis from the second moments, its sign from the entry mark.
+        dx = self._x_of_row[:, None] - centre[0]
+        dy = self._y_of_col[None, :] - centre[1]
+        total = float(weight.sum())
+        xx, yy = (weight * dx**2).sum() / total, (weight * dy**2).sum() / total
+        xy = (weight * dx * dy).sum() / total
+        yaw = 0.5 * math.atan2(2.0 * xy, xx - yy)
+        c, s = math.cos(yaw), math.sin(yaw)
+        if (centre[0] - entry[0]) * c + (centre[1] - entry[1]) * s < 0:  # face the mark away
+            yaw = math.remainder(yaw + math.pi, 2 * math.pi)
+            c, s = -c, -s
+        along = -(-centre[0] * c - centre[1] * s)  # truck origin before the centre: > 0
+        lateral = centre[0] * s - centre[1] * c
+        return along, lateral, -yaw
+
+    def _centroid(self, weight: np.ndarray) -> tuple[float, float] | None:
+        total = float(weight.sum())
+        if total < 1.0:
+            return None
+        x = float(weight.sum(axis=1) @ self._x_of_row) / total
+        y = float(weight.sum(axis=0) @ self._y_of_col) / total
+        return x, y
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        pose = self.pose(image)
+        if pose is None:  # nothing in view: the far end of the range
+            return np.array([1.0, 0.5, 0.5])
+        along, lateral, heading = pose
+        warped = np.array(
+            [
+                math.log(max(along - self.along_offset, 1e-6)),
+                math.asinh(lateral / self.lateral_scale),
+                math.asinh(math.degrees(heading) / self.heading_scale_deg),
+            ]
+        )
+        return np.clip((warped - self._low) / self._span, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class JointChannelFeatures:
+    """A few feature values and the forward speed coded jointly, as the outer (Kronecker)
+    product of their channel vectors (SOLAR II: "if independence cannot be assumed"),
+    sparse: ``3^(d+1)`` non-zero entries out of ``∏ channels · speed_channels``. The yaw
+    rate is appended, channel-coded on its own and weighted by ``yaw_rate_weight``.
+
+    The commands depend on where the truck is relative to the pallet as a whole (a turn
+    at 6 m means something else at 2 m) and on how fast it already goes (the speed
+    command leads the speed by the acceleration), so pose and speed are coded jointly.
+    Coded apart, each value would vote on its own for the commands it has seen with it:
+    the speed channels, shared by every state, for the commands' marginal.
+    """
+
+    extractor: FeatureExtractor
+    channels: tuple[int, ...] = (24, 24, 16)
+    speed_channels: int = 8
+    speed_range: tuple[float, float] = (-0.6, 1.6)
+    yaw_rate_channels: int = 7
+    yaw_rate_range: tuple[float, float] = (-1.2, 1.2)
+    yaw_rate_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.channels) != self.extractor.size:
+            raise ValueError(
+                f"JointChannelFeatures: {len(self.channels)} channel counts for an extractor "
+                f"of {self.extractor.size} values"
+            )
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.channels)) * self.speed_channels + self.yaw_rate_channels
+
+    def encode(self, image: np.ndarray, twist: Twist) -> tuple[np.ndarray, np.ndarray]:
+        """``(indices, values)`` of the non-zero entries of ``x`` (sorted)."""
+        low, high = self.speed_range
+        speed = (min(max(twist.linear, low), high) - low) / (high - low)
+        values = [*self.extractor(image), speed]
+        indices, weights = np.zeros(1, dtype=np.intp), np.ones(1)
+        for value, n in zip(values, (*self.channels, self.speed_channels), strict=True):
+            idx, w = ChannelBasis(n, 0.0, 1.0).encode_sparse(value)
+            indices = (indices[:, None] * n + idx[None, :]).ravel()
+            weights = (weights[:, None] * w[None, :]).ravel()
+        yaw_basis = ChannelBasis(self.yaw_rate_channels, *self.yaw_rate_range)
+        y_idx, y_w = yaw_basis.encode_sparse(twist.angular)
+        indices = np.concatenate([indices, self.size - self.yaw_rate_channels + y_idx.ravel()])
+        weights = np.concatenate([weights, self.yaw_rate_weight * y_w.ravel()])
+        keep = weights > 0
+        order = np.argsort(indices[keep], kind="stable")
+        return indices[keep][order], weights[keep][order]

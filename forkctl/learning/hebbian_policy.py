@@ -26,7 +26,12 @@ from tqdm.auto import tqdm
 
 from forkctl.interface import Policy, Vehicle
 from forkctl.learning.channels import ChannelBasis
-from forkctl.learning.features import ChannelEncodedFeatures, GistFeatures
+from forkctl.learning.features import (
+    ChannelEncodedFeatures,
+    GistFeatures,
+    JointChannelFeatures,
+    PalletPoseFeatures,
+)
 from forkctl.learning.hebbian import PredictiveCoding, QHebb
 from forkctl.types import Command, Observation
 
@@ -87,12 +92,22 @@ class CommandChannels:
         return None, 0.0
 
 
+FEATURES = {
+    "gist": lambda: ChannelEncodedFeatures(GistFeatures()),
+    "pallet-pose": lambda: JointChannelFeatures(PalletPoseFeatures()),
+}
+"""The learners' input codings by name (``HebbianConfig.features``)."""
+
+
 @dataclass(frozen=True)
 class HebbianConfig:
     """Everything that defines a Hebbian policy (saved with its linkage).
 
     Attributes:
         variant: ``qhebb`` or ``solar``.
+        features: ``gist`` (the paper's: GIST, 7 channels per value, concatenated) or
+            ``pallet-pose`` (``PalletPoseFeatures``, the truck's pose in the pallet's
+            frame read off the image, coded jointly in 14 × 14 × 12 channels).
         gamma, q: the qHebb update's rate and power (eq. 2).
         speed_bias: SOLAR relative prior on speed while driving (normalized units added
             to the represented speed, eq. 4), 0 to disable.
@@ -102,6 +117,7 @@ class HebbianConfig:
     """
 
     variant: str = "solar"
+    features: str = "gist"
     gamma: float = 0.02
     q: float = 2.0
     speed_bias: float = 0.0
@@ -113,6 +129,10 @@ class HebbianConfig:
         if self.variant not in ("qhebb", "solar"):
             raise ValueError(
                 f"HebbianConfig.variant must be 'qhebb' or 'solar', got {self.variant!r}"
+            )
+        if self.features not in FEATURES:
+            raise ValueError(
+                f"HebbianConfig.features must be one of {sorted(FEATURES)}, got {self.features!r}"
             )
 
 
@@ -132,7 +152,7 @@ class HebbianPolicy:
         features: ChannelEncodedFeatures | None = None,
     ) -> None:
         self.config = config
-        self.features = features or ChannelEncodedFeatures(GistFeatures())
+        self.features = features or FEATURES[config.features]()
         self.outputs = CommandChannels()
         self.learner = QHebb(self.outputs.size, self.features.size, config.gamma, config.q)
         self.coding = PredictiveCoding()
@@ -218,27 +238,45 @@ def learn_online(
     vehicle: Vehicle,
     episodes: Sequence[tuple],
     progress: bool = True,
+    beta: float = 1.0,
+    seed: int = 0,
 ) -> dict:
-    """Let ``teacher`` drive ``episodes`` (``(situation, seed)`` pairs) while ``learner`` learns.
+    """Let ``teacher`` label ``episodes`` (``(situation, seed)`` pairs) while ``learner`` learns.
 
     The teacher gets the full observation (it may be a privileged expert); the learner
-    learns from the image and twist only. Returns counts of frames and successes.
+    learns from the image and twist only, every frame, the teacher's command as target.
+    With ``beta = 1`` the teacher drives (learning from demonstration). With ``beta < 1``
+    the learner's own command is executed at each step with probability ``1 − beta``
+    (learning while driving, DAgger-style), so that it meets, and is taught, the states
+    its own mistakes lead to; a teacher that offers ``executed(command)`` is told which
+    command ran. Returns counts of frames, learner-driven frames and successes.
     """
-    frames = successes = 0
-    for situation, seed in tqdm(episodes, disable=not progress, unit="run", desc="learn"):
-        observation = vehicle.reset(situation, seed=seed)
+    rng = np.random.default_rng(seed)
+    frames = learner_frames = successes = 0
+    for situation, episode_seed in tqdm(episodes, disable=not progress, unit="run", desc="learn"):
+        observation = vehicle.reset(situation, seed=episode_seed)
         teacher.reset()
         learner.reset()
         while True:
-            command = teacher.act(observation)
+            command = executed = teacher.act(observation)
+            if beta < 1.0 and rng.random() >= beta:
+                executed = learner.act(observation.without_privileged())
+                learner_frames += 1
+                if hasattr(teacher, "executed"):
+                    teacher.executed(executed)
             learner.learn(observation, command)
             frames += 1
-            result = vehicle.step(command)
+            result = vehicle.step(executed)
             observation = result.observation
             if result.done:
                 successes += result.outcome.value == "success"
                 break
-    return {"frames": frames, "episodes": len(episodes), "teacher_successes": successes}
+    return {
+        "frames": frames,
+        "learner_frames": learner_frames,
+        "episodes": len(episodes),
+        "successes": successes,
+    }
 
 
 def qhebb_policy(checkpoint: str | None = None, **overrides) -> HebbianPolicy:
