@@ -137,9 +137,13 @@ def _learn_online(args: argparse.Namespace) -> int:
     if args.init:
         learner = HebbianPolicy.load(args.init, **overrides)
     else:
+        for name in ("pose_channels", "lateral_scale", "heading_scale_deg"):
+            if getattr(args, name) is not None:
+                overrides[name] = getattr(args, name)
         config = HebbianConfig(variant=args.variant, features=args.features, **overrides)
         learner = HebbianPolicy(config)
-    episodes = [(s, k) for s in GRIDS[args.grid] for k in range(args.attempts)]
+    seeds = range(args.first_seed, args.first_seed + args.attempts)
+    episodes = [(s, k) for s in GRIDS[args.grid] for k in seeds]
     stats = learn_online(
         learner,
         MPCExpert(style_seed=0, state_feedback=args.state_feedback),
@@ -606,6 +610,17 @@ def build_parser() -> argparse.ArgumentParser:
         default="gist",
         help="the paper's GIST, or the pallet's pose read off the image, coded jointly",
     )
+    online.add_argument(
+        "--pose-channels",
+        type=int,
+        nargs=3,
+        metavar=("ALONG", "LATERAL", "HEADING"),
+        help="pallet-pose: channels per pose value",
+    )
+    online.add_argument("--lateral-scale", type=float, help="pallet-pose: asinh scale, m")
+    online.add_argument(
+        "--heading-scale", dest="heading_scale_deg", type=float, help="pallet-pose: deg"
+    )
     _add_state_feedback(online)
     online.add_argument("--grid", choices=sorted(GRIDS), default="known")
     online.add_argument("--attempts", type=int, default=5)
@@ -620,6 +635,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     online.add_argument("--init", metavar="FILE.npz", help="go on teaching this saved learner")
     online.add_argument("--seed", type=int, default=0, help="seed of the β draws")
+    online.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="run seeds FIRST_SEED … FIRST_SEED + ATTEMPTS − 1 (start perturbation, noise)",
+    )
     online.add_argument("--out", required=True, metavar="FILE.npz")
     online.add_argument("--no-progress", action="store_true")
     online.set_defaults(run=_learn_online)

@@ -208,13 +208,17 @@ def test_joint_channel_features_code_pose_and_speed_as_one_sparse_product():
 
 
 def test_hebbian_policy_with_pallet_pose_features_saves_its_coding(tmp_path):
-    policy = HebbianPolicy(HebbianConfig(variant="qhebb", features="pallet-pose", q=1.0))
-    assert policy.linkage.shape == (56, 24 * 24 * 16 * 8 + 7)
+    config = HebbianConfig(
+        variant="qhebb", features="pallet-pose", pose_channels=(12, 10, 8), lateral_scale=0.1, q=1.0
+    )
+    policy = HebbianPolicy(config)
+    assert policy.linkage.shape == (56, 12 * 10 * 8 * 8 + 7)
+    assert policy.features.extractor.lateral_scale == 0.1
     observation = KinematicSim(noise=False).reset(Situation(0, -10, 0))
     policy.learn(observation, Command(0.6, -0.2))
     policy.save(tmp_path / "pose.npz")
     loaded = HebbianPolicy.load(tmp_path / "pose.npz")
-    assert loaded.config.features == "pallet-pose"
+    assert loaded.config == config and loaded.linkage.shape == policy.linkage.shape
     command = loaded.act(observation)
     assert command.speed == pytest.approx(0.6, abs=0.02)
     assert command.steer == pytest.approx(-0.2, abs=0.02)

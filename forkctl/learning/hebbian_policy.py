@@ -93,10 +93,15 @@ class CommandChannels:
 
 
 FEATURES = {
-    "gist": lambda: ChannelEncodedFeatures(GistFeatures()),
-    "pallet-pose": lambda: JointChannelFeatures(PalletPoseFeatures()),
+    "gist": lambda config: ChannelEncodedFeatures(GistFeatures()),
+    "pallet-pose": lambda config: JointChannelFeatures(
+        PalletPoseFeatures(
+            lateral_scale=config.lateral_scale, heading_scale_deg=config.heading_scale_deg
+        ),
+        channels=config.pose_channels,
+    ),
 }
-"""The learners' input codings by name (``HebbianConfig.features``)."""
+"""The learners' input codings by name (``HebbianConfig.features``), built from the config."""
 
 
 @dataclass(frozen=True)
@@ -107,7 +112,11 @@ class HebbianConfig:
         variant: ``qhebb`` or ``solar``.
         features: ``gist`` (the paper's: GIST, 7 channels per value, concatenated) or
             ``pallet-pose`` (``PalletPoseFeatures``, the truck's pose in the pallet's
-            frame read off the image, coded jointly in 14 × 14 × 12 channels).
+            frame read off the image, coded jointly with the speed,
+            ``JointChannelFeatures``).
+        pose_channels, lateral_scale, heading_scale_deg: with ``pallet-pose``, the
+            channels of distance, lateral offset and heading, and the scales of the
+            latter two's ``asinh`` warps (m, degrees; smaller is finer near the axis).
         gamma, q: the qHebb update's rate and power (eq. 2).
         speed_bias: SOLAR relative prior on speed while driving (normalized units added
             to the represented speed, eq. 4), 0 to disable.
@@ -118,6 +127,9 @@ class HebbianConfig:
 
     variant: str = "solar"
     features: str = "gist"
+    pose_channels: tuple[int, int, int] = (24, 24, 16)
+    lateral_scale: float = 0.25
+    heading_scale_deg: float = 8.0
     gamma: float = 0.02
     q: float = 2.0
     speed_bias: float = 0.0
@@ -130,6 +142,7 @@ class HebbianConfig:
             raise ValueError(
                 f"HebbianConfig.variant must be 'qhebb' or 'solar', got {self.variant!r}"
             )
+        object.__setattr__(self, "pose_channels", tuple(self.pose_channels))  # JSON: a list
         if self.features not in FEATURES:
             raise ValueError(
                 f"HebbianConfig.features must be one of {sorted(FEATURES)}, got {self.features!r}"
@@ -152,7 +165,7 @@ class HebbianPolicy:
         features: ChannelEncodedFeatures | None = None,
     ) -> None:
         self.config = config
-        self.features = features or FEATURES[config.features]()
+        self.features = features or FEATURES[config.features](config)
         self.outputs = CommandChannels()
         self.learner = QHebb(self.outputs.size, self.features.size, config.gamma, config.q)
         self.coding = PredictiveCoding()
