@@ -193,7 +193,7 @@ def test_joint_channel_features_code_pose_and_speed_as_one_sparse_product():
     from forkctl.learning import JointChannelFeatures
 
     joint = JointChannelFeatures(pallet_pose_features())
-    assert joint.size == 24 * 24 * 16 * 8 + 7
+    assert joint.size == 32 * 40 * 32 * 8 + 7
     near = TopViewCamera().render(Pose2D(-1.5, 0.0, 0.0), Pose2D(0.0, 0.0, 0.0))
     far = TopViewCamera().render(Pose2D(-7.0, 2.0, 0.3), Pose2D(0.0, 0.0, 0.0))
     indices, weights = joint.encode(near, Twist(0.4, 0.0))
@@ -256,3 +256,16 @@ def test_learn_online_lets_the_learner_drive_and_the_teacher_label():
         beta=0.5,
     )
     assert 0 < mixed["learner_frames"] < mixed["frames"]
+
+
+def test_solar_self_feedback_runs_on_the_joint_pose_coding():
+    config = HebbianConfig(features="pallet-pose", pose_channels=(12, 10, 8), self_feedback=True)
+    policy = HebbianPolicy(config, None)
+    vehicle = KinematicSim(noise=False)
+    observation = vehicle.reset(Situation(0, -10, 0))
+    policy.learn(observation, Command(0.6, 0.0))
+    for _ in range(5):
+        command = policy.act(observation)
+        observation = vehicle.step(command).observation
+    assert command.speed == pytest.approx(0.6, abs=0.05)
+    assert policy.coding._prediction.shape == (policy.features.visual_size,)

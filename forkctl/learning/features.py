@@ -166,6 +166,11 @@ class ChannelEncodedFeatures:
     def size(self) -> int:
         return self.extractor.size * self.channels + 2 * self.twist_channels
 
+    @property
+    def visual_size(self) -> int:
+        """Length of ``x``'s leading part that codes the image (SOLAR's self-feedback)."""
+        return self.extractor.size * self.channels
+
     def encode(self, image: np.ndarray, twist: Twist) -> tuple[np.ndarray, np.ndarray]:
         """``(indices, values)`` of the non-zero entries of ``x`` (sorted)."""
         values = self.extractor(image)
@@ -214,9 +219,9 @@ class PalletPoseFeatures:
     along_range: tuple[float, float] = (0.85, 13.0)
     along_offset: float = 0.8
     lateral_range: tuple[float, float] = (-10.0, 10.0)
-    lateral_scale: float = 0.25
+    lateral_scale: float = 0.05
     heading_range_deg: tuple[float, float] = (-110.0, 110.0)
-    heading_scale_deg: float = 8.0
+    heading_scale_deg: float = 1.5
     size: int = 3
 
     def __post_init__(self) -> None:
@@ -310,7 +315,7 @@ class JointChannelFeatures:
     """
 
     extractor: FeatureExtractor
-    channels: tuple[int, ...] = (24, 24, 16)
+    channels: tuple[int, ...] = (32, 40, 32)
     speed_channels: int = 8
     speed_range: tuple[float, float] = (-0.6, 1.6)
     yaw_rate_channels: int = 7
@@ -327,6 +332,11 @@ class JointChannelFeatures:
     @property
     def size(self) -> int:
         return int(np.prod(self.channels)) * self.speed_channels + self.yaw_rate_channels
+
+    @property
+    def visual_size(self) -> int:
+        """Length of ``x``'s leading part that codes the image (here jointly with the speed)."""
+        return int(np.prod(self.channels)) * self.speed_channels
 
     def encode(self, image: np.ndarray, twist: Twist) -> tuple[np.ndarray, np.ndarray]:
         """``(indices, values)`` of the non-zero entries of ``x`` (sorted)."""

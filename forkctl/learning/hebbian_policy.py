@@ -127,9 +127,9 @@ class HebbianConfig:
 
     variant: str = "solar"
     features: str = "gist"
-    pose_channels: tuple[int, int, int] = (24, 24, 16)
-    lateral_scale: float = 0.25
-    heading_scale_deg: float = 8.0
+    pose_channels: tuple[int, int, int] = (32, 40, 32)
+    lateral_scale: float = 0.05
+    heading_scale_deg: float = 1.5
     gamma: float = 0.02
     q: float = 2.0
     speed_bias: float = 0.0
@@ -202,7 +202,7 @@ class HebbianPolicy:
 
     def _self_feedback(self, x: tuple[np.ndarray, np.ndarray], command: Command) -> None:
         """SOLAR III-B/C: reinforce (or inhibit) the decoded mode by the predictability offset."""
-        n_image = self.features.extractor.size * self.features.channels
+        n_image = self.features.visual_size
         dense = np.zeros(n_image)
         image_part = x[0] < n_image
         dense[x[0][image_part]] = x[1][image_part]
