@@ -10,6 +10,10 @@ Baselines, run interleaved in the same process:
   ``C = ((1 − γ)·C^q + γ·(y xᵀ)^q)^{1/q}``, and ``y = C x``.
 
 Goals: ≥ 500 GIST frames/s; ≥ 2,000 predict + learn/s (the paper needed 15 frames/s).
+
+The pallet-pose front end is timed the same way: its coding per frame beside GIST's,
+and the learner at its size (56 × 327,687, 81 non-zero inputs, q = 1) beside eq. 2 on
+the dense matrix.
 """
 
 from __future__ import annotations
@@ -23,7 +27,14 @@ import numpy as np
 from _timing import pin_one_core, rates
 
 from forkctl import KNOWN, Command, TopViewCamera, Twist
-from forkctl.learning import ChannelEncodedFeatures, CommandChannels, GistFeatures, QHebb
+from forkctl.learning import (
+    ChannelEncodedFeatures,
+    CommandChannels,
+    GistFeatures,
+    JointChannelFeatures,
+    PalletPoseFeatures,
+    QHebb,
+)
 from forkctl.world import START_POSE
 
 
@@ -111,6 +122,57 @@ def main() -> None:
     print(
         f"qHebb predict + learn, {outputs.size} outputs × {features.size:,} inputs "
         f"({len(inputs[0][0]):,} non-zero), q = 2, per second on one core"
+    )
+    print(
+        f"  forkctl {result['forkctl']:8,.0f}   dense eq. 2 {result['dense']:8,.0f}   "
+        f"{result['forkctl'] / result['dense']:.1f}×"
+    )
+
+    # The pallet-pose front end: features + joint coding, and the learner at its size.
+    joint = JointChannelFeatures(PalletPoseFeatures())
+    twists = [Twist(0.8, 0.1)] * len(images)
+
+    def encode_pose(n=200):
+        for k in range(n):
+            joint.encode(images[k % len(images)], twists[k % len(twists)])
+        return n
+
+    def encode_gist(n=100):
+        for k in range(n):
+            features.encode(images[k % len(images)], twists[k % len(twists)])
+        return n
+
+    result = rates({"pose": encode_pose, "gist": encode_gist})
+    print("Input coding per frame at 160², frames/s on one core")
+    print(
+        f"  pallet pose + joint channels {result['pose']:8,.0f}   GIST + channels "
+        f"{result['gist']:8,.0f}   {result['pose'] / result['gist']:.1f}×"
+    )
+    pose_inputs = [joint.encode(image, Twist(0.8, 0.1)) for image in images]
+    pose_learner = QHebb(outputs.size, joint.size, gamma=1e-5, q=1.0)
+    pose_dense = np.zeros((outputs.size, joint.size))
+
+    def pose_ours(n=2000):
+        for k in range(n):
+            x, y = pose_inputs[k % len(pose_inputs)], targets[k % len(targets)]
+            pose_learner.predict(x)
+            pose_learner.learn(x, y)
+        return n
+
+    def pose_dense_eq2(n=5):
+        nonlocal pose_dense
+        for k in range(n):
+            (xi, xv), (yi, yv) = pose_inputs[k % len(pose_inputs)], targets[k % len(targets)]
+            x, y = np.zeros(joint.size), np.zeros(outputs.size)
+            x[xi], y[yi] = xv, yv
+            pose_dense @ x
+            pose_dense = (1 - 1e-5) * pose_dense + 1e-5 * np.outer(y, x)
+        return n
+
+    result = rates({"forkctl": pose_ours, "dense": pose_dense_eq2})
+    print(
+        f"qHebb predict + learn, {outputs.size} outputs × {joint.size:,} inputs "
+        f"({len(pose_inputs[0][0])} non-zero), q = 1, per second on one core"
     )
     print(
         f"  forkctl {result['forkctl']:8,.0f}   dense eq. 2 {result['dense']:8,.0f}   "

@@ -134,6 +134,8 @@ def _learn_online(args: argparse.Namespace) -> int:
     from forkctl.sim.kinematic import KinematicSim
 
     overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
+    if args.features == "pallet-pose" and not args.init:  # see the README's Hebbian section
+        overrides = {"gamma": 1e-5, "q": 1.0, **overrides}
     if args.init:
         learner = HebbianPolicy.load(args.init, **overrides)
     else:
@@ -624,8 +626,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_state_feedback(online)
     online.add_argument("--grid", choices=sorted(GRIDS), default="known")
     online.add_argument("--attempts", type=int, default=5)
-    online.add_argument("--gamma", type=float, default=None, help="qHebb learning rate γ")
-    online.add_argument("--q", type=float, default=None, help="qHebb power q")
+    online.add_argument(
+        "--gamma",
+        type=float,
+        default=None,
+        help="qHebb learning rate γ (default 0.02; 1e-5 with --features pallet-pose)",
+    )
+    online.add_argument(
+        "--q", type=float, default=None, help="qHebb power q (default 2; 1 with pallet-pose)"
+    )
     online.add_argument(
         "--beta",
         type=float,

@@ -26,7 +26,14 @@ ALLOWED = {
     "sim": {"types", "interface", "kinematics", "world"},
     "planning": {"types", "interface", "kinematics", "world"},
     "data": {"types", "interface", "kinematics", "world", "sim"},
-    "learning": {"types", "interface", "kinematics", "world", "data"},
+    "learning": {
+        "types",
+        "interface",
+        "kinematics",
+        "world",
+        "sim",
+        "data",
+    },  # sim: the camera's geometry
     "bench": {"types", "interface", "kinematics", "world", "sim"},  # policies by name only
     "cli": set(ORDER),
 }
