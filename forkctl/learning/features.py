@@ -9,6 +9,10 @@ halved to ``resolution / 2``, the two coarse ones on it halved again.
 
 ``ChannelEncodedFeatures`` turns any extractor's values (and the twist) into the sparse
 channel vector the associative learner takes: 7 channels per value (14,336 for GIST).
+
+``PalletPoseFeatures`` is forkctl's alternative front end: the truck's pose in the
+pallet's frame, read off the image, which ``JointChannelFeatures`` codes jointly with the
+forward speed (an outer-product channel vector, 81 non-zero entries).
 """
 
 from __future__ import annotations
@@ -199,10 +203,11 @@ class PalletPoseFeatures:
     2048 GIST values describe the constant floor and vote for the commands' marginal.
     Instead, the egocentric view without a pallet (floor, truck body, forks) is rendered
     once; pallet pixels are those that differ from it, weighted by how much (which
-    gives the anti-aliased edges their coverage); the red entry mark's pixels give the
-    direction the pallet faces. From the two centroids come the truck's distance
-    along the pallet's axis (front axle to pallet centre), its lateral offset and its
-    heading relative to the axis, the quantities the expert's path is a function of.
+    gives the anti-aliased edges their coverage). Their centroid and second moments
+    give the pallet's centre and long axis, and the red entry mark's centroid the sign
+    of the axis. From these come the truck's distance along the pallet's axis (front
+    axle to pallet centre), its lateral offset and its heading relative to the axis,
+    the quantities the expert's path is a function of.
 
     Values are warped before they are scaled into [0, 1], so that the fixed channel
     spacing is fine where precision matters: ``log(along − along_offset)`` (the stop in
@@ -213,6 +218,10 @@ class PalletPoseFeatures:
         resolution: the image side it expects.
         along_range, lateral_range, heading_range_deg: the warped ranges' ends, in metres
             and degrees before warping; values outside are clipped.
+        along_offset: where the distance's log warp is singular, m (just before the
+            final pose's 1.0 m).
+        lateral_scale, heading_scale_deg: the asinh warps' scales (m, degrees): channels
+            are about this fine next to the axis and coarser away from it.
     """
 
     resolution: int = 160
@@ -222,7 +231,10 @@ class PalletPoseFeatures:
     lateral_scale: float = 0.05
     heading_range_deg: tuple[float, float] = (-110.0, 110.0)
     heading_scale_deg: float = 1.5
-    size: int = 3
+
+    @property
+    def size(self) -> int:
+        return 3
 
     def __post_init__(self) -> None:
         from forkctl.sim.camera import TopViewCamera  # the scene's geometry and colours
@@ -273,7 +285,7 @@ class PalletPoseFeatures:
         if (centre[0] - entry[0]) * c + (centre[1] - entry[1]) * s < 0:  # face the mark away
             yaw = math.remainder(yaw + math.pi, 2 * math.pi)
             c, s = -c, -s
-        along = -(-centre[0] * c - centre[1] * s)  # truck origin before the centre: > 0
+        along = centre[0] * c + centre[1] * s  # truck origin before the centre: > 0
         lateral = centre[0] * s - centre[1] * c
         return along, lateral, -yaw
 
@@ -305,7 +317,8 @@ class JointChannelFeatures:
     """A few feature values and the forward speed coded jointly, as the outer (Kronecker)
     product of their channel vectors (SOLAR II: "if independence cannot be assumed"),
     sparse: ``3^(d+1)`` non-zero entries out of ``∏ channels · speed_channels``. The yaw
-    rate is appended, channel-coded on its own and weighted by ``yaw_rate_weight``.
+    rate is appended, channel-coded on its own and weighted by ``yaw_rate_weight`` (0 by
+    default, so it is left out).
 
     The commands depend on where the truck is relative to the pallet as a whole (a turn
     at 6 m means something else at 2 m) and on how fast it already goes (the speed

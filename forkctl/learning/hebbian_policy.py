@@ -1,13 +1,16 @@
 """``HebbianPolicy``: qHebb / SOLAR associative learning as a forklift ``Policy``.
 
 Input: the channel-encoded GIST of the top view plus the channel-encoded twist
-(``ChannelEncodedFeatures``). Output, as in the paper: speed and steer in a 7 × 8
-outer-product channel representation, the steer magnitude mapped by
+(``ChannelEncodedFeatures``, the paper's), or the truck's pose in the pallet's frame read
+off the image and coded jointly with the speed (``HebbianConfig(features="pallet-pose")``).
+Output, as in the paper: speed and steer in a 7 × 8 outer-product channel
+representation, the steer magnitude mapped by
 ``s ↦ sign(s)·|s|^{1/2}`` before encoding (finer resolution near straight ahead) and
 back after decoding. The strongest joint mode is decoded (``CommandChannels.decode``).
 
 Learning is online (``learn_online``): while a teacher ``Policy`` (the MPC expert)
-drives, every frame updates the linkage with the teacher's command; then the policy
+drives, every frame updates the linkage with the teacher's command (with ``beta < 1`` the
+learner drives part of the time, and is taught the states it reaches); then the policy
 drives alone. The ``solar`` variant can, while driving, apply a relative speed prior and
 self-feedback by predictive coding (positive and negative feedback on its own
 predictions); ``qhebb`` stays fixed once taught.
