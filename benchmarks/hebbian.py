@@ -98,48 +98,20 @@ def main() -> None:
     rng = np.random.default_rng(0)
     inputs = [features.encode(image, Twist(0.8, 0.1)) for image in images]
     targets = [outputs.encode(Command(rng.uniform(0, 1), rng.uniform(-1, 1))) for _ in images]
-    learner = QHebb(outputs.size, features.size, gamma=0.02, q=2.0)
-    dense = np.zeros((outputs.size, features.size))
-
-    def learn_ours(n=400):
-        for k in range(n):
-            x, y = inputs[k % len(inputs)], targets[k % len(targets)]
-            learner.predict(x)
-            learner.learn(x, y)
-        return n
-
-    def learn_dense(n=10):
-        nonlocal dense
-        for k in range(n):
-            (xi, xv), (yi, yv) = inputs[k % len(inputs)], targets[k % len(targets)]
-            x, y = np.zeros(features.size), np.zeros(outputs.size)
-            x[xi], y[yi] = xv, yv
-            dense @ x
-            dense = np.sqrt(0.98 * dense**2 + 0.02 * np.outer(y, x) ** 2)
-        return n
-
-    result = rates({"forkctl": learn_ours, "dense": learn_dense})
-    print(
-        f"qHebb predict + learn, {outputs.size} outputs × {features.size:,} inputs "
-        f"({len(inputs[0][0]):,} non-zero), q = 2, per second on one core"
-    )
-    print(
-        f"  forkctl {result['forkctl']:8,.0f}   dense eq. 2 {result['dense']:8,.0f}   "
-        f"{result['forkctl'] / result['dense']:.1f}×"
-    )
+    report_learner(inputs, targets, features.size, outputs.size, gamma=0.02, q=2.0, batch=400)
 
     # The pallet-pose front end: features + joint coding, and the learner at its size.
     joint = JointChannelFeatures(PalletPoseFeatures())
-    twists = [Twist(0.8, 0.1)] * len(images)
+    twist = Twist(0.8, 0.1)
 
     def encode_pose(n=200):
         for k in range(n):
-            joint.encode(images[k % len(images)], twists[k % len(twists)])
+            joint.encode(images[k % len(images)], twist)
         return n
 
     def encode_gist(n=100):
         for k in range(n):
-            features.encode(images[k % len(images)], twists[k % len(twists)])
+            features.encode(images[k % len(images)], twist)
         return n
 
     result = rates({"pose": encode_pose, "gist": encode_gist})
@@ -148,31 +120,43 @@ def main() -> None:
         f"  pallet pose + joint channels {result['pose']:8,.0f}   GIST + channels "
         f"{result['gist']:8,.0f}   {result['pose'] / result['gist']:.1f}×"
     )
-    pose_inputs = [joint.encode(image, Twist(0.8, 0.1)) for image in images]
-    pose_learner = QHebb(outputs.size, joint.size, gamma=1e-5, q=1.0)
-    pose_dense = np.zeros((outputs.size, joint.size))
+    pose_inputs = [joint.encode(image, twist) for image in images]
+    report_learner(
+        pose_inputs, targets, joint.size, outputs.size, gamma=1e-5, q=1.0, batch=2000, dense=5
+    )
 
-    def pose_ours(n=2000):
+
+def report_learner(inputs, targets, n_inputs, n_outputs, gamma, q, batch, dense=10) -> None:
+    """Print predict + learn/s of ``QHebb`` beside eq. 2 on the dense matrix, interleaved."""
+    learner = QHebb(n_outputs, n_inputs, gamma=gamma, q=q)
+    matrix = np.zeros((n_outputs, n_inputs))
+
+    def ours(n=batch):
         for k in range(n):
-            x, y = pose_inputs[k % len(pose_inputs)], targets[k % len(targets)]
-            pose_learner.predict(x)
-            pose_learner.learn(x, y)
+            x, y = inputs[k % len(inputs)], targets[k % len(targets)]
+            learner.predict(x)
+            learner.learn(x, y)
         return n
 
-    def pose_dense_eq2(n=5):
-        nonlocal pose_dense
+    def dense_eq2(n=dense):
+        nonlocal matrix
         for k in range(n):
-            (xi, xv), (yi, yv) = pose_inputs[k % len(pose_inputs)], targets[k % len(targets)]
-            x, y = np.zeros(joint.size), np.zeros(outputs.size)
+            (xi, xv), (yi, yv) = inputs[k % len(inputs)], targets[k % len(targets)]
+            x, y = np.zeros(n_inputs), np.zeros(n_outputs)
             x[xi], y[yi] = xv, yv
-            pose_dense @ x
-            pose_dense = (1 - 1e-5) * pose_dense + 1e-5 * np.outer(y, x)
+            matrix @ x
+            if q == 1.0:  # eq. 2 needs no powers at q = 1
+                matrix = (1 - gamma) * matrix + gamma * np.outer(y, x)
+            elif q == 2.0:  # squares and sqrt: numpy's fast paths, a fair baseline
+                matrix = np.sqrt((1 - gamma) * matrix**2 + gamma * np.outer(y, x) ** 2)
+            else:
+                matrix = ((1 - gamma) * matrix**q + gamma * np.outer(y, x) ** q) ** (1 / q)
         return n
 
-    result = rates({"forkctl": pose_ours, "dense": pose_dense_eq2})
+    result = rates({"forkctl": ours, "dense": dense_eq2})
     print(
-        f"qHebb predict + learn, {outputs.size} outputs × {joint.size:,} inputs "
-        f"({len(pose_inputs[0][0])} non-zero), q = 1, per second on one core"
+        f"qHebb predict + learn, {n_outputs} outputs × {n_inputs:,} inputs "
+        f"({len(inputs[0][0]):,} non-zero), q = {q:g}, per second on one core"
     )
     print(
         f"  forkctl {result['forkctl']:8,.0f}   dense eq. 2 {result['dense']:8,.0f}   "
