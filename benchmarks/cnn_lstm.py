@@ -30,7 +30,7 @@ STEPS = 200
 
 
 def torch_steps(model: CNNLSTM) -> int:
-    size = model.config.image_size
+    size = model.config.input_side
     image = torch.randint(0, 255, (1, 3, size, size), dtype=torch.uint8)
     twist = torch.zeros(1, 2)
     h, c = model.initial_state()
@@ -52,7 +52,7 @@ def onnx_steps(policy: OnnxPolicy) -> int:
 def training_rate(model: CNNLSTM, seconds: float = 20.0) -> float:
     import time
 
-    size = model.config.image_size
+    size = model.config.input_side
     images = torch.randint(0, 255, (16, 32, 3, size, size), dtype=torch.uint8)
     twists, commands = torch.randn(16, 32, 2), torch.rand(16, 32, 2) * 2 - 1
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
@@ -80,7 +80,7 @@ def main() -> None:
                 args.checkpoint,
             )
         else:
-            for name in ("default", "paper"):
+            for name in ("default", "pose", "paper"):
                 torch.manual_seed(0)
                 model = CNNLSTM(RECIPES[name].model).eval()
                 path = Path(tmp) / f"{name}.pt"
@@ -96,7 +96,7 @@ def main() -> None:
             result = rates(
                 {"torch": lambda m=model: torch_steps(m), "onnx": lambda p=onnx: onnx_steps(p)}
             )
-            size = model.config.image_size
+            size = model.config.input_side
             print(
                 f"  {name} ({size}² input, {sum(p.numel() for p in model.parameters()):,} "
                 f"parameters): torch {result['torch']:,.0f} Hz, "

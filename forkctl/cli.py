@@ -49,6 +49,7 @@ RECIPE_NAMES = [
     "keypoints",
     "default-linear",
     "default-160",
+    "pose",
     "default-images-only",
     "paper",
 ]

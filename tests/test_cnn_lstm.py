@@ -40,12 +40,25 @@ SMALL_KEYPOINTS = CNNLSTMConfig(
     lstm_hidden=32,
     head_hidden=16,
 )
-BOTH_READOUTS = pytest.mark.parametrize(
-    "config", [SMALL, SMALL_KEYPOINTS], ids=["flatten", "keypoints"]
+SMALL_FOVEA = CNNLSTMConfig(
+    image_size=16,
+    input_size=32,
+    fovea=(16, 8, 16),
+    pose_head=True,
+    use_angular=False,
+    conv_channels=(8, 16, 16),
+    conv_kernels=(5, 3, 3),
+    image_features=32,
+    velocity_hidden=(16,),
+    lstm_hidden=32,
+    head_hidden=16,
+)
+EVERY_KIND = pytest.mark.parametrize(
+    "config", [SMALL, SMALL_KEYPOINTS, SMALL_FOVEA], ids=["flatten", "keypoints", "fovea-pose"]
 )
 
 
-@BOTH_READOUTS
+@EVERY_KIND
 def test_shapes_and_bounds(config):
     model = CNNLSTM(config)
     images = torch.randint(0, 255, (3, 7, 3, 32, 32), dtype=torch.uint8)
@@ -177,7 +190,7 @@ def test_chunks_carry_whole_runs_with_a_mask(tiny_cache):
     assert chunks[0][0].shape == (4, 8, 3, 32, 32)
 
 
-@BOTH_READOUTS
+@EVERY_KIND
 def test_a_checkpoint_round_trips(tmp_path, config):
     model = CNNLSTM(config)
     save_checkpoint(tmp_path / "m.pt", model, recipe={"name": "x"})
@@ -221,7 +234,7 @@ def test_spatial_softmax_finds_a_peak_with_sub_pixel_precision():
         CNNLSTMConfig(readout="pool")
 
 
-@BOTH_READOUTS
+@EVERY_KIND
 def test_onnx_equals_torch_over_a_whole_episode(tmp_path, config):
     pytest.importorskip("onnxruntime")
     from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
@@ -357,3 +370,81 @@ def test_dagger_mixes_the_expert_in_round_one_only_by_default():
     config = DaggerConfig()
     assert config.beta_of(1) == 0.5 and config.beta_of(2) == config.beta_of(3) == 0.0
     assert DaggerConfig(beta=0.4, beta_decay=0.5).beta_of(3) == pytest.approx(0.1)
+
+
+def test_only_the_fovea_sees_detail_that_the_area_filter_averages_away():
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL_FOVEA).eval()
+    image = torch.randint(0, 255, (1, 1, 3, 32, 32), dtype=torch.uint8)
+
+    def swapped(row, column):  # two pixels of one 2 × 2 block exchanged: same block mean
+        other = image.clone()
+        other[..., row, column], other[..., row, column + 1] = (
+            image[..., row, column + 1],
+            image[..., row, column],
+        )
+        return other
+
+    twist = torch.zeros(1, 1, 2)
+    with torch.no_grad():
+        base = model(image, twist)[0]
+        inside = model(swapped(20, 12), twist)[0]  # in the fovea (rows 16–31, columns 8–23)
+        outside = model(swapped(2, 2), twist)[0]
+    assert not torch.allclose(base, inside, atol=1e-6)
+    assert torch.allclose(base, outside, atol=1e-6)
+    with pytest.raises(ValueError, match="32² images"):
+        model(torch.zeros(1, 1, 3, 16, 16, dtype=torch.uint8), twist)
+    with pytest.raises(ValueError, match="inside"):
+        CNNLSTMConfig(image_size=16, input_size=32, fovea=(20, 0, 16))
+
+
+def test_the_pose_target_warps_near_the_axis_and_inverts():
+    from forkctl.learning.cnn_lstm import pose_from_target, pose_target
+
+    poses = np.array([[-8.0, 3.0, 0.7], [-1.0, 0.01, -0.004], [np.nan, np.nan, np.nan]])
+    target = pose_target(poses)
+    assert np.allclose(pose_from_target(target)[:2], poses[:2], atol=1e-5)
+    assert np.isnan(target[2]).all()
+    # 1 cm off the axis moves the target about 60 times as far as 1 cm at 3 m off it.
+    assert pose_target([[0, 0.01, 0]])[0, 1] == pytest.approx(np.arcsinh(0.2), rel=1e-5)
+    far = np.diff(pose_target([[0, 3.0, 0], [0, 3.01, 0]])[:, 1])[0]
+    assert 50 < np.arcsinh(0.2) / far < 70
+
+
+def test_pallet_frame_poses_follow_the_recorded_ground_truth(tiny_cache):
+    from forkctl.learning.training import pallet_frame_poses
+    from forkctl.world.situations import Situation
+    from forkctl.world.success import relative_pose
+
+    poses = pallet_frame_poses(tiny_cache)
+    for run in tiny_cache.runs:
+        pallet = Situation(**run.info["situation"]).pallet_pose
+        for row in (run.start, run.stop - 1):
+            expected = relative_pose(Pose2D(*map(float, tiny_cache.poses[row])), pallet)
+            assert poses[row] == pytest.approx(expected.as_array(), abs=1e-5)
+    # Run 0: pallet 10 m ahead, turned 45°: the truck starts 7.07 m back along its axis
+    # and 7.07 m off it, turned 45° against it.
+    along, lateral, heading = poses[tiny_cache.runs[0].start]
+    assert along == pytest.approx(-7.07, abs=0.1) and abs(lateral) == pytest.approx(7.07, abs=0.1)
+    assert abs(heading) == pytest.approx(np.radians(45), abs=0.05)
+
+
+def test_the_pose_head_is_trained_beside_the_commands(tmp_path, tiny_cache):
+    small = CNNLSTMConfig(**{**SMALL_FOVEA.__dict__, "input_size": 0, "image_size": 32})
+    recipe = Recipe(
+        "pose-test",
+        lr=3e-3,
+        epochs=60,
+        schedule="constant",
+        sequence_length=10,
+        batch_size=4,
+        pose_weight=1.0,
+        model=small,
+    )
+    result = train([tiny_cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    pose_losses = [row["pose_loss"] for row in result.history]
+    assert pose_losses[-1] < pose_losses[0] / 20
+    with pytest.raises(ValueError, match="pose_head"):
+        Recipe("bad", pose_weight=1.0)
+    with pytest.raises(ValueError, match="stateful"):
+        Recipe("bad", pose_weight=1.0, stateful=False, model=small)

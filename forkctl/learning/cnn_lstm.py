@@ -13,7 +13,11 @@ LSTM. Or, ``readout="spatial-softmax"``, the last feature maps are read out as k
 the expected image coordinates of each map's spatial softmax (Levine, Finn, Darrell &
 Abbeel 2016, "End-to-end training of deep visuomotor policies"; robomimic's default),
 which turns *where* the pallet's corners and pockets lie into numbers with sub-pixel
-precision that vary smoothly with the truck's pose. Normalization statistics
+precision that vary smoothly with the truck's pose. Optionally (``fovea``) a second CNN
+sees a full-resolution patch of a larger input, where the main CNN sees it area-averaged,
+and (``pose_head``) a linear head predicts the truck's pose in the pallet's frame from
+the image features: an auxiliary training target that makes the CNN locate the pallet,
+whose prediction also feeds the LSTM. Normalization statistics
 (per-channel image mean and std, twist mean and std) are buffers of the module and
 travel with its checkpoint.
 
@@ -24,6 +28,7 @@ episode. The model runs on CPU and on CUDA when present.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -65,6 +70,17 @@ class CNNLSTMConfig:
             fit the demonstrations and fail in closed loop (the ``keypoints`` recipe
             does). Off, the velocity MLP sees the forward speed only (the angular input
             is zeroed).
+        input_size: side of the images the model takes (0: ``image_size``). Larger than
+            ``image_size``, the image is area-averaged to ``image_size`` for the main CNN
+            and the fovea is cut from it at full resolution.
+        fovea: ``(top, left, side)`` in input pixels: a square of the full-resolution
+            image, seen by a second CNN of the same layer sizes. The default ``pose``
+            recipe puts it in front of the forks (the last 5 m of the approach), where
+            the tines need the pallet's pose to a few centimetres and the downsampled
+            view has 16 cm pixels.
+        pose_head: predict the truck's pose in the pallet's frame (``pose_target``)
+            from the image features, as an auxiliary training target, and feed the
+            prediction to the LSTM beside the features.
     """
 
     image_size: int = 80
@@ -81,6 +97,9 @@ class CNNLSTMConfig:
     keypoints: int = 32
     use_twist: bool = True
     use_angular: bool = True
+    input_size: int = 0
+    fovea: tuple[int, int, int] | None = None
+    pose_head: bool = False
 
     def __post_init__(self) -> None:
         if len(self.conv_channels) != len(self.conv_kernels):
@@ -97,10 +116,27 @@ class CNNLSTMConfig:
         object.__setattr__(self, "conv_channels", tuple(self.conv_channels))
         object.__setattr__(self, "conv_kernels", tuple(self.conv_kernels))
         object.__setattr__(self, "velocity_hidden", tuple(self.velocity_hidden))
+        if self.input_size and self.input_size < self.image_size:
+            raise ValueError("CNNLSTMConfig.input_size must be at least image_size")
+        if self.fovea is not None:
+            top, left, side = (int(v) for v in self.fovea)
+            if min(top, left) < 0 or side < 1 or max(top, left) + side > self.input_side:
+                raise ValueError(
+                    f"CNNLSTMConfig.fovea {self.fovea} must lie inside the {self.input_side}² input"
+                )
+            object.__setattr__(self, "fovea", (top, left, side))
+
+    @property
+    def input_side(self) -> int:
+        """Side of the images the model takes (and the cache must hold)."""
+        return self.input_size or self.image_size
 
     @property
     def feature_map_size(self) -> int:
-        size = self.image_size
+        return self.map_size(self.image_size)
+
+    def map_size(self, size: int) -> int:
+        """Side of the last feature maps of a ``size``² input."""
         for kernel, stride in zip(self.conv_kernels, self.conv_strides):
             size = (size + 2 * ((kernel - stride + 1) // 2) - kernel) // stride + 1
         return size
@@ -151,12 +187,63 @@ class SpatialSoftmax(nn.Module):
         return torch.cat([x, y], dim=-1)
 
 
+POSE_SCALES = (2.0, 0.05, math.radians(1.5))
+"""Scales of ``pose_target``: along the pallet's axis in 2 m, lateral offset asinh-warped
+at 5 cm, heading asinh-warped at 1.5° (fine near the axis, where the tines need it)."""
+
+
+def pose_target(relative: np.ndarray) -> np.ndarray:
+    """The pose head's target from ``(N, 3)`` truck poses in the pallet's frame
+    ``(along, lateral, heading)`` (m, m, rad): ``(along/2, asinh(lateral/0.05),
+    asinh(heading/1.5°))``, float32; NaN rows stay NaN (no ground truth)."""
+    relative = np.asarray(relative, dtype=np.float64).reshape(-1, 3)
+    along, lateral, heading = POSE_SCALES
+    return np.stack(
+        [
+            relative[:, 0] / along,
+            np.arcsinh(relative[:, 1] / lateral),
+            np.arcsinh(relative[:, 2] / heading),
+        ],
+        axis=1,
+    ).astype(np.float32)
+
+
+def pose_from_target(target: np.ndarray) -> np.ndarray:
+    """Inverse of ``pose_target``: ``(along, lateral, heading)`` in m, m, rad."""
+    target = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    along, lateral, heading = POSE_SCALES
+    return np.stack(
+        [
+            target[:, 0] * along,
+            np.sinh(target[:, 1]) * lateral,
+            np.sinh(target[:, 2]) * heading,
+        ],
+        axis=1,
+    )
+
+
+def _cnn(config: CNNLSTMConfig, size: int) -> tuple[nn.Sequential, int]:
+    """The convolution stack and its readout for ``size``² inputs, and its output width."""
+    layers: list[nn.Module] = []
+    channels = 3
+    for out, kernel, stride in zip(config.conv_channels, config.conv_kernels, config.conv_strides):
+        padding = (kernel - stride + 1) // 2
+        layers += [nn.Conv2d(channels, out, kernel, stride=stride, padding=padding), nn.ReLU()]
+        channels = out
+    if config.readout == "spatial-softmax":
+        layers += [nn.Conv2d(channels, config.keypoints, 1), SpatialSoftmax(config.map_size(size))]
+        return nn.Sequential(*layers), 2 * config.keypoints
+    layers.append(nn.Flatten())
+    return nn.Sequential(*layers), channels * config.map_size(size) ** 2
+
+
 class CNNLSTM(nn.Module):
     """Image + twist sequence → command sequence.
 
     ``forward(images, twists, state)`` takes ``images (B, T, 3, H, W)`` (uint8 or float in
     [0, 1]) and ``twists (B, T, 2)`` and returns ``commands (B, T, 2)`` in [−1, 1] and the
-    LSTM state ``(h, c)``, each ``(layers, B, hidden)``.
+    LSTM state ``(h, c)``, each ``(layers, B, hidden)``; with ``with_pose=True`` also the
+    pose head's prediction ``(B, T, 3)`` (``pose_target`` units).
     """
 
     def __init__(
@@ -170,25 +257,14 @@ class CNNLSTM(nn.Module):
         self.register_buffer("twist_mean", torch.tensor(normalization.twist_mean))
         self.register_buffer("twist_std", torch.tensor(normalization.twist_std))
         self.register_buffer("twist_mask", torch.tensor([1.0, 0.0]), persistent=False)
-        layers: list[nn.Module] = []
-        channels = 3
-        for out, kernel, stride in zip(
-            config.conv_channels, config.conv_kernels, config.conv_strides
-        ):
-            padding = (kernel - stride + 1) // 2
-            layers += [nn.Conv2d(channels, out, kernel, stride=stride, padding=padding), nn.ReLU()]
-            channels = out
-        if config.readout == "spatial-softmax":
-            layers += [
-                nn.Conv2d(channels, config.keypoints, 1),
-                SpatialSoftmax(config.feature_map_size),
-            ]
-            flat = 2 * config.keypoints
-        else:
-            layers.append(nn.Flatten())
-            flat = channels * config.feature_map_size**2
-        self.cnn = nn.Sequential(*layers)
+        self.cnn, flat = _cnn(config, config.image_size)
         self.image_head = nn.Sequential(nn.Linear(flat, config.image_features), nn.ReLU())
+        features = config.image_features
+        if config.fovea is not None:
+            self.fovea_cnn, flat = _cnn(config, config.fovea[2])
+            self.fovea_head = nn.Sequential(nn.Linear(flat, config.image_features), nn.ReLU())
+            features += config.image_features
+        self.pose_head = nn.Linear(features, 3) if config.pose_head else None
         velocity: list[nn.Module] = []
         width = 2
         for hidden in config.velocity_hidden:
@@ -196,7 +272,7 @@ class CNNLSTM(nn.Module):
             width = hidden
         self.velocity = nn.Sequential(*velocity)
         self.lstm = nn.LSTM(
-            config.image_features + (width if config.use_twist else 0),
+            features + (width if config.use_twist else 0) + (3 if config.pose_head else 0),
             config.lstm_hidden,
             num_layers=config.lstm_layers,
             batch_first=True,
@@ -222,29 +298,55 @@ class CNNLSTM(nn.Module):
         device = device or self.image_mean.device
         return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
 
-    def encode(self, images: torch.Tensor, twists: torch.Tensor) -> torch.Tensor:
-        """Per-frame features of images ``(..., 3, H, W)`` and twists ``(..., 2)``."""
+    def encode(
+        self, images: torch.Tensor, twists: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Per-frame LSTM inputs of images ``(..., 3, H, W)`` and twists ``(..., 2)``, and
+        the pose head's prediction ``(..., 3)`` (``None`` without a pose head)."""
+        config = self.config
         lead = images.shape[:-3]
         x = images.reshape(-1, *images.shape[-3:])
-        if x.dtype == torch.uint8:
-            x = x.float() / 255.0
-        x = (x - self.image_mean) / self.image_std
-        if x.shape[-1] != self.config.image_size or x.shape[-2] != self.config.image_size:
-            x = F.interpolate(x, size=(self.config.image_size,) * 2, mode="area")
-        features = self.image_head(self.cnn(x))
-        if self.config.use_twist:
+        x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
+        # Normalization is per-channel affine: it commutes with the crop and the area
+        # filter, so it is applied after them, to fewer pixels.
+        if config.fovea is not None:
+            if x.shape[-1] != config.input_side or x.shape[-2] != config.input_side:
+                raise ValueError(
+                    f"CNNLSTM: a model with a fovea takes {config.input_side}² images, "
+                    f"got {tuple(x.shape[-2:])}"
+                )
+            top, left, side = config.fovea
+            fovea = x[..., top : top + side, left : left + side]
+            fovea = self.fovea_head(self.fovea_cnn((fovea - self.image_mean) / self.image_std))
+        if x.shape[-1] != config.image_size or x.shape[-2] != config.image_size:
+            x = F.interpolate(x, size=(config.image_size,) * 2, mode="area")
+        features = self.image_head(self.cnn((x - self.image_mean) / self.image_std))
+        if config.fovea is not None:
+            features = torch.cat([features, fovea], dim=-1)
+        pose = None
+        parts = [features]
+        if self.pose_head is not None:
+            pose = self.pose_head(features)
+            parts.append(pose)
+        if config.use_twist:
             v = (twists.reshape(-1, 2).float() - self.twist_mean) / self.twist_std
-            if not self.config.use_angular:
+            if not config.use_angular:
                 v = v * self.twist_mask
-            features = torch.cat([features, self.velocity(v)], dim=-1)
-        return features.reshape(*lead, -1)
+            parts.append(self.velocity(v))
+        inputs = torch.cat(parts, dim=-1).reshape(*lead, -1)
+        return inputs, None if pose is None else pose.reshape(*lead, 3)
 
     def forward(
-        self, images: torch.Tensor, twists: torch.Tensor, state: State | None = None
-    ) -> tuple[torch.Tensor, State]:
-        features = self.encode(images, twists)
-        output, state = self.lstm(features, state)
-        return torch.tanh(self.head(output)), state
+        self,
+        images: torch.Tensor,
+        twists: torch.Tensor,
+        state: State | None = None,
+        with_pose: bool = False,
+    ):
+        inputs, pose = self.encode(images, twists)
+        output, state = self.lstm(inputs, state)
+        commands = torch.tanh(self.head(output))
+        return (commands, state, pose) if with_pose else (commands, state)
 
     def step(
         self, image: torch.Tensor, twist: torch.Tensor, h: torch.Tensor, c: torch.Tensor
@@ -331,7 +433,7 @@ class CNNLSTMPolicy:
     @torch.inference_mode()
     def act(self, observation: Observation) -> Command:
         image = observation.image
-        size = self.model.config.image_size
+        size = self.model.config.input_side
         if image.shape[:2] != (size, size):  # the cache's area filter, to the same uint8
             image = resize_area(image[None], (size, size))[0]
         image = torch.from_numpy(np.ascontiguousarray(image)).to(self.device)

@@ -3,7 +3,7 @@
 onnxruntime is stateless, so the exported graph is one control step with the LSTM
 state as explicit inputs and outputs::
 
-    image   uint8   (1, 3, S, S)   the top view, resized to the model's image size S
+    image   uint8   (1, 3, S, S)   the top view, resized to the model's input size S
     twist   float32 (1, 2)         linear m/s, angular rad/s
     h, c    float32 (layers, 1, hidden)
     → command float32 (1, 2) in [−1, 1], h_next, c_next
@@ -33,7 +33,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
 
     model, payload = load_checkpoint(checkpoint, "cpu")
     config = model.config
-    size = config.image_size
+    size = config.input_side
     inputs = (
         torch.zeros(1, 3, size, size, dtype=torch.uint8),
         torch.zeros(1, 2),

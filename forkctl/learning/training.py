@@ -11,6 +11,12 @@ Two named recipes:
   through whole runs: a batch holds whole runs, cut into 32-step chunks, the LSTM state
   carried (detached) from chunk to chunk, so training sees the state sequence the policy
   meets when it drives an episode from reset. With DAgger (``forkctl dagger``) on top.
+- ``pose``: ``default`` plus what the tines need: a fovea, a second CNN on the 64²
+  full-resolution (160²) patch in front of the forks, and a pose head that predicts the
+  truck's pose in the pallet's frame from the image features (an auxiliary target from
+  the recorded ground truth, ``pallet_frame_poses``, weighted 1 beside the commands;
+  its prediction also feeds the LSTM). No angular-rate input (the copycat shortcut).
+  16 epochs. The policy still reads only the image and the speed.
 
 The checkpoint kept as ``best.pt`` is chosen by closed-loop rollout success on
 validation situations (robomimic found loss-selected checkpoints 50–100 % worse), the
@@ -40,8 +46,10 @@ from forkctl.learning.cnn_lstm import (
     Normalization,
     default_device,
     load_checkpoint,
+    pose_target,
     save_checkpoint,
 )
+from forkctl.world.situations import Situation
 
 
 @dataclass(frozen=True)
@@ -58,11 +66,21 @@ class Recipe:
     batch_size: int = 16  # sequences (stateful: runs) per batch
     stateful: bool = True  # truncated BPTT through whole runs, else shuffled windows
     grad_clip: float | None = 1.0
+    pose_weight: float = 0.0  # weight of the pose head's MSE beside the commands' MSE
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
+
+    def __post_init__(self) -> None:
+        if self.pose_weight < 0:
+            raise ValueError("Recipe.pose_weight must be ≥ 0")
+        if self.pose_weight > 0 and not self.model.pose_head:
+            raise ValueError("Recipe.pose_weight needs a model with pose_head=True")
+        if self.pose_weight > 0 and not self.stateful:
+            raise ValueError("Recipe.pose_weight needs stateful=True (runs cut into chunks)")
 
     @property
     def image_size(self) -> int:
-        return self.model.image_size
+        """Side of the images the model takes (the size of the cache to train on)."""
+        return self.model.input_side
 
 
 RECIPES = {
@@ -93,6 +111,12 @@ RECIPES = {
         ),
     ),
     "default-linear": Recipe("default-linear", model=CNNLSTMConfig(use_angular=False)),
+    "pose": Recipe(
+        "pose",
+        epochs=16,
+        pose_weight=1.0,
+        model=CNNLSTMConfig(input_size=160, fovea=(96, 48, 64), pose_head=True, use_angular=False),
+    ),
     "default-160": Recipe(
         "default-160",
         model=CNNLSTMConfig(image_size=160, conv_kernels=(8, 3, 3, 3), conv_strides=(4, 2, 2, 2)),
@@ -117,7 +141,25 @@ def _loss(
     error = (prediction - target) ** 2
     if mask is None:
         return error.mean()
-    return (error * mask[..., None]).sum() / (2 * mask.sum().clamp(min=1))
+    return (error * mask[..., None]).sum() / (error.shape[-1] * mask.sum().clamp(min=1))
+
+
+def pallet_frame_poses(cache: Cache) -> np.ndarray:
+    """Every frame's truck pose in its run's pallet frame, ``(N, 3)`` (along, lateral,
+    heading in m, m, rad) from the recorded ground truth and the run's situation; NaN
+    rows where either is missing (an imported bag without them)."""
+    out = np.full((len(cache), 3), np.nan, np.float64)
+    for run in cache.runs:
+        situation = run.info.get("situation") if isinstance(run.info, dict) else None
+        if not situation:
+            continue
+        pallet = Situation(**situation).pallet_pose
+        truck = np.asarray(cache.poses[run.start : run.stop], dtype=np.float64)
+        c, s = math.cos(pallet.yaw), math.sin(pallet.yaw)
+        dx, dy = truck[:, 0] - pallet.x, truck[:, 1] - pallet.y
+        heading = np.remainder(truck[:, 2] - pallet.yaw + math.pi, 2 * math.pi) - math.pi
+        out[run.start : run.stop] = np.stack([c * dx + s * dy, -s * dx + c * dy, heading], 1)
+    return out
 
 
 class RunChunks:
@@ -125,11 +167,24 @@ class RunChunks:
 
     ``epoch(rng)`` yields ``(images, twists, commands, mask, first)`` per chunk, where
     ``first`` marks the first chunk of a batch (start from a zero LSTM state) and ``mask``
-    is 0 past a run's end.
+    is 0 past a run's end. With ``poses=True`` each chunk also carries the pose head's
+    targets (``pose_target`` of ``pallet_frame_poses``) and their mask (0 where a frame
+    has no ground truth): ``(images, twists, commands, mask, first, poses, pose_mask)``.
     """
 
-    def __init__(self, items: Sequence[tuple[Cache, int]], length: int, batch_size: int) -> None:
+    def __init__(
+        self,
+        items: Sequence[tuple[Cache, int]],
+        length: int,
+        batch_size: int,
+        poses: bool = False,
+    ) -> None:
         self.items, self.length, self.batch_size = list(items), length, batch_size
+        self.targets: dict[int, np.ndarray] = {}
+        if poses:
+            for cache, _ in self.items:
+                if id(cache) not in self.targets:
+                    self.targets[id(cache)] = pose_target(pallet_frame_poses(cache))
 
     def frames(self) -> int:
         return sum(len(cache.runs[k]) for cache, k in self.items)
@@ -140,7 +195,23 @@ class RunChunks:
             batch = [self.items[i] for i in order[b : b + self.batch_size]]
             longest = max(len(cache.runs[k]) for cache, k in batch)
             for start in range(0, longest, self.length):
-                yield (*self._chunk(batch, start), start == 0)
+                chunk = (*self._chunk(batch, start), start == 0)
+                yield (*chunk, *self._poses(batch, start)) if self.targets else chunk
+
+    def _poses(self, batch, start):
+        poses = np.zeros((len(batch), self.length, 3), np.float32)
+        mask = np.zeros((len(batch), self.length), np.float32)
+        for i, (cache, k) in enumerate(batch):
+            run = cache.runs[k]
+            a = run.start + start
+            b = min(run.stop, a + self.length)
+            if b <= a:
+                continue
+            target = self.targets[id(cache)][a:b]
+            known = np.isfinite(target).all(axis=1)
+            poses[i, : b - a] = np.where(known[:, None], target, 0.0)
+            mask[i, : b - a] = known
+        return torch.from_numpy(poses), torch.from_numpy(mask)
 
     def _chunk(self, batch, start):
         cache0 = batch[0][0]
@@ -280,7 +351,7 @@ def train(
     for epoch in range(start_epoch, epochs):
         t0 = time.perf_counter()
         model.train()
-        losses, frames = [], 0
+        losses, pose_losses, frames = [], [], 0
         batches = _batches(recipe, train_items, rng)
         bar = tqdm(
             total=epoch_frames,
@@ -290,16 +361,20 @@ def train(
             leave=False,
         )
         state = None
-        for images, twists, commands, mask, first in batches:
+        for images, twists, commands, mask, first, *poses in batches:
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(epoch + frames / epoch_frames)
             images, twists, commands = images.to(device), twists.to(device), commands.to(device)
             mask = None if mask is None else mask.to(device)
             if first or not recipe.stateful:
                 state = None
-            prediction, state = model(images, twists, state)
+            prediction, state, pose = model(images, twists, state, with_pose=True)
             state = tuple(s.detach() for s in state)
             loss = _loss(prediction, commands, mask)
+            if poses:
+                pose_loss = _loss(pose, poses[0].to(device), poses[1].to(device))
+                pose_losses.append(pose_loss.item())
+                loss = loss + recipe.pose_weight * pose_loss
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if recipe.grad_clip:
@@ -315,6 +390,7 @@ def train(
             "epoch": epoch + 1,
             "train_loss": float(np.mean(losses)),
             "val_loss": evaluate_loss(model, recipe, val_items, device) if val_items else math.nan,
+            **({"pose_loss": float(np.mean(pose_losses))} if pose_losses else {}),
             "lr": optimizer.param_groups[0]["lr"],
             "frames_per_s": frames / (time.perf_counter() - t0),
         }
@@ -358,7 +434,8 @@ def train(
 
 def _batches(recipe: Recipe, items, rng):
     if recipe.stateful:
-        return RunChunks(items, recipe.sequence_length, recipe.batch_size).epoch(rng)
+        poses = recipe.pose_weight > 0
+        return RunChunks(items, recipe.sequence_length, recipe.batch_size, poses).epoch(rng)
     return _window_batches(_windows(items, recipe.sequence_length), recipe.batch_size, rng)
 
 
