@@ -50,6 +50,7 @@ RECIPE_NAMES = [
     "default-linear",
     "default-160",
     "pose",
+    "pose-views",
     "default-images-only",
     "paper",
 ]

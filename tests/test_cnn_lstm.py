@@ -448,3 +448,42 @@ def test_the_pose_head_is_trained_beside_the_commands(tmp_path, tiny_cache):
         Recipe("bad", pose_weight=1.0)
     with pytest.raises(ValueError, match="stateful"):
         Recipe("bad", pose_weight=1.0, stateful=False, model=small)
+
+
+def test_pose_views_render_the_recorded_frames_and_shift_around_them(tiny_cache):
+    from forkctl.learning.cnn_lstm import pose_from_target
+    from forkctl.learning.training import PoseViews, pallet_frame_poses
+    from forkctl.types import Pose2D
+
+    views = PoseViews([tiny_cache], along=0.0, lateral=0.0, heading_deg=0.0)
+    poses = pallet_frame_poses(tiny_cache)
+    for row in (0, 25, len(tiny_cache) - 1):  # unshifted, a view is the recorded frame
+        image = views.camera.render(Pose2D(*poses[row]), Pose2D(0, 0, 0))
+        assert np.array_equal(image, tiny_cache.images[row])
+    images, targets = views.batch(6, np.random.default_rng(0))
+    labelled = pose_from_target(targets.numpy())  # each the pose of some recorded frame
+    assert np.abs(labelled[:, None] - poses[None]).max(axis=2).min(axis=1).max() < 1e-4
+    shifted = PoseViews([tiny_cache], lateral=0.5)
+    images, targets = shifted.batch(32, np.random.default_rng(1))
+    assert images.shape == (32, 3, 32, 32) and images.dtype == torch.uint8
+    lateral = pose_from_target(targets.numpy())[:, 1]
+    assert np.std(lateral - np.median(poses[:, 1])) > 0.1  # spread off the recorded poses
+    assert (pose_from_target(targets.numpy())[:, 0] <= views.deepest + 1e-6).all()
+
+
+def test_rendered_views_train_the_pose_head(tmp_path, tiny_cache):
+    small = CNNLSTMConfig(**{**SMALL_FOVEA.__dict__, "input_size": 0, "image_size": 32})
+    recipe = Recipe(
+        "views-test",
+        lr=3e-3,
+        epochs=3,
+        sequence_length=10,
+        batch_size=4,
+        pose_weight=1.0,
+        pose_views=8,
+        model=small,
+    )
+    result = train([tiny_cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    assert all(np.isfinite(row["view_loss"]) for row in result.history)
+    with pytest.raises(ValueError, match="pose_weight"):
+        Recipe("bad", pose_views=8, model=small)

@@ -67,6 +67,7 @@ class Recipe:
     stateful: bool = True  # truncated BPTT through whole runs, else shuffled windows
     grad_clip: float | None = 1.0
     pose_weight: float = 0.0  # weight of the pose head's MSE beside the commands' MSE
+    pose_views: int = 0  # rendered views per batch for the pose head (``PoseViews``)
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
 
     def __post_init__(self) -> None:
@@ -76,6 +77,8 @@ class Recipe:
             raise ValueError("Recipe.pose_weight needs a model with pose_head=True")
         if self.pose_weight > 0 and not self.stateful:
             raise ValueError("Recipe.pose_weight needs stateful=True (runs cut into chunks)")
+        if self.pose_views and not self.pose_weight:
+            raise ValueError("Recipe.pose_views needs pose_weight > 0")
 
     @property
     def image_size(self) -> int:
@@ -115,6 +118,13 @@ RECIPES = {
         "pose",
         epochs=16,
         pose_weight=1.0,
+        model=CNNLSTMConfig(input_size=160, fovea=(96, 48, 64), pose_head=True, use_angular=False),
+    ),
+    "pose-views": Recipe(
+        "pose-views",
+        epochs=16,
+        pose_weight=1.0,
+        pose_views=128,
         model=CNNLSTMConfig(input_size=160, fovea=(96, 48, 64), pose_head=True, use_angular=False),
     ),
     "default-160": Recipe(
@@ -160,6 +170,71 @@ def pallet_frame_poses(cache: Cache) -> np.ndarray:
         heading = np.remainder(truck[:, 2] - pallet.yaw + math.pi, 2 * math.pi) - math.pi
         out[run.start : run.stop] = np.stack([c * dx + s * dy, -s * dx + c * dy, heading], 1)
     return out
+
+
+class PoseViews:
+    """Top views rendered around the demonstrations, labelled with their pose, for the pose
+    head alone.
+
+    Demonstrations converge onto the pallet's axis, so near the pallet a pose head trained
+    on them has seen only on-axis views and learns that prior: a learner 1 m off the axis
+    at 2 m is told it is on it, and drives into the blocks. The camera is a renderer, so
+    views of the states around the demonstrations cost microseconds: each view takes a
+    recorded frame's pose in the pallet's frame, shifts it by Gaussian offsets (``along``,
+    ``lateral`` m, ``heading_deg``), keeps it if the whole pallet is in view and the
+    tines are not past the entry face, and renders it with the cache's camera
+    (``TopViewCamera`` at the cache's resolution, the pallet at the origin: the view
+    depends only on the relative pose). Only for caches recorded by forkctl's camera,
+    uncropped: their frames are these renders.
+    """
+
+    def __init__(
+        self,
+        caches: Sequence[Cache],
+        along: float = 0.3,
+        lateral: float = 0.5,
+        heading_deg: float = 10.0,
+    ) -> None:
+        from forkctl.sim.camera import TopViewCamera
+
+        poses = [pallet_frame_poses(cache) for cache in caches]
+        poses = np.concatenate(poses) if poses else np.zeros((0, 3))
+        self.poses = poses[np.isfinite(poses).all(axis=1)]
+        if not len(self.poses):
+            raise ValueError("PoseViews: no frame has a known pose in its pallet's frame")
+        sizes = {cache.images.shape[1:3] for cache in caches}
+        if len(sizes) != 1 or len(next(iter(sizes))) != 2 or len(set(next(iter(sizes)))) != 1:
+            raise ValueError(f"PoseViews: the caches must hold square images of one size: {sizes}")
+        for cache in caches:
+            if cache.preprocess.get("crop") is not None:
+                raise ValueError(f"PoseViews: cache {cache.root} is cropped; views would differ")
+        self.camera = TopViewCamera(resolution=next(iter(sizes))[0])
+        self.scale = np.array([along, lateral, math.radians(heading_deg)])
+        self.deepest = float(np.max(self.poses[:, 0]))  # the demonstrations' full insertion
+
+    def batch(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """``count`` views ``(count, 3, H, W) uint8`` and their ``pose_target`` ``(count, 3)``."""
+        from forkctl.types import Pose2D
+
+        side = self.camera.resolution
+        images = np.empty((count, side, side, 3), np.uint8)
+        poses = np.empty((count, 3))
+        origin = Pose2D(0.0, 0.0, 0.0)
+        k = 0
+        while k < count:
+            pose = self.poses[rng.integers(len(self.poses))] + rng.normal(0.0, self.scale)
+            pose[0] = min(pose[0], self.deepest)
+            pose[2] = math.remainder(pose[2], 2 * math.pi)
+            truck = Pose2D(*pose)
+            if not self.camera.pallet_fully_visible(truck, origin):
+                continue
+            images[k] = self.camera.render(truck, origin)
+            poses[k] = pose
+            k += 1
+        return (
+            torch.from_numpy(images).permute(0, 3, 1, 2),
+            torch.from_numpy(pose_target(poses)),
+        )
 
 
 class RunChunks:
@@ -329,6 +404,7 @@ def train(
     model.to(device)
     optimizer = _optimizer(recipe, model)
     epoch_frames = _frames_per_epoch(recipe, train_items)
+    views = PoseViews([c for c in caches]) if recipe.pose_views else None
 
     def learning_rate(progress: float) -> float:
         """The schedule over training progress in epochs (fractions count)."""
@@ -351,7 +427,7 @@ def train(
     for epoch in range(start_epoch, epochs):
         t0 = time.perf_counter()
         model.train()
-        losses, pose_losses, frames = [], [], 0
+        losses, pose_losses, view_losses, frames = [], [], [], 0
         batches = _batches(recipe, train_items, rng)
         bar = tqdm(
             total=epoch_frames,
@@ -370,17 +446,25 @@ def train(
                 state = None
             prediction, state, pose = model(images, twists, state, with_pose=True)
             state = tuple(s.detach() for s in state)
-            loss = _loss(prediction, commands, mask)
+            command_loss = _loss(prediction, commands, mask)
+            loss = command_loss
             if poses:
                 pose_loss = _loss(pose, poses[0].to(device), poses[1].to(device))
                 pose_losses.append(pose_loss.item())
-                loss = loss + recipe.pose_weight * pose_loss
+                loss = command_loss + recipe.pose_weight * pose_loss
+            if views is not None:
+                view_images, view_targets = views.batch(recipe.pose_views, rng)
+                view_twists = torch.zeros(recipe.pose_views, 2, device=device)
+                view_pose = model.encode(view_images.to(device), view_twists)[1]
+                view_loss = _loss(view_pose, view_targets.to(device), None)
+                view_losses.append(view_loss.item())
+                loss = loss + recipe.pose_weight * view_loss
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if recipe.grad_clip:
                 nn.utils.clip_grad_norm_(model.parameters(), recipe.grad_clip)
             optimizer.step()
-            losses.append(loss.item())
+            losses.append(command_loss.item())
             done = int(mask.sum().item()) if mask is not None else images.shape[0] * images.shape[1]
             frames += done
             bar.update(done)
@@ -391,6 +475,7 @@ def train(
             "train_loss": float(np.mean(losses)),
             "val_loss": evaluate_loss(model, recipe, val_items, device) if val_items else math.nan,
             **({"pose_loss": float(np.mean(pose_losses))} if pose_losses else {}),
+            **({"view_loss": float(np.mean(view_losses))} if view_losses else {}),
             "lr": optimizer.param_groups[0]["lr"],
             "frames_per_s": frames / (time.perf_counter() - t0),
         }
@@ -596,12 +681,19 @@ def save_learning_curve(log: str | Path, out: str | Path, title: str = "") -> Pa
         rows = list(csv.DictReader(handle))
     epochs = [int(r["epoch"]) for r in rows]
     figure, loss_axis = plt.subplots(figsize=(7, 3.6), dpi=120)
-    for key, label in (("train_loss", "training MSE"), ("val_loss", "validation MSE")):
+    for key, label, color in (
+        ("train_loss", "training MSE", "tab:blue"),
+        ("val_loss", "validation MSE", "tab:orange"),
+        ("pose_loss", "pose head, training MSE (pose_target units)", "tab:purple"),
+        ("view_loss", "pose head on rendered views", "tab:brown"),
+    ):
+        if not any(r.get(key) for r in rows):
+            continue
         values = [float(r[key]) if r.get(key) not in (None, "", "nan") else math.nan for r in rows]
-        loss_axis.plot(epochs, values, marker=".", label=label)
+        loss_axis.plot(epochs, values, marker=".", label=label, color=color)
     loss_axis.set_yscale("log")
     loss_axis.set_xlabel("epoch")
-    loss_axis.set_ylabel("MSE (normalized commands)")
+    loss_axis.set_ylabel("MSE")
     rollout = [
         (e, float(r["rollout_success"])) for e, r in zip(epochs, rows) if r.get("rollout_success")
     ]
@@ -610,7 +702,7 @@ def save_learning_curve(log: str | Path, out: str | Path, title: str = "") -> Pa
         success_axis.plot(*zip(*rollout), "s-", color="tab:green", label="rollout success")
         success_axis.set_ylim(0, 1)
         success_axis.set_ylabel("validation rollout success")
-        success_axis.legend(loc="upper center")
+        success_axis.legend(loc="center right")
     loss_axis.legend(loc="upper right")
     loss_axis.set_title(title)
     figure.tight_layout()
