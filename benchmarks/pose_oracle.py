@@ -1,0 +1,129 @@
+"""How well could a learned controller drive if it knew the pallet's pose exactly?
+
+    python benchmarks/pose_oracle.py DATASET [--grid known] [--attempts 5] [--epochs 60]
+
+Behaviour cloning of a small MLP from the *true* truck pose in the pallet's frame (the
+CNN-LSTM pose head's target, ``pose_target``) and the forward speed to the expert's
+commands, on the same cached demonstrations the CNN-LSTM trains on, then evaluated on a
+grid with the paper's protocol. It reads the ground truth, so it is not a policy for the
+benchmark's learned-policy tables: it is the ceiling of the CNN-LSTM's control part, and
+separates "the controller cannot be cloned from these demonstrations" from "the image
+is not read precisely enough". About 2 minutes of training and 30 s of evaluation on
+this 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from functools import partial
+
+import numpy as np
+import torch
+from torch import nn
+
+from forkctl import GRIDS
+from forkctl.bench.evaluate import evaluate
+from forkctl.data.cache import Preprocess, open_cache
+from forkctl.learning.cnn_lstm import pose_target
+from forkctl.learning.training import pallet_frame_poses
+from forkctl.sim.kinematic import KinematicSim
+from forkctl.types import Command, Observation
+from forkctl.world.success import relative_pose
+
+SPEED_SCALE = 0.8  # m/s: the forward speed's input scale
+
+
+def network() -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(4, 256),
+        nn.ReLU(),
+        nn.Linear(256, 256),
+        nn.ReLU(),
+        nn.Linear(256, 256),
+        nn.ReLU(),
+        nn.Linear(256, 2),
+        nn.Tanh(),
+    )
+
+
+def inputs(relative: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` pallet-frame poses and ``(N,)`` speeds → the MLP's ``(N, 4)`` inputs."""
+    return np.concatenate([pose_target(relative), speed[:, None] / SPEED_SCALE], 1).astype(
+        np.float32
+    )
+
+
+class PoseOracle:
+    """The MLP as a ``Policy`` that reads the ground truth (``uses_privileged``)."""
+
+    uses_privileged = True
+    uses_image = False
+
+    def __init__(self, state_dict: dict) -> None:
+        torch.set_num_threads(1)
+        self.model = network()
+        self.model.load_state_dict(state_dict)
+        self.model.eval()
+
+    def reset(self) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, observation: Observation) -> Command:
+        truth = observation.privileged
+        pose = relative_pose(truth.truck, truth.pallet).as_array()[None]
+        x = inputs(pose, np.array([observation.twist.linear]))
+        speed, steer = self.model(torch.from_numpy(x))[0].tolist()
+        return Command(speed, steer)
+
+
+def train(dataset: str, epochs: int, seed: int = 0) -> tuple[dict, float]:
+    """The MLP's weights and its final training MSE."""
+    cache = open_cache(dataset, Preprocess(size=(80, 80)))
+    poses = pallet_frame_poses(cache)
+    known = np.isfinite(poses).all(axis=1)
+    x = torch.from_numpy(inputs(poses[known], np.asarray(cache.twists[:, 0])[known]))
+    y = torch.from_numpy(np.asarray(cache.commands)[known])
+    torch.manual_seed(seed)
+    model = network()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, epochs)
+    for _ in range(epochs):
+        order = torch.randperm(len(x))
+        total = 0.0
+        for b in range(0, len(x), 256):
+            rows = order[b : b + 256]
+            loss = ((model(x[rows]) - y[rows]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * len(rows)
+        schedule.step()
+    return model.state_dict(), total / len(x)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("dataset")
+    parser.add_argument("--grid", default="known", choices=sorted(GRIDS))
+    parser.add_argument("--attempts", type=int, default=5)
+    parser.add_argument("--epochs", type=int, default=60)
+    args = parser.parse_args()
+    started = time.perf_counter()
+    weights, mse = train(args.dataset, args.epochs)
+    print(f"trained in {time.perf_counter() - started:.0f} s, training MSE {mse:.5f}")
+    result = evaluate(
+        partial(PoseOracle, weights),
+        partial(KinematicSim, render=False),
+        GRIDS[args.grid],
+        attempts=args.attempts,
+        grid_name=args.grid,
+    )
+    print(result.table("success"))
+    print(result.table("clean_success"))
+    print(result.summary())
+
+
+if __name__ == "__main__":
+    main()
