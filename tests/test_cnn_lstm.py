@@ -487,3 +487,21 @@ def test_rendered_views_train_the_pose_head(tmp_path, tiny_cache):
     assert all(np.isfinite(row["view_loss"]) for row in result.history)
     with pytest.raises(ValueError, match="pose_weight"):
         Recipe("bad", pose_views=8, model=small)
+
+
+def test_pose_head_errors_are_zero_for_a_head_that_reads_the_truth(tiny_cache):
+    from forkctl.learning.cnn_lstm import pose_target
+    from forkctl.learning.training import pallet_frame_poses, pose_head_errors
+
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL_FOVEA).eval()
+    rows = pose_head_errors(model, tiny_cache, [0, 1], bins=(0.0, 8.0, 20.0))
+    assert sum(r["frames"] for r in rows) == len(tiny_cache.runs[0]) + len(tiny_cache.runs[1])
+    assert all(r["lateral"] > 0 for r in rows)  # an untrained head is wrong
+    truth = torch.from_numpy(pose_target(pallet_frame_poses(tiny_cache)))
+    model.pose_head.forward = lambda features: truth[: features.shape[0]]  # an oracle head
+    run = tiny_cache.runs[0]
+    rows = pose_head_errors(model, tiny_cache, [0], bins=(0.0, 20.0))
+    assert rows[0]["frames"] == len(run) and rows[0]["lateral"] < 1e-4
+    with pytest.raises(ValueError, match="no pose head"):
+        pose_head_errors(CNNLSTM(SMALL), tiny_cache, [0])

@@ -46,6 +46,7 @@ from forkctl.learning.cnn_lstm import (
     Normalization,
     default_device,
     load_checkpoint,
+    pose_from_target,
     pose_target,
     save_checkpoint,
 )
@@ -585,6 +586,53 @@ def input_reliance(model: CNNLSTM, cache: Cache, runs: int = 12, seed: int = 0) 
     return {case: tuple(np.sqrt(np.mean(v, axis=0)).tolist()) for case, v in errors.items()}
 
 
+@torch.no_grad()
+def pose_head_errors(
+    model: CNNLSTM,
+    cache: Cache,
+    runs: Sequence[int],
+    bins: Sequence[float] = (0.9, 2.0, 4.0, 7.0, 12.0),
+) -> list[dict]:
+    """How well the pose head reads the truck's pose in the pallet's frame on ``runs``
+    of ``cache``, by distance before the pallet (``bins``, m back along its axis).
+
+    Returns one row per bin: ``frames`` and the median absolute errors ``along``,
+    ``lateral`` (m) and ``heading`` (rad), and the 90th percentile of the lateral one.
+    """
+    if model.pose_head is None:
+        raise ValueError("pose_head_errors: the model has no pose head")
+    model.eval()
+    truth = pallet_frame_poses(cache)
+    device = model.image_mean.device
+    errors, distance = [], []
+    for k in runs:
+        run = cache.runs[k]
+        images, twists = _run_inputs(cache, run.start, len(run))
+        pose = model(images.to(device), twists.to(device), with_pose=True)[2]
+        estimate = pose_from_target(pose[0].cpu().numpy())
+        errors.append(np.abs(estimate - truth[run.start : run.stop]))
+        distance.append(-truth[run.start : run.stop, 0])
+    errors, distance = np.concatenate(errors), np.concatenate(distance)
+    rows = []
+    for low, high in zip(bins[:-1], bins[1:]):
+        e = errors[(distance >= low) & (distance < high)]
+        if not len(e):
+            continue
+        along, lateral, heading = np.median(e, axis=0)
+        rows.append(
+            {
+                "from": low,
+                "to": high,
+                "frames": len(e),
+                "along": float(along),
+                "lateral": float(lateral),
+                "heading": float(heading),
+                "lateral_p90": float(np.percentile(e[:, 1], 90)),
+            }
+        )
+    return rows
+
+
 def _run_inputs(cache: Cache, start: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``n`` frames from ``start`` as one sequence: images ``(1, n, 3, H, W)``, twists
     ``(1, n, 2)``."""
@@ -636,6 +684,9 @@ __all__ = [
     "TrainResult",
     "evaluate_loss",
     "input_reliance",
+    "pallet_frame_poses",
+    "pose_head_errors",
+    "PoseViews",
     "recipe_from_dict",
     "train",
 ]
