@@ -1,5 +1,7 @@
 """The CNN-LSTM policy: shapes, bounds, state, training, checkpoints, ONNX, DAgger."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -40,19 +42,10 @@ SMALL_KEYPOINTS = CNNLSTMConfig(
     lstm_hidden=32,
     head_hidden=16,
 )
-SMALL_FOVEA = CNNLSTMConfig(
-    image_size=16,
-    input_size=32,
-    fovea=(16, 8, 16),
-    pose_head=True,
-    use_angular=False,
-    conv_channels=(8, 16, 16),
-    conv_kernels=(5, 3, 3),
-    image_features=32,
-    velocity_hidden=(16,),
-    lstm_hidden=32,
-    head_hidden=16,
+SMALL_FOVEA = replace(  # 32² input: the main CNN at 16², the fovea on a 16² patch
+    SMALL, image_size=16, input_size=32, fovea=(16, 8, 16), pose_head=True, use_angular=False
 )
+SMALL_POSE = replace(SMALL_FOVEA, image_size=32, input_size=0)  # the tiny dataset's 32²
 EVERY_KIND = pytest.mark.parametrize(
     "config", [SMALL, SMALL_KEYPOINTS, SMALL_FOVEA], ids=["flatten", "keypoints", "fovea-pose"]
 )
@@ -126,17 +119,18 @@ def tiny_cache(tmp_path_factory):
     return open_cache(root, Preprocess(size=(32, 32)), progress=False)
 
 
+def tiny_recipe(name: str, **changes) -> Recipe:
+    """A recipe for the tiny dataset: constant 3e-3, 10-step chunks of 4 runs."""
+    settings = dict(lr=3e-3, schedule="constant", sequence_length=10, batch_size=4, model=SMALL)
+    return Recipe(name, **{**settings, **changes})
+
+
+def train_tiny(tmp_path, cache, recipe):
+    return train([cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+
+
 def test_a_tiny_dataset_is_overfit_in_seconds(tmp_path, tiny_cache):
-    recipe = Recipe(
-        "test",
-        lr=3e-3,
-        epochs=250,
-        schedule="constant",
-        sequence_length=10,
-        batch_size=4,
-        model=SMALL,
-    )
-    result = train([tiny_cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    result = train_tiny(tmp_path, tiny_cache, tiny_recipe("test", epochs=250))
     losses = [row["train_loss"] for row in result.history]
     assert losses[-1] < losses[0] / 100
     model, payload = load_checkpoint(tmp_path / "run" / "best.pt")
@@ -144,15 +138,7 @@ def test_a_tiny_dataset_is_overfit_in_seconds(tmp_path, tiny_cache):
 
 
 def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
-    recipe = Recipe(
-        "test",
-        lr=3e-3,
-        epochs=4,
-        schedule="constant",
-        sequence_length=10,
-        batch_size=2,
-        model=SMALL,
-    )
+    recipe = tiny_recipe("test", epochs=4, batch_size=2)
     whole = train([tiny_cache], recipe, tmp_path / "a", validation=0.25, progress=False)
     train([tiny_cache], recipe, tmp_path / "b", epochs=2, validation=0.25, progress=False)
     resumed = train(
@@ -430,24 +416,14 @@ def test_pallet_frame_poses_follow_the_recorded_ground_truth(tiny_cache):
 
 
 def test_the_pose_head_is_trained_beside_the_commands(tmp_path, tiny_cache):
-    small = CNNLSTMConfig(**{**SMALL_FOVEA.__dict__, "input_size": 0, "image_size": 32})
-    recipe = Recipe(
-        "pose-test",
-        lr=3e-3,
-        epochs=60,
-        schedule="constant",
-        sequence_length=10,
-        batch_size=4,
-        pose_weight=1.0,
-        model=small,
-    )
-    result = train([tiny_cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    recipe = tiny_recipe("pose-test", epochs=60, pose_weight=1.0, model=SMALL_POSE)
+    result = train_tiny(tmp_path, tiny_cache, recipe)
     pose_losses = [row["pose_loss"] for row in result.history]
     assert pose_losses[-1] < pose_losses[0] / 20
     with pytest.raises(ValueError, match="pose_head"):
         Recipe("bad", pose_weight=1.0)
     with pytest.raises(ValueError, match="stateful"):
-        Recipe("bad", pose_weight=1.0, stateful=False, model=small)
+        Recipe("bad", pose_weight=1.0, stateful=False, model=SMALL_POSE)
 
 
 def test_pose_views_render_the_recorded_frames_and_shift_around_them(tiny_cache):
@@ -472,21 +448,11 @@ def test_pose_views_render_the_recorded_frames_and_shift_around_them(tiny_cache)
 
 
 def test_rendered_views_train_the_pose_head(tmp_path, tiny_cache):
-    small = CNNLSTMConfig(**{**SMALL_FOVEA.__dict__, "input_size": 0, "image_size": 32})
-    recipe = Recipe(
-        "views-test",
-        lr=3e-3,
-        epochs=3,
-        sequence_length=10,
-        batch_size=4,
-        pose_weight=1.0,
-        pose_views=8,
-        model=small,
-    )
-    result = train([tiny_cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    recipe = tiny_recipe("views-test", epochs=3, pose_weight=1.0, pose_views=8, model=SMALL_POSE)
+    result = train_tiny(tmp_path, tiny_cache, recipe)
     assert all(np.isfinite(row["view_loss"]) for row in result.history)
     with pytest.raises(ValueError, match="pose_weight"):
-        Recipe("bad", pose_views=8, model=small)
+        Recipe("bad", pose_views=8, model=SMALL_POSE)
 
 
 def test_pose_head_errors_are_zero_for_a_head_that_reads_the_truth(tiny_cache):
