@@ -471,3 +471,43 @@ def test_pose_head_errors_are_zero_for_a_head_that_reads_the_truth(tiny_cache):
     assert rows[0]["frames"] == len(run) and rows[0]["lateral"] < 1e-4
     with pytest.raises(ValueError, match="no pose head"):
         pose_head_errors(CNNLSTM(SMALL), tiny_cache, [0])
+
+
+def test_dagger_retrains_on_every_thread_after_single_threaded_rollouts(tmp_path):
+    from forkctl.learning.dagger import DaggerConfig, dagger
+
+    class Stop:
+        def reset(self):
+            pass
+
+        def act(self, observation):
+            return Command(0.0, 0.0)
+
+    def learner(path):
+        torch.set_num_threads(1)  # as CNNLSTMPolicy does for inference
+        return Stop()
+
+    seen = []
+
+    def retrain(datasets, init, out, epochs):
+        seen.append(torch.get_num_threads())
+        return init
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        dagger(
+            tmp_path / "init.pt",
+            [],
+            tmp_path / "dagger",
+            Stop,
+            lambda: KinematicSim(camera=TopViewCamera(resolution=32)),
+            KNOWN[:1],
+            DaggerConfig(rounds=1, episodes_per_round=1, max_steps_per_round=5),
+            retrain=retrain,
+            learner_factory=learner,
+            progress=False,
+        )
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [2]

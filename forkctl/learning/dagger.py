@@ -178,8 +178,11 @@ def dagger(
             checkpoint``; the CLI passes ``forkctl.learning.training.train`` on caches.
         learner_factory: checkpoint → ``Policy`` (default: ``CNNLSTMPolicy``).
     """
+    import torch
+
     from forkctl.learning.cnn_lstm import CNNLSTMPolicy
 
+    threads = torch.get_num_threads()
     out = Path(out)
     learner_factory = learner_factory or (lambda path: CNNLSTMPolicy(path, device="cpu"))
     checkpoint = Path(initial_checkpoint)
@@ -206,6 +209,9 @@ def dagger(
             config.max_steps_per_round,
             progress,
         )
+        # The learner pins torch to one thread for its single-step inference (as deployed);
+        # the retraining gets every thread back (it ran 1.6× slower on one).
+        torch.set_num_threads(threads)
         history.append(stats)
         if progress:
             tqdm.write(stats.summary())
