@@ -210,7 +210,7 @@ def dagger(
             progress,
         )
         # The learner pins torch to one thread for its single-step inference (as deployed);
-        # the retraining gets every thread back (it ran 1.6× slower on one).
+        # the retraining gets every thread back (on one it ran at 275 frames/s, not 400).
         torch.set_num_threads(threads)
         history.append(stats)
         if progress:
