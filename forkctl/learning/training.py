@@ -405,7 +405,7 @@ def train(
     model.to(device)
     optimizer = _optimizer(recipe, model)
     epoch_frames = _frames_per_epoch(recipe, train_items)
-    views = PoseViews([c for c in caches]) if recipe.pose_views else None
+    views = PoseViews(caches) if recipe.pose_views else None
 
     def learning_rate(progress: float) -> float:
         """The schedule over training progress in epochs (fractions count)."""
