@@ -77,17 +77,17 @@ def main() -> None:
     images = [camera.render(START_POSE, s.pallet_pose) for s in KNOWN[::6]]
     gist, textbook = GistFeatures(), TextbookGist(GistFeatures())
 
-    def ours(n=200):
-        for k in range(n):
-            gist(images[k % len(images)])
-        return n
+    def per_frame(step, n):
+        """A batch for ``rates``: ``step`` on ``n`` frames, cycling through the images."""
 
-    def baseline(n=20):
-        for k in range(n):
-            textbook(images[k % len(images)])
-        return n
+        def batch():
+            for k in range(n):
+                step(images[k % len(images)])
+            return n
 
-    result = rates({"forkctl": ours, "textbook": baseline})
+        return batch
+
+    result = rates({"forkctl": per_frame(gist, 200), "textbook": per_frame(textbook, 20)})
     print("GIST (4 scales × 8 orientations × 8 × 8 = 2048) at 160², frames/s on one core")
     print(
         f"  forkctl {result['forkctl']:8,.0f}   textbook {result['textbook']:8,.0f}   "
@@ -104,17 +104,12 @@ def main() -> None:
     joint = JointChannelFeatures(PalletPoseFeatures())
     twist = Twist(0.8, 0.1)
 
-    def encode_pose(n=200):
-        for k in range(n):
-            joint.encode(images[k % len(images)], twist)
-        return n
-
-    def encode_gist(n=100):
-        for k in range(n):
-            features.encode(images[k % len(images)], twist)
-        return n
-
-    result = rates({"pose": encode_pose, "gist": encode_gist})
+    result = rates(
+        {
+            "pose": per_frame(lambda image: joint.encode(image, twist), 200),
+            "gist": per_frame(lambda image: features.encode(image, twist), 100),
+        }
+    )
     print("Input coding per frame at 160², frames/s on one core")
     print(
         f"  pallet pose + joint channels {result['pose']:8,.0f}   GIST + channels "
