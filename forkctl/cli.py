@@ -51,6 +51,7 @@ RECIPE_NAMES = [
     "default-160",
     "pose",
     "pose-views",
+    "pose-bottleneck",
     "default-images-only",
     "paper",
 ]

@@ -46,8 +46,12 @@ SMALL_FOVEA = replace(  # 32² input: the main CNN at 16², the fovea on a 16² 
     SMALL, image_size=16, input_size=32, fovea=(16, 8, 16), pose_head=True, use_angular=False
 )
 SMALL_POSE = replace(SMALL_FOVEA, image_size=32, input_size=0)  # the tiny dataset's 32²
+SMALL_BOTTLENECK = replace(SMALL_POSE, pose_hidden=16, pose_extended=True, pose_bottleneck=True)
+SMALL_MEMORYLESS = replace(SMALL_BOTTLENECK, lstm_layers=0, head_hidden=64, head_layers=2)
 EVERY_KIND = pytest.mark.parametrize(
-    "config", [SMALL, SMALL_KEYPOINTS, SMALL_FOVEA], ids=["flatten", "keypoints", "fovea-pose"]
+    "config",
+    [SMALL, SMALL_KEYPOINTS, SMALL_FOVEA, SMALL_BOTTLENECK, SMALL_MEMORYLESS],
+    ids=["flatten", "keypoints", "fovea-pose", "pose-bottleneck", "memoryless"],
 )
 
 
@@ -56,7 +60,8 @@ def test_shapes_and_bounds(config):
     model = CNNLSTM(config)
     images = torch.randint(0, 255, (3, 7, 3, 32, 32), dtype=torch.uint8)
     commands, (h, c) = model(images, 50 * torch.randn(3, 7, 2))
-    assert commands.shape == (3, 7, 2) and h.shape == c.shape == (2, 3, 32)
+    assert commands.shape == (3, 7, 2) and h.shape == c.shape == model.initial_state(3)[0].shape
+    assert h.shape == ((2, 3, 32) if config.lstm_layers else (1, 3, 1))
     assert commands.abs().max() <= 1.0
     with torch.no_grad():
         model.head[-1].bias.fill_(100.0)  # a saturated head still stays in [−1, 1]
@@ -511,3 +516,109 @@ def test_dagger_retrains_on_every_thread_after_single_threaded_rollouts(tmp_path
     finally:
         torch.set_num_threads(before)
     assert seen == [2]
+
+
+def test_the_extended_pose_columns_keep_metres_far_out_and_centimetres_at_the_stop():
+    from forkctl.learning.cnn_lstm import POSE_EXTENDED_SCALES, pose_from_target, pose_target
+
+    poses = np.array([[-8.0, 3.0, 0.7], [-1.0, 0.01, -0.004]])
+    target = pose_target(poses, extended=True)
+    assert target.shape == (2, 6) and np.array_equal(target[:, :3], pose_target(poses))
+    assert target[:, 3:5] == pytest.approx(poses[:, 1:] / POSE_EXTENDED_SCALES[:2], rel=1e-6)
+    assert target[1, 5] == 0.0  # at full insertion
+    assert np.allclose(pose_from_target(target), poses, atol=1e-5)  # reads the warped three
+    far = np.diff(pose_target([[0, 3.0, 0], [0, 4.0, 0]], extended=True), axis=0)[0]
+    assert far[3] == pytest.approx(0.5) and far[1] < 0.3  # a metre out there costs more
+    stop = np.diff(pose_target([[-1.0, 0, 0], [-0.99, 0, 0]], extended=True), axis=0)[0]
+    assert stop[5] == pytest.approx(np.arcsinh(0.2), rel=1e-5) and stop[0] == pytest.approx(0.005)
+
+
+def test_a_bottleneck_lstm_reads_the_image_only_through_the_pose():
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL_BOTTLENECK).eval()
+    assert model.lstm.input_size == SMALL_BOTTLENECK.pose_width + 16  # pose + velocity MLP
+    images = torch.randint(0, 255, (2, 6, 3, 32, 32), dtype=torch.uint8)
+    twists = torch.randn(2, 6, 2)
+    commands, _, pose = model(images, twists, with_pose=True)
+    assert pose.shape == (2, 6, 6)
+    driven, _ = model.control(pose, twists)  # the controller on the estimate is the policy
+    assert torch.allclose(driven, commands, atol=1e-6)
+    other, _ = model.control(pose + 0.5, twists)
+    assert not torch.allclose(other, commands, atol=1e-3)
+    with pytest.raises(ValueError, match="pose_bottleneck"):
+        CNNLSTM(SMALL).control(pose, twists)
+    with pytest.raises(ValueError, match="pose_head"):
+        replace(SMALL, pose_bottleneck=True)
+
+
+@pytest.mark.parametrize("config", [SMALL_BOTTLENECK, SMALL_MEMORYLESS], ids=["lstm", "mlp"])
+def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_the_pose(
+    tmp_path, tiny_cache, config
+):
+    from forkctl.learning.cnn_lstm import pose_target
+    from forkctl.learning.training import pallet_frame_poses
+
+    recipe = tiny_recipe(
+        "bottleneck-test",
+        epochs=300,
+        pose_weight=1.0,
+        pose_teacher=True,
+        pose_frames=16,
+        model=config,
+    )
+    result = train_tiny(tmp_path, tiny_cache, recipe)
+    losses = [row["train_loss"] for row in result.history]
+    pose_losses = [row["pose_loss"] for row in result.history]
+    assert losses[-1] < losses[0] / 30 and pose_losses[-1] < pose_losses[0] / 10
+    # The controller fits the commands from the recorded poses alone.
+    model, _ = load_checkpoint(tmp_path / "run" / "last.pt")
+    run = tiny_cache.runs[1]
+    poses = torch.from_numpy(pose_target(pallet_frame_poses(tiny_cache), extended=True))
+    twists = torch.from_numpy(np.array(tiny_cache.twists[run.start : run.stop]))
+    with torch.no_grad():
+        commands, _ = model.control(poses[run.start : run.stop][None], twists[None])
+    recorded = torch.from_numpy(np.array(tiny_cache.commands[run.start : run.stop]))
+    assert ((commands[0] - recorded) ** 2).mean() < 0.01
+    with pytest.raises(ValueError, match="pose_bottleneck"):
+        Recipe("bad", pose_weight=1.0, pose_teacher=True, model=SMALL_POSE)
+
+
+def test_a_teacher_forced_command_loss_never_reaches_the_cnn(tiny_cache):
+    from forkctl.learning.training import RunChunks
+
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL_BOTTLENECK)
+    chunks = RunChunks([(tiny_cache, 0)], 10, 1, poses=True, extended=True)
+    images, twists, commands, mask, first, poses, known = next(
+        chunks.epoch(np.random.default_rng(0))
+    )
+    prediction, _ = model.control(poses, twists)
+    ((prediction - commands) ** 2).mean().backward()
+    assert all(p.grad is None for p in model.cnn.parameters())
+    assert model.head[1].weight.grad.abs().sum() > 0
+
+
+def test_init_loads_the_tensors_another_architecture_shares(tmp_path):
+    from forkctl.learning.training import load_matching
+
+    torch.manual_seed(0)
+    pose = CNNLSTM(SMALL_POSE)
+    bottleneck = CNNLSTM(SMALL_BOTTLENECK)
+    fresh = load_matching(bottleneck, pose.state_dict())
+    assert "lstm.weight_ih_l0" in fresh and "pose_head.0.weight" in fresh
+    assert "cnn.0.weight" not in fresh and "fovea_cnn.0.weight" not in fresh
+    assert torch.equal(bottleneck.cnn[0].weight, pose.cnn[0].weight)
+    assert torch.equal(bottleneck.fovea_cnn[0].weight, pose.fovea_cnn[0].weight)
+
+
+def test_a_memoryless_model_forgets_and_keeps_a_placeholder_state():
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL_MEMORYLESS).eval()
+    assert model.lstm is None and model.initial_state(3)[0].shape == (1, 3, 1)
+    images = torch.randint(0, 255, (1, 5, 3, 32, 32), dtype=torch.uint8)
+    twists = torch.randn(1, 5, 2)
+    commands, _ = model(images, twists)
+    alone, _ = model(images[:, 3:4], twists[:, 3:4])  # the frame without its history
+    assert torch.allclose(commands[:, 3], alone[:, 0], atol=1e-6)
+    with pytest.raises(ValueError, match="lstm_layers"):
+        replace(SMALL, lstm_layers=-1)

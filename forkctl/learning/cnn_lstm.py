@@ -53,8 +53,11 @@ class CNNLSTMConfig:
             given; padding ``(k − s + 1) // 2``).
         image_features: width of the linear layer after the flattened CNN output.
         velocity_hidden: widths of the velocity MLP's layers.
-        lstm_hidden, lstm_layers: the LSTM (two layers in the paper).
-        head_hidden: width of the head MLP's hidden layer.
+        lstm_hidden, lstm_layers: the LSTM (two layers in the paper). ``lstm_layers=0``:
+            no LSTM, the head reads each frame's inputs alone (a memoryless policy; its
+            state is a ``(1, B, 1)`` placeholder, so that policies, training and ONNX
+            treat every model alike).
+        head_hidden, head_layers: width and number of the head MLP's hidden layers.
         dropout: between the LSTM layers and before the head (training only).
         readout: ``"flatten"`` (the paper's kind of CNN: the last feature maps flattened)
             or ``"spatial-softmax"`` (a 1 × 1 convolution to ``keypoints`` maps, each read
@@ -81,6 +84,15 @@ class CNNLSTMConfig:
         pose_head: predict the truck's pose in the pallet's frame (``pose_target``)
             from the image features, as an auxiliary training target, and feed the
             prediction to the LSTM beside the features.
+        pose_hidden: width of a hidden ReLU layer of the pose head (0: a linear head).
+        pose_extended: the pose head predicts ``pose_target(..., extended=True)``, 6
+            outputs: the lateral offset and heading also on linear scales (the asinh
+            warp makes the far field cheap, where metres of lateral error cost little
+            loss) and the distance to full insertion, warped at 5 cm (the stop).
+        pose_bottleneck: the LSTM reads the pose (and the twist) only, not the image
+            features: the CNN is a pose estimator and the LSTM a controller on its
+            estimate. Trained with the ``pose-bottleneck`` recipe, the controller learns
+            from the recorded poses and the estimator from recorded and rendered views.
     """
 
     image_size: int = 80
@@ -92,6 +104,7 @@ class CNNLSTMConfig:
     lstm_hidden: int = 128
     lstm_layers: int = 2
     head_hidden: int = 64
+    head_layers: int = 1
     dropout: float = 0.0
     readout: str = "flatten"
     keypoints: int = 32
@@ -100,6 +113,9 @@ class CNNLSTMConfig:
     input_size: int = 0
     fovea: tuple[int, int, int] | None = None
     pose_head: bool = False
+    pose_hidden: int = 0
+    pose_extended: bool = False
+    pose_bottleneck: bool = False
 
     def __post_init__(self) -> None:
         if len(self.conv_channels) != len(self.conv_kernels):
@@ -125,6 +141,17 @@ class CNNLSTMConfig:
                     f"CNNLSTMConfig.fovea {self.fovea} must lie inside the {self.input_side}² input"
                 )
             object.__setattr__(self, "fovea", (top, left, side))
+        if (self.pose_hidden or self.pose_extended or self.pose_bottleneck) and not self.pose_head:
+            raise ValueError(
+                "CNNLSTMConfig: pose_hidden, pose_extended and pose_bottleneck need pose_head=True"
+            )
+        if self.lstm_layers < 0 or self.head_layers < 1:
+            raise ValueError("CNNLSTMConfig: lstm_layers must be ≥ 0 and head_layers ≥ 1")
+
+    @property
+    def pose_width(self) -> int:
+        """Outputs of the pose head (0 without one)."""
+        return (6 if self.pose_extended else 3) if self.pose_head else 0
 
     @property
     def input_side(self) -> int:
@@ -191,26 +218,43 @@ POSE_SCALES = (2.0, 0.05, math.radians(1.5))
 """Scales of ``pose_target``: along the pallet's axis in 2 m, lateral offset asinh-warped
 at 5 cm, heading asinh-warped at 1.5° (fine near the axis, where the tines need it)."""
 
+POSE_EXTENDED_SCALES = (2.0, math.radians(30.0), 0.05)
+"""Scales of ``pose_target``'s extended columns: lateral offset in 2 m, heading in 30°,
+distance to full insertion asinh-warped at 5 cm."""
 
-def pose_target(relative: np.ndarray) -> np.ndarray:
+FULL_INSERTION = -1.0
+"""The truck's ``along`` in the pallet's frame at full insertion, m: where the experts
+stop (the 285 state-feedback demonstrations end within −1.024 … −0.992 m)."""
+
+
+def pose_target(relative: np.ndarray, extended: bool = False) -> np.ndarray:
     """The pose head's target from ``(N, 3)`` truck poses in the pallet's frame
     ``(along, lateral, heading)`` (m, m, rad): ``(along/2, asinh(lateral/0.05),
-    asinh(heading/1.5°))``, float32; NaN rows stay NaN (no ground truth)."""
+    asinh(heading/1.5°))``, float32; NaN rows stay NaN (no ground truth). With
+    ``extended``, three more columns: ``lateral/2``, ``heading/30°`` and
+    ``asinh((along − FULL_INSERTION)/0.05)``."""
     relative = np.asarray(relative, dtype=np.float64).reshape(-1, 3)
     along, lateral, heading = POSE_SCALES
-    return np.stack(
-        [
-            relative[:, 0] / along,
-            np.arcsinh(relative[:, 1] / lateral),
-            np.arcsinh(relative[:, 2] / heading),
-        ],
-        axis=1,
-    ).astype(np.float32)
+    columns = [
+        relative[:, 0] / along,
+        np.arcsinh(relative[:, 1] / lateral),
+        np.arcsinh(relative[:, 2] / heading),
+    ]
+    if extended:
+        lateral_scale, heading_scale, depth_scale = POSE_EXTENDED_SCALES
+        columns += [
+            relative[:, 1] / lateral_scale,
+            relative[:, 2] / heading_scale,
+            np.arcsinh((relative[:, 0] - FULL_INSERTION) / depth_scale),
+        ]
+    return np.stack(columns, axis=1).astype(np.float32)
 
 
 def pose_from_target(target: np.ndarray) -> np.ndarray:
-    """Inverse of ``pose_target``: ``(along, lateral, heading)`` in m, m, rad."""
-    target = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    """Inverse of ``pose_target`` (its first three columns): ``(along, lateral,
+    heading)`` in m, m, rad."""
+    target = np.asarray(target, dtype=np.float64)
+    target = target.reshape(-1, target.shape[-1])[:, :3]
     along, lateral, heading = POSE_SCALES
     return np.stack(
         [
@@ -243,7 +287,9 @@ class CNNLSTM(nn.Module):
     ``forward(images, twists, state)`` takes ``images (B, T, 3, H, W)`` (uint8 or float in
     [0, 1]) and ``twists (B, T, 2)`` and returns ``commands (B, T, 2)`` in [−1, 1] and the
     LSTM state ``(h, c)``, each ``(layers, B, hidden)``; with ``with_pose=True`` also the
-    pose head's prediction ``(B, T, 3)`` (``pose_target`` units).
+    pose head's prediction ``(B, T, config.pose_width)`` (``pose_target`` units).
+    ``control(poses, twists, state)`` runs the LSTM and head of a ``pose_bottleneck``
+    model on given poses, without images.
     """
 
     def __init__(
@@ -264,26 +310,41 @@ class CNNLSTM(nn.Module):
             self.fovea_cnn, flat = _cnn(config, config.fovea[2])
             self.fovea_head = nn.Sequential(nn.Linear(flat, config.image_features), nn.ReLU())
             features += config.image_features
-        self.pose_head = nn.Linear(features, 3) if config.pose_head else None
+        self.pose_head = None
+        if config.pose_head and config.pose_hidden:
+            self.pose_head = nn.Sequential(
+                nn.Linear(features, config.pose_hidden),
+                nn.ReLU(),
+                nn.Linear(config.pose_hidden, config.pose_width),
+            )
+        elif config.pose_head:
+            self.pose_head = nn.Linear(features, config.pose_width)
         velocity: list[nn.Module] = []
         width = 2
         for hidden in config.velocity_hidden:
             velocity += [nn.Linear(width, hidden), nn.ReLU()]
             width = hidden
         self.velocity = nn.Sequential(*velocity)
-        self.lstm = nn.LSTM(
-            features + (width if config.use_twist else 0) + (3 if config.pose_head else 0),
-            config.lstm_hidden,
-            num_layers=config.lstm_layers,
-            batch_first=True,
-            dropout=config.dropout if config.lstm_layers > 1 else 0.0,
+        width = (
+            (0 if config.pose_bottleneck else features)
+            + (width if config.use_twist else 0)
+            + config.pose_width
         )
-        self.head = nn.Sequential(
-            nn.Dropout(config.dropout),
-            nn.Linear(config.lstm_hidden, config.head_hidden),
-            nn.ReLU(),
-            nn.Linear(config.head_hidden, 2),
-        )
+        self.lstm = None
+        if config.lstm_layers:
+            self.lstm = nn.LSTM(
+                width,
+                config.lstm_hidden,
+                num_layers=config.lstm_layers,
+                batch_first=True,
+                dropout=config.dropout if config.lstm_layers > 1 else 0.0,
+            )
+            width = config.lstm_hidden
+        head: list[nn.Module] = [nn.Dropout(config.dropout)]
+        for _ in range(config.head_layers):
+            head += [nn.Linear(width, config.head_hidden), nn.ReLU()]
+            width = config.head_hidden
+        self.head = nn.Sequential(*head, nn.Linear(width, 2))
 
     def normalization(self) -> Normalization:
         return Normalization(
@@ -294,7 +355,10 @@ class CNNLSTM(nn.Module):
         )
 
     def initial_state(self, batch: int = 1, device: torch.device | str | None = None) -> State:
-        shape = (self.config.lstm_layers, batch, self.config.lstm_hidden)
+        config = self.config
+        shape = (
+            (1, batch, 1) if self.lstm is None else (config.lstm_layers, batch, config.lstm_hidden)
+        )
         device = device or self.image_mean.device
         return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
 
@@ -302,9 +366,16 @@ class CNNLSTM(nn.Module):
         self, images: torch.Tensor, twists: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Per-frame LSTM inputs of images ``(..., 3, H, W)`` and twists ``(..., 2)``, and
-        the pose head's prediction ``(..., 3)`` (``None`` without a pose head)."""
-        config = self.config
+        the pose head's prediction ``(..., pose_width)`` (``None`` without a pose head)."""
         lead = images.shape[:-3]
+        features, pose = self.read(images)
+        inputs = self._inputs(features, pose, twists.reshape(-1, 2))
+        return inputs.reshape(*lead, -1), None if pose is None else pose.reshape(*lead, -1)
+
+    def read(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The image features ``(N, F)`` and pose prediction ``(N, pose_width)`` (or
+        ``None``) of images ``(..., 3, H, W)``, flattened over the leading dimensions."""
+        config = self.config
         x = images.reshape(-1, *images.shape[-3:])
         x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
         # Normalization is per-channel affine: it commutes with the crop and the area
@@ -323,18 +394,44 @@ class CNNLSTM(nn.Module):
         features = self.image_head(self.cnn((x - self.image_mean) / self.image_std))
         if config.fovea is not None:
             features = torch.cat([features, fovea], dim=-1)
-        pose = None
-        parts = [features]
-        if self.pose_head is not None:
-            pose = self.pose_head(features)
+        return features, None if self.pose_head is None else self.pose_head(features)
+
+    def _inputs(
+        self, features: torch.Tensor | None, pose: torch.Tensor | None, twists: torch.Tensor
+    ) -> torch.Tensor:
+        """The LSTM's per-frame input from ``(N, ·)`` features, pose and twists."""
+        config = self.config
+        parts = [] if config.pose_bottleneck else [features]
+        if pose is not None:
             parts.append(pose)
         if config.use_twist:
-            v = (twists.reshape(-1, 2).float() - self.twist_mean) / self.twist_std
+            v = (twists.float() - self.twist_mean) / self.twist_std
             if not config.use_angular:
                 v = v * self.twist_mask
             parts.append(self.velocity(v))
-        inputs = torch.cat(parts, dim=-1).reshape(*lead, -1)
-        return inputs, None if pose is None else pose.reshape(*lead, 3)
+        return torch.cat(parts, dim=-1)
+
+    def control(
+        self, poses: torch.Tensor, twists: torch.Tensor, state: State | None = None
+    ) -> tuple[torch.Tensor, State]:
+        """Commands ``(B, T, 2)`` and LSTM state of a ``pose_bottleneck`` model driven by
+        given poses ``(B, T, pose_width)`` (``pose_target`` units) and twists ``(B, T, 2)``.
+        """
+        if not self.config.pose_bottleneck:
+            raise ValueError("CNNLSTM.control needs a model with pose_bottleneck=True")
+        lead = poses.shape[:-1]
+        inputs = self._inputs(None, poses.reshape(-1, poses.shape[-1]), twists.reshape(-1, 2))
+        output, state = self._recur(inputs.reshape(*lead, -1), state)
+        return torch.tanh(self.head(output)), state
+
+    def _recur(self, inputs: torch.Tensor, state: State | None) -> tuple[torch.Tensor, State]:
+        """The LSTM over ``(B, T, ·)`` inputs; without one, the inputs and the placeholder
+        state, unchanged."""
+        if self.lstm is not None:
+            return self.lstm(inputs, state)
+        if state is None:
+            state = self.initial_state(inputs.shape[0], inputs.device)
+        return inputs, state
 
     def forward(
         self,
@@ -344,7 +441,7 @@ class CNNLSTM(nn.Module):
         with_pose: bool = False,
     ):
         inputs, pose = self.encode(images, twists)
-        output, state = self.lstm(inputs, state)
+        output, state = self._recur(inputs, state)
         commands = torch.tanh(self.head(output))
         return (commands, state, pose) if with_pose else (commands, state)
 

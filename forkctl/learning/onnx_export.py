@@ -66,6 +66,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
                 "image_size": size,
                 "lstm_layers": config.lstm_layers,
                 "lstm_hidden": config.lstm_hidden,
+                "state_shape": list(model.initial_state(1, "cpu")[0].shape),
                 "recipe": payload.get("recipe", {}).get("name"),
             }
         ),
@@ -90,7 +91,9 @@ class OnnxPolicy:
         )
         meta = json.loads(self.session.get_modelmeta().custom_metadata_map["forkctl"])
         self.image_size = meta["image_size"]
-        self.state_shape = (meta["lstm_layers"], 1, meta["lstm_hidden"])
+        self.state_shape = tuple(
+            meta.get("state_shape", (meta["lstm_layers"], 1, meta["lstm_hidden"]))
+        )
         self.reset()
 
     def reset(self) -> None:

@@ -17,6 +17,18 @@ Two named recipes:
   the recorded ground truth, ``pallet_frame_poses``, weighted 1 beside the commands;
   its prediction also feeds the LSTM). No angular-rate input (the copycat shortcut).
   16 epochs. The policy still reads only the image and the speed.
+- ``pose-bottleneck``: the CNN as a pose estimator and the LSTM as a controller on its
+  estimate (``CNNLSTMConfig.pose_bottleneck``): the LSTM reads the pose and the speed,
+  not the image features. The two halves learn apart, each from what teaches it best:
+  the controller from the recorded pallet-frame poses (teacher forcing, with Gaussian
+  noise as the estimate's error, the commands' MSE) and the estimator from recorded
+  frames and rendered views widely around them (``PoseViews`` at 0.5 m, 1 m, 20°; the
+  pose MSE; a hidden layer, and ``pose_target``'s extended columns: linear far-field
+  lateral offset and heading, and the distance to full insertion warped at 5 cm). The
+  controller is memoryless, an MLP of the current estimate and speed (no LSTM): fed the
+  true pose, an MLP drives where the paper's LSTM, trained the same way, learns the
+  copycat shortcut from the pose history. At run time the controller reads the
+  estimate. The policy still reads only the image and the speed.
 
 The checkpoint kept as ``best.pt`` is chosen by closed-loop rollout success on
 validation situations (robomimic found loss-selected checkpoints 50–100 % worse), the
@@ -69,6 +81,10 @@ class Recipe:
     grad_clip: float | None = 1.0
     pose_weight: float = 0.0  # weight of the pose head's MSE beside the commands' MSE
     pose_views: int = 0  # rendered views per batch for the pose head (``PoseViews``)
+    view_scale: tuple[float, float, float] = (0.3, 0.5, 10.0)  # PoseViews: m, m, degrees
+    pose_teacher: bool = False  # a pose_bottleneck's controller learns from recorded poses
+    pose_noise: float = 0.0  # teacher poses' noise, pose_target units (half per chunk)
+    pose_frames: int = 0  # with pose_teacher: recorded frames per batch for the pose head
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
 
     def __post_init__(self) -> None:
@@ -80,6 +96,11 @@ class Recipe:
             raise ValueError("Recipe.pose_weight needs stateful=True (runs cut into chunks)")
         if self.pose_views and not self.pose_weight:
             raise ValueError("Recipe.pose_views needs pose_weight > 0")
+        if self.pose_teacher and not (self.model.pose_bottleneck and self.pose_weight > 0):
+            raise ValueError("Recipe.pose_teacher needs pose_weight > 0 and a pose_bottleneck")
+        if self.pose_noise < 0 or self.pose_frames < 0:
+            raise ValueError("Recipe.pose_noise and pose_frames must be ≥ 0")
+        object.__setattr__(self, "view_scale", tuple(float(v) for v in self.view_scale))
 
     @property
     def image_size(self) -> int:
@@ -127,6 +148,28 @@ RECIPES = {
         pose_weight=1.0,
         pose_views=128,
         model=CNNLSTMConfig(input_size=160, fovea=(96, 48, 64), pose_head=True, use_angular=False),
+    ),
+    "pose-bottleneck": Recipe(
+        "pose-bottleneck",
+        epochs=12,
+        pose_weight=1.0,
+        pose_views=192,
+        view_scale=(0.5, 1.0, 20.0),
+        pose_teacher=True,
+        pose_noise=0.1,
+        pose_frames=192,
+        model=CNNLSTMConfig(
+            input_size=160,
+            fovea=(96, 48, 64),
+            pose_head=True,
+            pose_hidden=128,
+            pose_extended=True,
+            lstm_layers=0,
+            head_hidden=256,
+            head_layers=3,
+            pose_bottleneck=True,
+            use_angular=False,
+        ),
     ),
     "default-160": Recipe(
         "default-160",
@@ -195,9 +238,11 @@ class PoseViews:
         along: float = 0.3,
         lateral: float = 0.5,
         heading_deg: float = 10.0,
+        extended: bool = False,
     ) -> None:
         from forkctl.sim.camera import TopViewCamera
 
+        self.extended = extended
         poses = [pallet_frame_poses(cache) for cache in caches]
         poses = np.concatenate(poses) if poses else np.zeros((0, 3))
         self.poses = poses[np.isfinite(poses).all(axis=1)]
@@ -214,7 +259,8 @@ class PoseViews:
         self.deepest = float(np.max(self.poses[:, 0]))  # the demonstrations' full insertion
 
     def batch(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """``count`` views ``(count, 3, H, W) uint8`` and their ``pose_target`` ``(count, 3)``."""
+        """``count`` views ``(count, 3, H, W) uint8`` and their ``pose_target`` ``(count, 3)``
+        (``(count, 6)`` with ``extended``)."""
         from forkctl.types import Pose2D
 
         side = self.camera.resolution
@@ -234,7 +280,7 @@ class PoseViews:
             k += 1
         return (
             torch.from_numpy(images).permute(0, 3, 1, 2),
-            torch.from_numpy(pose_target(poses)),
+            torch.from_numpy(pose_target(poses, self.extended)),
         )
 
 
@@ -245,7 +291,8 @@ class RunChunks:
     ``first`` marks the first chunk of a batch (start from a zero LSTM state) and ``mask``
     is 0 past a run's end. With ``poses=True`` each chunk also carries the pose head's
     targets (``pose_target`` of ``pallet_frame_poses``) and their mask (0 where a frame
-    has no ground truth): ``(images, twists, commands, mask, first, poses, pose_mask)``.
+    has no ground truth): ``(images, twists, commands, mask, first, poses, pose_mask)``;
+    ``extended`` adds ``pose_target``'s extended columns.
     """
 
     def __init__(
@@ -254,13 +301,14 @@ class RunChunks:
         length: int,
         batch_size: int,
         poses: bool = False,
+        extended: bool = False,
     ) -> None:
         self.items, self.length, self.batch_size = list(items), length, batch_size
         self.targets: dict[int, np.ndarray] = {}
         if poses:
             for cache, _ in self.items:
                 if id(cache) not in self.targets:
-                    self.targets[id(cache)] = pose_target(pallet_frame_poses(cache))
+                    self.targets[id(cache)] = pose_target(pallet_frame_poses(cache), extended)
 
     def frames(self) -> int:
         return sum(len(cache.runs[k]) for cache, k in self.items)
@@ -275,7 +323,8 @@ class RunChunks:
                 yield (*chunk, *self._poses(batch, start)) if self.targets else chunk
 
     def _poses(self, batch, start):
-        poses = np.zeros((len(batch), self.length, 3), np.float32)
+        width = next(iter(self.targets.values())).shape[1]
+        poses = np.zeros((len(batch), self.length, width), np.float32)
         mask = np.zeros((len(batch), self.length), np.float32)
         for i, (cache, k) in enumerate(batch):
             run = cache.runs[k]
@@ -371,7 +420,9 @@ def train(
             situations; picks ``best.pt``. Without it the validation loss picks.
         rollout_every: epochs between rollouts (and always after the last epoch).
         resume: continue from a ``last.pt`` (model, optimizer, schedule, RNG, history).
-        init: start from another checkpoint's weights (e.g. the previous DAgger round).
+        init: start from another checkpoint's weights (e.g. the previous DAgger round);
+            of another architecture, the tensors whose names and shapes match (e.g. the
+            CNNs of a ``pose`` model for a ``pose-bottleneck`` one).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -400,12 +451,18 @@ def train(
     all_twists = np.concatenate([np.asarray(c.twists) for c in caches])
     model = CNNLSTM(recipe.model, Normalization.from_arrays(all_images, all_twists, seed=seed))
     if init is not None:
-        initial, _ = load_checkpoint(init)
-        model.load_state_dict(initial.state_dict())
+        skipped = load_matching(model, load_checkpoint(init)[0].state_dict())
+        if skipped and progress:
+            tqdm.write(
+                f"init from {init}: {len(skipped)} tensors left fresh ({', '.join(skipped)})"
+            )
     model.to(device)
     optimizer = _optimizer(recipe, model)
     epoch_frames = _frames_per_epoch(recipe, train_items)
-    views = PoseViews(caches) if recipe.pose_views else None
+    views = None
+    if recipe.pose_views:
+        along, lateral, heading = recipe.view_scale
+        views = PoseViews(caches, along, lateral, heading, extended=recipe.model.pose_extended)
 
     def learning_rate(progress: float) -> float:
         """The schedule over training progress in epochs (fractions count)."""
@@ -445,14 +502,28 @@ def train(
             mask = None if mask is None else mask.to(device)
             if first or not recipe.stateful:
                 state = None
-            prediction, state, pose = model(images, twists, state, with_pose=True)
+            if recipe.pose_teacher:
+                targets, known = poses[0].to(device), poses[1].to(device)
+                prediction, state = model.control(_noisy(targets, recipe.pose_noise), twists, state)
+                known = mask * known  # the controller learns where the pose is known
+                command_loss = loss = _loss(prediction, commands, known)
+                rows = torch.nonzero(known.reshape(-1)).squeeze(1)
+                if recipe.pose_frames:
+                    rows = rows[torch.randperm(len(rows), device=rows.device)[: recipe.pose_frames]]
+                if len(rows):
+                    pose = model.read(images.reshape(-1, *images.shape[2:])[rows])[1]
+                    pose_loss = _loss(pose, targets.reshape(-1, targets.shape[-1])[rows], None)
+                    pose_losses.append(pose_loss.item())
+                    loss = command_loss + recipe.pose_weight * pose_loss
+            else:
+                prediction, state, pose = model(images, twists, state, with_pose=True)
+                command_loss = _loss(prediction, commands, mask)
+                loss = command_loss
+                if poses:
+                    pose_loss = _loss(pose, poses[0].to(device), poses[1].to(device))
+                    pose_losses.append(pose_loss.item())
+                    loss = command_loss + recipe.pose_weight * pose_loss
             state = tuple(s.detach() for s in state)
-            command_loss = _loss(prediction, commands, mask)
-            loss = command_loss
-            if poses:
-                pose_loss = _loss(pose, poses[0].to(device), poses[1].to(device))
-                pose_losses.append(pose_loss.item())
-                loss = command_loss + recipe.pose_weight * pose_loss
             if views is not None:
                 view_images, view_targets = views.batch(recipe.pose_views, rng)
                 view_twists = torch.zeros(recipe.pose_views, 2, device=device)
@@ -518,10 +589,30 @@ def train(
     return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
 
 
+def _noisy(poses: torch.Tensor, scale: float) -> torch.Tensor:
+    """``(B, T, P)`` poses plus Gaussian noise of standard deviation ``scale``, half of its
+    variance an offset per sequence (the estimate's error drifts slowly), half per frame."""
+    if not scale:
+        return poses
+    offset = torch.randn(poses.shape[0], 1, poses.shape[2], device=poses.device)
+    return poses + scale * math.sqrt(0.5) * (offset + torch.randn_like(poses))
+
+
+def load_matching(model: nn.Module, state_dict: dict) -> list[str]:
+    """Load the tensors of ``state_dict`` whose names and shapes match ``model``'s; return
+    the names of ``model``'s tensors left as they were."""
+    own = model.state_dict()
+    matching = {k: v for k, v in state_dict.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(matching, strict=False)
+    return [k for k in own if k not in matching]
+
+
 def _batches(recipe: Recipe, items, rng):
     if recipe.stateful:
         poses = recipe.pose_weight > 0
-        return RunChunks(items, recipe.sequence_length, recipe.batch_size, poses).epoch(rng)
+        extended = recipe.model.pose_extended
+        chunks = RunChunks(items, recipe.sequence_length, recipe.batch_size, poses, extended)
+        return chunks.epoch(rng)
     return _window_batches(_windows(items, recipe.sequence_length), recipe.batch_size, rng)
 
 
@@ -684,6 +775,7 @@ __all__ = [
     "TrainResult",
     "evaluate_loss",
     "input_reliance",
+    "load_matching",
     "pallet_frame_poses",
     "pose_head_errors",
     "PoseViews",
