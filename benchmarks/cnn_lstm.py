@@ -4,11 +4,13 @@
 
 One step is what ``CNNLSTMPolicy.act`` does per control period: one image (already at
 the model's size) and one twist through the CNN, the velocity MLP, both LSTM layers and
-the head, the LSTM state carried. Measured for the ``default`` and the ``paper``
-recipes' architectures (random weights: the rate does not depend on them) or for a
-given checkpoint, torch (inference mode) and onnxruntime interleaved, medians of 7
-repeats. Training: frames/s of forward + backward + AdamW step on 32-step chunks of 16
-runs (the default recipe's batches), all cores. Goal: ≥ 1,000 Hz single-step.
+the head, the LSTM state carried (no LSTM in ``pose-bottleneck``'s). Measured for the
+``default``, ``pose``, ``pose-bottleneck`` and ``paper`` recipes' architectures (random
+weights: the rate does not depend on them) or for a given checkpoint, torch (inference
+mode) and onnxruntime interleaved, medians of 7 repeats. Training: frames/s of forward
++ backward + AdamW step on 32-step chunks of 16 runs (the default recipe's batches), all
+cores; not for ``pose-bottleneck``, whose training runs the CNN on a fixed number of
+frames per batch (its ``log.csv`` has the rate). Goal: ≥ 1,000 Hz single-step.
 """
 
 from __future__ import annotations
@@ -80,13 +82,17 @@ def main() -> None:
                 args.checkpoint,
             )
         else:
-            for name in ("default", "pose", "paper"):
+            for name in ("default", "pose", "pose-bottleneck", "paper"):
                 torch.manual_seed(0)
                 model = CNNLSTM(RECIPES[name].model).eval()
                 path = Path(tmp) / f"{name}.pt"
                 save_checkpoint(path, model)
                 models[f"{name} recipe"] = (model, path)
-        training = {name: training_rate(model) for name, (model, _) in models.items()}
+        training = {
+            name: training_rate(model)
+            for name, (model, _) in models.items()
+            if not model.config.pose_bottleneck
+        }
         pin_one_core()
         torch.set_num_threads(1)
         print("single-step inference, one CPU thread (median of 7 interleaved repeats)")

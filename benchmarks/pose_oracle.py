@@ -1,6 +1,7 @@
 """How well could a learned controller drive if it knew the pallet's pose exactly?
 
     python benchmarks/pose_oracle.py DATASET [--grid known] [--attempts 5] [--epochs 60]
+                                             [--controller mlp|lstm]
 
 Behaviour cloning of a small MLP from the *true* truck pose in the pallet's frame (the
 CNN-LSTM pose head's target, ``pose_target``) and the forward speed to the expert's
@@ -10,12 +11,19 @@ benchmark's learned-policy tables: it is the ceiling of the CNN-LSTM's control p
 separates "the controller cannot be cloned from these demonstrations" from "the image
 is not read precisely enough". About 2 minutes of training and 30 s of evaluation on
 this 2-core machine.
+
+``--controller lstm`` clones the paper's controller instead: the ``pose-bottleneck``
+recipe's model with the paper's 2-layer LSTM (``lstm_layers=2``, head 64), trained by
+truncated back-propagation through whole runs (32-step chunks of 16 runs, AdamW 1e-3
+with cosine decay, as the recipes) on the same true poses (``CNNLSTM.control``), and
+driven with them, its state carried through the episode.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -25,8 +33,8 @@ from torch import nn
 from forkctl import GRIDS
 from forkctl.bench.evaluate import evaluate
 from forkctl.data.cache import Preprocess, open_cache
-from forkctl.learning.cnn_lstm import pose_target
-from forkctl.learning.training import pallet_frame_poses
+from forkctl.learning.cnn_lstm import CNNLSTM, Normalization, pose_target
+from forkctl.learning.training import RECIPES, RunChunks, pallet_frame_poses
 from forkctl.sim.kinematic import KinematicSim
 from forkctl.types import Command, Observation
 from forkctl.world.success import relative_pose
@@ -78,6 +86,68 @@ class PoseOracle:
         return Command(speed, steer)
 
 
+LSTM_CONFIG = replace(
+    RECIPES["pose-bottleneck"].model, lstm_layers=2, head_hidden=64, head_layers=1
+)
+
+
+class LSTMPoseOracle:
+    """The LSTM controller as a ``Policy`` on the ground truth, its state carried."""
+
+    uses_privileged = True
+    uses_image = False
+
+    def __init__(self, state_dict: dict, normalization: Normalization) -> None:
+        torch.set_num_threads(1)
+        self.model = CNNLSTM(LSTM_CONFIG, normalization)
+        self.model.load_state_dict(state_dict)
+        self.model.eval()
+
+    def reset(self) -> None:
+        self.state = None
+
+    @torch.no_grad()
+    def act(self, observation: Observation) -> Command:
+        truth = observation.privileged
+        pose = relative_pose(truth.truck, truth.pallet).as_array()[None]
+        x = torch.from_numpy(pose_target(pose, extended=True))[None]
+        twist = torch.tensor([[[observation.twist.linear, observation.twist.angular]]])
+        command, self.state = self.model.control(x, twist, self.state)
+        return Command(*command[0, 0].tolist())
+
+
+def train_lstm(dataset: str, epochs: int, seed: int = 0) -> tuple[dict, Normalization, float]:
+    """The LSTM controller's weights, normalization and final training MSE."""
+    cache = open_cache(dataset, Preprocess(size=(80, 80)))
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    twists = np.asarray(cache.twists)
+    normalization = Normalization(
+        twist_mean=twists.mean(axis=0).tolist(),
+        twist_std=np.maximum(twists.std(axis=0), 1e-3).tolist(),
+    )
+    model = CNNLSTM(LSTM_CONFIG, normalization)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, epochs)
+    chunks = RunChunks([(cache, k) for k in range(len(cache.runs))], 32, 16, True, True)
+    for _ in range(epochs):
+        total, frames, state = 0.0, 0.0, None
+        for _images, twist, command, mask, first, poses, known in chunks.epoch(rng):
+            if first:
+                state = None
+            prediction, state = model.control(poses, twist, state)
+            state = tuple(s.detach() for s in state)
+            weight = mask * known
+            loss = (((prediction - command) ** 2).mean(-1) * weight).sum() / weight.sum()
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optimizer.step()
+            total, frames = total + loss.item() * weight.sum().item(), frames + weight.sum().item()
+        schedule.step()
+    return model.state_dict(), normalization, total / frames
+
+
 def train(dataset: str, epochs: int, seed: int = 0) -> tuple[dict, float]:
     """The MLP's weights and its final training MSE."""
     cache = open_cache(dataset, Preprocess(size=(80, 80)))
@@ -109,12 +179,18 @@ def main() -> None:
     parser.add_argument("--grid", default="known", choices=sorted(GRIDS))
     parser.add_argument("--attempts", type=int, default=5)
     parser.add_argument("--epochs", type=int, default=60)
+    parser.add_argument("--controller", choices=("mlp", "lstm"), default="mlp")
     args = parser.parse_args()
     started = time.perf_counter()
-    weights, mse = train(args.dataset, args.epochs)
+    if args.controller == "lstm":
+        weights, normalization, mse = train_lstm(args.dataset, args.epochs)
+        policy = partial(LSTMPoseOracle, weights, normalization)
+    else:
+        weights, mse = train(args.dataset, args.epochs)
+        policy = partial(PoseOracle, weights)
     print(f"trained in {time.perf_counter() - started:.0f} s, training MSE {mse:.5f}")
     result = evaluate(
-        partial(PoseOracle, weights),
+        policy,
         partial(KinematicSim, render=False),
         GRIDS[args.grid],
         attempts=args.attempts,

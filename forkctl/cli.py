@@ -547,7 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument(
         "--recipe",
         choices=RECIPE_NAMES,
-        default="default",
+        default="pose-bottleneck",
+        help="default pose-bottleneck (needs the recorded ground truth: forkctl demos; "
+        "'default' trains on any dataset, imported bags included)",
     )
     trainer.add_argument("--epochs", type=int, help="override the recipe's epochs")
     trainer.add_argument("--lr", type=float, help="override the recipe's learning rate")

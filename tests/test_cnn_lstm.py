@@ -622,3 +622,18 @@ def test_a_memoryless_model_forgets_and_keeps_a_placeholder_state():
     assert torch.allclose(commands[:, 3], alone[:, 0], atol=1e-6)
     with pytest.raises(ValueError, match="lstm_layers"):
         replace(SMALL, lstm_layers=-1)
+
+
+def test_the_bottleneck_recipe_refuses_datasets_without_ground_truth(
+    tmp_path, tiny_cache, monkeypatch
+):
+    from forkctl.learning import training
+
+    recipe = tiny_recipe(
+        "bottleneck-test", epochs=1, pose_weight=1.0, pose_teacher=True, model=SMALL_MEMORYLESS
+    )
+    monkeypatch.setattr(
+        training, "pallet_frame_poses", lambda cache: np.full((len(cache), 3), np.nan)
+    )
+    with pytest.raises(ValueError, match="recorded truck and pallet poses"):
+        train_tiny(tmp_path, tiny_cache, recipe)

@@ -1,6 +1,6 @@
 """Behaviour cloning of the CNN-LSTM on cached datasets (``forkctl train``).
 
-Two named recipes:
+Named recipes:
 
 - ``paper``: the paper's section 3.3 — MSE loss, Adagrad with a fixed learning rate of
   0.0005, 300 epochs, 160 × 160 images; shuffled fixed-length windows (16 steps), each
@@ -17,18 +17,21 @@ Two named recipes:
   the recorded ground truth, ``pallet_frame_poses``, weighted 1 beside the commands;
   its prediction also feeds the LSTM). No angular-rate input (the copycat shortcut).
   16 epochs. The policy still reads only the image and the speed.
-- ``pose-bottleneck``: the CNN as a pose estimator and the LSTM as a controller on its
-  estimate (``CNNLSTMConfig.pose_bottleneck``): the LSTM reads the pose and the speed,
-  not the image features. The two halves learn apart, each from what teaches it best:
-  the controller from the recorded pallet-frame poses (teacher forcing, with Gaussian
-  noise as the estimate's error, the commands' MSE) and the estimator from recorded
-  frames and rendered views widely around them (``PoseViews`` at 0.5 m, 1 m, 20°; the
-  pose MSE; a hidden layer, and ``pose_target``'s extended columns: linear far-field
-  lateral offset and heading, and the distance to full insertion warped at 5 cm). The
-  controller is memoryless, an MLP of the current estimate and speed (no LSTM): fed the
-  true pose, an MLP drives where the paper's LSTM, trained the same way, learns the
-  copycat shortcut from the pose history. At run time the controller reads the
-  estimate. The policy still reads only the image and the speed.
+- ``pose-bottleneck`` (``forkctl train``'s default): the CNN as a pose estimator and a
+  controller on its estimate (``CNNLSTMConfig.pose_bottleneck``): the controller reads
+  the estimated pose and the forward speed, not the image features. The two halves
+  learn apart, each from what teaches it best. The controller learns from the recorded
+  pallet-frame poses (teacher forcing, with Gaussian noise standing for the estimate's
+  error; the commands' MSE); it is memoryless (``lstm_layers=0``: an MLP, 3 × 256):
+  driven by the true pose, an MLP cloned from the 285 KNOWN demonstrations succeeds in
+  all 285 runs of KNOWN, the paper's 2-layer LSTM in 90.9 % (``benchmarks/pose_oracle.py
+  --controller lstm``; the README has the first run of this recipe with an LSTM
+  controller, 34 % on KNOWN). The estimator learns from
+  recorded frames and rendered views widely around them (``PoseViews`` at 0.5 m, 1 m,
+  20°; the pose MSE; a hidden layer, and ``pose_target``'s extended columns: linear
+  far-field lateral offset and heading, and the distance to full insertion warped at
+  5 cm). 30 epochs. The policy reads only the image and the speed; training needs the
+  recorded ground truth (``forkctl demos`` writes it).
 
 The checkpoint kept as ``best.pt`` is chosen by closed-loop rollout success on
 validation situations (robomimic found loss-selected checkpoints 50–100 % worse), the
@@ -151,7 +154,7 @@ RECIPES = {
     ),
     "pose-bottleneck": Recipe(
         "pose-bottleneck",
-        epochs=12,
+        epochs=30,
         pose_weight=1.0,
         pose_views=192,
         view_scale=(0.5, 1.0, 20.0),
@@ -447,6 +450,14 @@ def train(
         val_items += [(cache, k) for k in v]
     if not train_items:
         raise ValueError("train: no training runs")
+    if recipe.pose_teacher and not any(
+        np.isfinite(pallet_frame_poses(cache)).all(axis=1).any() for cache in caches
+    ):
+        raise ValueError(
+            f"train: the {recipe.name} recipe learns from the recorded truck and pallet poses, "
+            "and no frame of these datasets has them (an imported bag?); the 'default' "
+            "recipe trains on images, twists and commands alone"
+        )
     all_images = np.concatenate([np.asarray(c.images[:: max(1, len(c) // 4000)]) for c in caches])
     all_twists = np.concatenate([np.asarray(c.twists) for c in caches])
     model = CNNLSTM(recipe.model, Normalization.from_arrays(all_images, all_twists, seed=seed))
