@@ -24,7 +24,7 @@ true pose instead of training one: how much of the policy's failure is the contr
 ``--retrain-noise SIGMA`` first retrains that controller from a fresh initialisation on
 the dataset's recorded poses (the recipe's teacher forcing, with ``_noisy``'s noise of
 standard deviation SIGMA, half of it an offset per 32-step chunk; AdamW 1e-3, cosine,
-``--epochs``; about 15 s), and ``--save OUT`` writes the checkpoint with it, the
+``--epochs``; about 20 s on a quiet machine), and ``--save OUT`` writes the checkpoint with it, the
 estimator unchanged, for ``forkctl eval --policy cnn-lstm --checkpoint OUT``.
 """
 

@@ -22,8 +22,8 @@ Named recipes:
   the estimated pose and the forward speed, not the image features. The two halves
   learn apart, each from what teaches it best. The controller learns from the recorded
   pallet-frame poses (teacher forcing, noise-free: Gaussian noise of 0.1 standing for
-  the estimate's error cost 20 points on KNOWN, driven by the true pose or by the
-  estimate; the commands' MSE); it is memoryless (``lstm_layers=0``: an MLP, 3 × 256):
+  the estimate's error cost 14–25 points on KNOWN, driven by the true pose or by
+  the estimate; the commands' MSE); it is memoryless (``lstm_layers=0``: an MLP, 3 × 256):
   driven by the true pose, an MLP cloned from the 285 KNOWN demonstrations succeeds in
   all 285 runs of KNOWN, the paper's 2-layer LSTM in 90.9 % (``benchmarks/pose_oracle.py
   --controller lstm``; the README has the first run of this recipe with an LSTM
