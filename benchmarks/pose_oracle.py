@@ -50,7 +50,7 @@ from forkctl.learning.cnn_lstm import (
     load_checkpoint,
     pose_target,
 )
-from forkctl.learning.training import RECIPES, RunChunks, _noisy, pallet_frame_poses
+from forkctl.learning.training import RECIPES, RunChunks, _loss, _noisy, pallet_frame_poses
 from forkctl.sim.kinematic import KinematicSim
 from forkctl.types import Command, Observation
 from forkctl.world.success import relative_pose
@@ -129,7 +129,7 @@ class LSTMPoseOracle:
     def act(self, observation: Observation) -> Command:
         truth = observation.privileged
         pose = relative_pose(truth.truck, truth.pallet).as_array()[None]
-        x = torch.from_numpy(pose_target(pose, extended=True))[None]
+        x = torch.from_numpy(pose_target(pose, self.model.config.pose_extended))[None]
         twist = torch.tensor([[[observation.twist.linear, observation.twist.angular]]])
         command, self.state = self.model.control(x, twist, self.state)
         return Command(*command[0, 0].tolist())
@@ -157,7 +157,7 @@ def train_lstm(dataset: str, epochs: int, seed: int = 0) -> tuple[dict, Normaliz
             prediction, state = model.control(poses, twist, state)
             state = tuple(s.detach() for s in state)
             weight = mask * known
-            loss = (((prediction - command) ** 2).mean(-1) * weight).sum() / weight.sum()
+            loss = _loss(prediction, command, weight)
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -210,7 +210,7 @@ def retrain_controller(
             rows = order[b : b + batch]
             prediction, _ = model.control(_noisy(poses[rows], noise), twist[rows])
             w = weight[rows]
-            loss = (((prediction - command[rows]) ** 2).mean(-1) * w).sum() / w.sum().clamp(min=1)
+            loss = _loss(prediction, command[rows], w)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -271,8 +271,7 @@ def main() -> None:
             if args.save:
                 torch.save({**payload, "state_dict": model.state_dict()}, args.save)
                 print(f"wrote {args.save}")
-        normalization = Normalization(**payload["normalization"])
-        policy = partial(LSTMPoseOracle, model.state_dict(), normalization, model.config)
+        policy = partial(LSTMPoseOracle, model.state_dict(), model.normalization(), model.config)
     elif args.controller == "lstm":
         weights, normalization, mse = train_lstm(args.dataset, args.epochs)
         policy = partial(LSTMPoseOracle, weights, normalization)
