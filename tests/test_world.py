@@ -19,7 +19,7 @@ from forkctl import (
 )
 from forkctl.kinematics import TruckFootprint
 from forkctl.kinematics.footprint import transform_points
-from forkctl.world import StartPerturbation, check_contact, check_success, overlaps_pallet
+from forkctl.world import Domain, StartPerturbation, check_contact, check_success, overlaps_pallet
 
 PARAMS = ForkliftParams()
 PALLET_POSE = Pose2D(0.0, -10.0, -math.pi / 2)  # θ = 0: entry face towards the truck at the origin
@@ -74,6 +74,27 @@ def test_domain_sample_is_seeded_and_inside():
     sample = DOMAIN.sample(100, seed=1)
     assert sample == DOMAIN.sample(100, seed=1) and sample != DOMAIN.sample(100, seed=2)
     assert all(-6 <= s.x <= 6 and -12 <= s.y <= -8 and -45 <= s.yaw_deg <= 45 for s in sample)
+
+
+def test_stratified_situations_fill_every_slice_of_every_axis():
+    sample = DOMAIN.stratified(40, seed=7)
+    assert sample == DOMAIN.stratified(40, seed=7) and sample != DOMAIN.stratified(40, seed=8)
+    for axis, (low, high) in zip(("x", "y", "yaw_deg"), (DOMAIN.x, DOMAIN.y, DOMAIN.yaw_deg)):
+        slices = sorted(int((getattr(s, axis) - low) / (high - low) * 40) for s in sample)
+        assert slices == list(range(40)), axis  # one situation per fortieth of the axis
+    with pytest.raises(ValueError):
+        DOMAIN.stratified(0)
+
+
+def test_the_domain_around_the_known_grid_is_its_box_at_one_distance():
+    box = Domain.around(KNOWN)
+    assert (box.x, box.y, box.yaw_deg) == ((-5.0, 5.0), (-10.0, -10.0), (-45.0, 45.0))
+    inside = box.stratified(20, seed=0)
+    assert {s.y for s in inside} == {-10.0}
+    assert all(-5 <= s.x <= 5 and -45 <= s.yaw_deg <= 45 for s in inside)
+    assert all(box.x[0] <= s.x <= box.x[1] for s in UNKNOWN_BOTH)
+    with pytest.raises(ValueError):
+        Domain.around([])
 
 
 def test_fully_inserted_and_stopped_is_success():

@@ -9,6 +9,7 @@ pallet yaw ``−90° + yaw_deg``: at 0° the entry face squarely faces the truck
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,31 @@ class Domain:
         highs = [self.x[1], self.y[1], self.yaw_deg[1]]
         values = rng.uniform(lows, highs, size=(n, 3))
         return tuple(Situation(*map(float, row)) for row in values)
+
+    def stratified(self, n: int, seed: int = 0) -> tuple[Situation, ...]:
+        """``n`` situations on a Latin hypercube over the domain, reproducible from ``seed``.
+
+        Each of ``n`` equal slices of every axis holds exactly one situation, so a few
+        dozen of them reach the domain's edges and corners, which ``sample``'s
+        independent draws leave to chance. A zero-width axis keeps its one value.
+        """
+        from scipy.stats import qmc
+
+        if n < 1:
+            raise ValueError(f"Domain.stratified: n must be ≥ 1, got {n}")
+        unit = qmc.LatinHypercube(d=3, seed=np.random.default_rng(seed)).random(n)
+        lows = np.array([self.x[0], self.y[0], self.yaw_deg[0]])
+        highs = np.array([self.x[1], self.y[1], self.yaw_deg[1]])
+        values = lows + unit * (highs - lows)
+        return tuple(Situation(*map(float, row)) for row in values)
+
+    @classmethod
+    def around(cls, situations: Sequence[Situation]) -> Domain:
+        """The smallest domain holding ``situations`` (e.g. a dataset's placements)."""
+        if not situations:
+            raise ValueError("Domain.around: no situations")
+        xs, ys, yaws = zip(*((s.x, s.y, s.yaw_deg) for s in situations))
+        return cls((min(xs), max(xs)), (min(ys), max(ys)), (min(yaws), max(yaws)))
 
     def corners(self) -> tuple[Situation, ...]:
         """The 8 extreme placements of the domain."""
