@@ -8,12 +8,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 
-from forkctl.world.situations import DOMAIN, GRIDS
+from forkctl.world.situations import DOMAIN, GRIDS, Domain, Situation
 
 
 @contextlib.contextmanager
@@ -59,8 +59,15 @@ RECIPE_NAMES = [
 
 
 def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
-    parser.add_argument("--rollouts", type=int, default=20, help="validation rollouts (0: none)")
+    parser.add_argument("--rollouts", type=int, default=40, help="validation rollouts (0: none)")
     parser.add_argument("--rollout-seed", type=int, default=7)
+    parser.add_argument(
+        "--rollout-domain",
+        choices=("data", "full"),
+        default="data",
+        help="where the validation situations lie, on a Latin hypercube: 'data', the box "
+        "spanned by the training placements (default); 'full', the whole documented domain",
+    )
     parser.add_argument("--rollout-every", type=int, default=every, help="epochs between rollouts")
 
 
@@ -291,14 +298,28 @@ def _open_caches(folders, size: int, progress: bool) -> list:
     return [open_cache(f, Preprocess(size=(size, size)), progress=progress) for f in folders]
 
 
-def _rollout(args: argparse.Namespace):
+def _rollout(args: argparse.Namespace, placements: Sequence[Situation]):
+    """The validation rollouts of ``train``: ``--rollouts`` situations stratified over the
+    box of the training ``placements`` (or over ``DOMAIN`` with ``--rollout-domain full``)."""
     from forkctl.learning.training import make_rollout
     from forkctl.sim.kinematic import KinematicSim
 
     if not args.rollouts:
         return None
-    situations = DOMAIN.sample(args.rollouts, seed=args.rollout_seed)
+    domain = DOMAIN
+    if args.rollout_domain == "data":
+        if placements:
+            domain = Domain.around(placements)
+        else:
+            print("no recorded placements in the datasets: validating on the whole domain")
+    situations = domain.stratified(args.rollouts, seed=args.rollout_seed)
     return make_rollout(KinematicSim, [(s, 10_000 + k) for k, s in enumerate(situations)])
+
+
+def _placements(caches) -> list[Situation]:
+    """The pallet placements recorded in the caches' runs (runs without one are skipped)."""
+    found = (run.info.get("situation") for cache in caches for run in cache.runs)
+    return [Situation(**s) for s in found if isinstance(s, dict)]
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -317,8 +338,9 @@ def _train(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         seed=args.seed,
         device=args.device,
-        rollout=_rollout(args),
+        rollout=_rollout(args, _placements(caches)),
         rollout_every=args.rollout_every,
+        keep_rollout_checkpoints=args.keep_rollout_checkpoints,
         resume=args.resume,
         init=args.init,
         threads=args.threads,
@@ -351,7 +373,7 @@ def _dagger(args: argparse.Namespace) -> int:
     _, payload = load_checkpoint(args.checkpoint)
     recipe = recipe_from_dict(payload["recipe"])
     recipe = replace(recipe, lr=args.lr)
-    rollout = _rollout(args)
+    rollout = _rollout(args, GRIDS[args.grid])
 
     def retrain(datasets, init, out, epochs):
         caches = _open_caches(datasets, recipe.image_size, not args.no_progress)
@@ -541,7 +563,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="train the CNN-LSTM by behaviour cloning on cached datasets",
         description="Train the CNN-LSTM (MSE on normalized speed and steer) on the caches of "
         "DATASET folders (built on first use). best.pt is chosen by closed-loop rollout success "
-        "on --rollouts situations drawn from the domain; last.pt resumes; log.csv has the curve.",
+        "on --rollouts situations spread over the training placements' box; last.pt resumes; "
+        "log.csv has the curve.",
     )
     trainer.add_argument("datasets", nargs="+", metavar="DATASET")
     trainer.add_argument(
@@ -558,6 +581,11 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     trainer.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
     _add_rollouts(trainer, every=1)
+    trainer.add_argument(
+        "--keep-rollout-checkpoints",
+        action="store_true",
+        help="also keep every rollout epoch's weights as epoch_NNN.pt (to study selection)",
+    )
     trainer.add_argument("--resume", metavar="LAST.pt")
     trainer.add_argument("--init", metavar="CHECKPOINT", help="start from these weights")
     trainer.add_argument("--no-progress", action="store_true")

@@ -160,6 +160,57 @@ def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
     )
 
 
+def test_rollout_success_picks_the_kept_checkpoint_and_every_rollout_epoch_is_kept(
+    tmp_path, tiny_cache
+):
+    scores = iter([0.5, 1.0, 0.5])  # epochs 2, 4, 6: epoch 4 must be kept despite lower losses
+
+    def rollout(model):
+        return {"success": next(scores)}
+
+    result = train(
+        [tiny_cache],
+        tiny_recipe("test", epochs=6),
+        tmp_path / "run",
+        validation=0.0,
+        progress=False,
+        rollout=rollout,
+        rollout_every=2,
+        keep_rollout_checkpoints=True,
+    )
+    assert result.best_epoch == 4 and result.best["success"] == 1.0
+    kept = sorted(p.name for p in (tmp_path / "run").glob("epoch_*.pt"))
+    assert kept == ["epoch_002.pt", "epoch_004.pt", "epoch_006.pt"]
+    _, payload = load_checkpoint(tmp_path / "run" / "epoch_004.pt")
+    assert payload["row"]["rollout_success"] == 1.0 and payload["epoch"] == 3
+    best = load_checkpoint(tmp_path / "run" / "best.pt")[0].state_dict()
+    same = load_checkpoint(tmp_path / "run" / "epoch_004.pt")[0].state_dict()
+    assert all(torch.equal(best[k], same[k]) for k in best)
+
+
+def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, monkeypatch):
+    from argparse import Namespace
+
+    import forkctl.learning.training as training
+    from forkctl.cli import _placements, _rollout
+
+    placements = _placements([tiny_cache])
+    assert placements == [KNOWN[0], KNOWN[10], KNOWN[20], KNOWN[30]]
+    seen = []
+    monkeypatch.setattr(
+        training, "make_rollout", lambda _, episodes: seen.extend(s for s, _ in episodes)
+    )
+    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements)
+    assert len(seen) == 12
+    xs, yaws = [p.x for p in placements], [p.yaw_deg for p in placements]
+    assert all(min(xs) <= s.x <= max(xs) and s.y == -10.0 for s in seen)
+    assert all(min(yaws) <= s.yaw_deg <= max(yaws) for s in seen)
+    seen.clear()
+    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="full"), placements)
+    assert len({s.y for s in seen}) == 12  # the whole domain: every distance differs
+    assert _rollout(Namespace(rollouts=0, rollout_seed=7, rollout_domain="data"), []) is None
+
+
 def test_input_reliance_sees_which_inputs_a_model_ignores(tiny_cache):
     from dataclasses import replace
 

@@ -410,6 +410,7 @@ def train(
     validation: float = 0.1,
     rollout: Callable[[CNNLSTM], dict] | None = None,
     rollout_every: int = 1,
+    keep_rollout_checkpoints: bool = False,
     resume: str | Path | None = None,
     init: str | Path | None = None,
     threads: int | None = None,
@@ -423,6 +424,8 @@ def train(
         rollout: ``model → {"success": rate, ...}``, closed-loop success on validation
             situations; picks ``best.pt``. Without it the validation loss picks.
         rollout_every: epochs between rollouts (and always after the last epoch).
+        keep_rollout_checkpoints: also save each rollout epoch's weights as
+            ``epoch_NNN.pt``, to compare checkpoint-selection rules afterwards.
         resume: continue from a ``last.pt`` (model, optimizer, schedule, RNG, history).
         init: start from another checkpoint's weights (e.g. the previous DAgger round);
             of another architecture, the tensors whose names and shapes match (e.g. the
@@ -566,6 +569,14 @@ def train(
         if rollout is not None and ((epoch + 1) % rollout_every == 0 or epoch + 1 == epochs):
             model.eval()
             row.update({f"rollout_{k}": v for k, v in rollout(model).items()})
+            if keep_rollout_checkpoints:
+                save_checkpoint(
+                    out / f"epoch_{epoch + 1:03d}.pt",
+                    model,
+                    recipe=_recipe_dict(recipe),
+                    epoch=epoch,
+                    row=dict(row),
+                )
         row["seconds"] = time.perf_counter() - t0
         history.append(row)
         # Rollout success picks the checkpoint; the validation loss (the training loss
