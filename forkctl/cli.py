@@ -351,8 +351,10 @@ def _train(args: argparse.Namespace) -> int:
         Path(args.out) / "learning_curve.png",
         title=f"CNN-LSTM, {args.recipe} recipe",
     )
-    success = result.best["success"]
+    success, clean = result.best["success"], result.best.get("clean", -1.0)
     picked = f"rollout success {100 * success:.0f} %, " if success >= 0 else "no rollouts, "
+    if success >= 0 and clean >= 0:
+        picked += f"clean {100 * clean:.0f} %, "
     print(
         f"trained {len(result.history)} epochs in {result.seconds / 60:.1f} min; best epoch "
         f"{result.best_epoch} ({picked}val loss {result.best['val_loss']:.5f}) → "

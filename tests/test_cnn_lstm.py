@@ -160,17 +160,20 @@ def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
     )
 
 
-def test_rollout_success_picks_the_kept_checkpoint_and_every_rollout_epoch_is_kept(
+def test_rollout_success_then_clean_success_pick_the_checkpoint_and_rollout_epochs_are_kept(
     tmp_path, tiny_cache
 ):
-    scores = iter([0.5, 1.0, 0.5])  # epochs 2, 4, 6: epoch 4 must be kept despite lower losses
+    # Epochs 2, 4, 6, 8: epoch 4 ties epoch 6 on success and beats it on clean success,
+    # so it is kept although the later epochs have the lower losses.
+    scores = iter([(0.5, 0.5), (1.0, 0.9), (1.0, 0.6), (0.75, 0.75)])
 
     def rollout(model):
-        return {"success": next(scores)}
+        success, clean = next(scores)
+        return {"success": success, "clean_success": clean}
 
     result = train(
         [tiny_cache],
-        tiny_recipe("test", epochs=6),
+        tiny_recipe("test", epochs=8),
         tmp_path / "run",
         validation=0.0,
         progress=False,
@@ -178,9 +181,10 @@ def test_rollout_success_picks_the_kept_checkpoint_and_every_rollout_epoch_is_ke
         rollout_every=2,
         keep_rollout_checkpoints=True,
     )
-    assert result.best_epoch == 4 and result.best["success"] == 1.0
+    assert result.best_epoch == 4 and (result.best["success"], result.best["clean"]) == (1.0, 0.9)
+    assert result.history[-1]["train_loss"] < result.history[3]["train_loss"]
     kept = sorted(p.name for p in (tmp_path / "run").glob("epoch_*.pt"))
-    assert kept == ["epoch_002.pt", "epoch_004.pt", "epoch_006.pt"]
+    assert kept == ["epoch_002.pt", "epoch_004.pt", "epoch_006.pt", "epoch_008.pt"]
     _, payload = load_checkpoint(tmp_path / "run" / "epoch_004.pt")
     assert payload["row"]["rollout_success"] == 1.0 and payload["epoch"] == 3
     best = load_checkpoint(tmp_path / "run" / "best.pt")[0].state_dict()

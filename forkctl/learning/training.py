@@ -421,8 +421,10 @@ def train(
     Args:
         epochs: override the recipe's epoch count (the schedule follows it).
         validation: fraction of runs held out for the validation loss.
-        rollout: ``model → {"success": rate, ...}``, closed-loop success on validation
-            situations; picks ``best.pt``. Without it the validation loss picks.
+        rollout: ``model → {"success": rate, "clean_success": rate, ...}``, closed-loop
+            success on validation situations; picks ``best.pt`` (success first, then
+            clean success where given, then the validation loss). Without it the
+            validation loss picks.
         rollout_every: epochs between rollouts (and always after the last epoch).
         keep_rollout_checkpoints: also save each rollout epoch's weights as
             ``epoch_NNN.pt``, to compare checkpoint-selection rules afterwards.
@@ -579,14 +581,17 @@ def train(
                 )
         row["seconds"] = time.perf_counter() - t0
         history.append(row)
-        # Rollout success picks the checkpoint; the validation loss (the training loss
-        # when nothing is held out) breaks ties and picks when there are no rollouts.
+        # Rollout success picks the checkpoint, then clean success (no contact with the
+        # pallet); the validation loss (the training loss when nothing is held out)
+        # breaks the remaining ties and picks when there are no rollouts.
         loss = row["val_loss"] if math.isfinite(row["val_loss"]) else row["train_loss"]
-        score = (row.get("rollout_success", -1.0), -loss)
+        score = (row.get("rollout_success", -1.0), row.get("rollout_clean_success", -1.0), -loss)
         if "rollout_success" in row or rollout is None:
-            if score > (best.get("success", -1.0), -best.get("loss", math.inf)):
+            kept = (best.get("success", -1.0), best.get("clean", -1.0), -best.get("loss", math.inf))
+            if score > kept:
                 best = {
                     "success": row.get("rollout_success", -1.0),
+                    "clean": row.get("rollout_clean_success", -1.0),
                     "val_loss": row["val_loss"],
                     "loss": loss,
                 }
@@ -786,6 +791,8 @@ def _format_row(row: dict) -> str:
     ]
     if "rollout_success" in row:
         parts.append(f"rollout success {100 * row['rollout_success']:.0f} %")
+    if "rollout_clean_success" in row:
+        parts.append(f"clean {100 * row['rollout_clean_success']:.0f} %")
     parts.append(f"{row['frames_per_s']:,.0f} frames/s")
     parts.append(f"{row['seconds']:.0f} s")
     return ", ".join(parts)
@@ -810,8 +817,9 @@ __all__ = [
 def make_rollout(
     vehicle_factory: Callable[[], object], episodes: Sequence[tuple], progress: bool = False
 ) -> Callable[[CNNLSTM], dict]:
-    """A ``rollout`` for ``train``: closed-loop success of the model on ``episodes``
-    (``(situation, seed)`` pairs), driven on CPU in this process."""
+    """A ``rollout`` for ``train``: closed-loop success and clean success (no contact
+    with the pallet's solid parts) of the model on ``episodes`` (``(situation, seed)``
+    pairs), driven on CPU in this process."""
     import copy
 
     from forkctl.learning.cnn_lstm import CNNLSTMPolicy
@@ -820,7 +828,7 @@ def make_rollout(
 
     def rollout(model: CNNLSTM) -> dict:
         policy = CNNLSTMPolicy(model=copy.deepcopy(model).cpu(), device="cpu", threads=None)
-        successes = steps = 0
+        successes = clean = steps = 0
         for situation, seed in tqdm(episodes, disable=not progress, desc="rollout", leave=False):
             observation = vehicle.reset(situation, seed=seed)
             policy.reset()
@@ -829,9 +837,12 @@ def make_rollout(
                 observation = result.observation
                 steps += 1
                 if result.done:
-                    successes += result.outcome.value == "success"
+                    success = result.outcome.value == "success"
+                    successes += success
+                    clean += success and result.info.get("max_contact_area", 0.0) == 0.0
                     break
-        return {"success": successes / max(1, len(episodes)), "steps": steps}
+        n = max(1, len(episodes))
+        return {"success": successes / n, "clean_success": clean / n, "steps": steps}
 
     return rollout
 
