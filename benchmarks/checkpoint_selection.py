@@ -7,10 +7,10 @@ Each RUN is a ``forkctl train --keep-rollout-checkpoints`` folder: its ``epoch_N
 files carry the epoch's row of ``log.csv``, validation rollout success included. Every
 one is evaluated on the grid with the paper's protocol (``forkctl eval``'s
 ``evaluate``); the script prints, per run, the epoch's rollout success, validation loss
-and grid success (clean success beside), marks the epoch ``train`` keeps (highest rollout
-success, then clean success where the checkpoints record it, then the lowest validation
-loss, among the epochs studied), and plots rollout
-success against grid success per epoch. About a minute per checkpoint for KNOWN × 5 on
+and grid success (clean success beside), marks the epoch ``train`` keeps among those studied
+(``selection_key``: rollout success, then clean success where the checkpoints record
+it, then the validation loss), and plots rollout success against grid success per
+epoch. About a minute per checkpoint for KNOWN × 5 on
 this 2-core machine.
 """
 
@@ -27,6 +27,7 @@ import torch
 from forkctl import GRIDS, KinematicSim
 from forkctl.bench.evaluate import evaluate
 from forkctl.learning.cnn_lstm import CNNLSTMPolicy
+from forkctl.learning.training import selection_key
 
 
 def _row(path: Path) -> dict:
@@ -56,9 +57,8 @@ def study(run: Path, grid: str, attempts: int, workers: int, first: int = 0) -> 
                 {
                     "epoch": row["epoch"],
                     "rollout_success": row.get("rollout_success", float("nan")),
-                    # -1 where the run predates clean success in the rollouts
-                    "rollout_clean": row.get("rollout_clean_success", -1.0),
                     "val_loss": row.get("val_loss", float("nan")),
+                    "key": selection_key(row),
                     "success": result.success_rate,
                     "clean_success": result.clean_success_rate,
                 }
@@ -72,7 +72,7 @@ def study(run: Path, grid: str, attempts: int, workers: int, first: int = 0) -> 
                 f"(clean {100 * last['clean_success']:5.1f} %)",
                 flush=True,
             )
-    kept = max(rows, key=lambda r: (r["rollout_success"], r["rollout_clean"], -r["val_loss"]))
+    kept = max(rows, key=lambda r: r["key"])  # train's rule, among the epochs studied
     for row in rows:
         row["kept"] = row is kept
     return rows

@@ -581,11 +581,8 @@ def train(
                 )
         row["seconds"] = time.perf_counter() - t0
         history.append(row)
-        # Rollout success picks the checkpoint, then clean success (no contact with the
-        # pallet); the validation loss (the training loss when nothing is held out)
-        # breaks the remaining ties and picks when there are no rollouts.
-        loss = row["val_loss"] if math.isfinite(row["val_loss"]) else row["train_loss"]
-        score = (row.get("rollout_success", -1.0), row.get("rollout_clean_success", -1.0), -loss)
+        score = selection_key(row)
+        loss = -score[2]
         if "rollout_success" in row or rollout is None:
             kept = (best.get("success", -1.0), best.get("clean", -1.0), -best.get("loss", math.inf))
             if score > kept:
@@ -783,6 +780,15 @@ def _write_csv(path: Path, history: list[dict]) -> None:
     partial.replace(path)
 
 
+def selection_key(row: dict) -> tuple[float, float, float]:
+    """How ``train`` ranks an epoch's ``log.csv`` row for ``best.pt``, higher first: rollout
+    success, then rollout clean success (no contact with the pallet), then the lower
+    validation loss (the training loss when nothing is held out), which alone picks
+    when there are no rollouts."""
+    loss = row["val_loss"] if math.isfinite(row["val_loss"]) else row["train_loss"]
+    return (row.get("rollout_success", -1.0), row.get("rollout_clean_success", -1.0), -loss)
+
+
 def _format_row(row: dict) -> str:
     parts = [
         f"epoch {row['epoch']}",
@@ -810,6 +816,7 @@ __all__ = [
     "pose_head_errors",
     "PoseViews",
     "recipe_from_dict",
+    "selection_key",
     "train",
 ]
 
