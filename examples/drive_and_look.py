@@ -56,7 +56,7 @@ def main() -> None:
     snapshots.append(observation.image)
     print(
         f"{situation}: {result.outcome.value} after {observation.time:.1f} s, "
-        f"depth {result.info['success_check'].insertion_depth:.3f} m"
+        f"depth {result.success_check.insertion_depth:.3f} m"
     )
 
     figure, axes = plt.subplots(1, len(snapshots), figsize=(2 * len(snapshots), 2.2))

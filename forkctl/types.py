@@ -154,6 +154,31 @@ class Outcome(enum.Enum):
         return self is not Outcome.RUNNING
 
 
+@dataclass(frozen=True)
+class SuccessCheck:
+    """The verdict of the success test and the numbers behind it (``forkctl.world.check_success``).
+
+    Attributes:
+        success: all of the conditions below hold.
+        correct_face: the forks point into the entry face (|heading_error| < 90°).
+        insertion_depth: how far the shallower tine tip is past the face the forks
+            point into, along the pallet axis, m (negative before the face).
+        lateral_error: offset of the fork centreline (at the carriage face) from the
+            pallet's axis, m, positive to the pallet's left.
+        heading_error: truck yaw minus pallet yaw, rad, in (−π, π].
+        tines_in_pockets: each tine's part under the pallet lies inside its own pocket.
+        stopped: |wheel speed| < ``forkctl.world.success.STOP_SPEED``.
+    """
+
+    success: bool
+    correct_face: bool
+    insertion_depth: float
+    lateral_error: float
+    heading_error: float
+    tines_in_pockets: bool
+    stopped: bool
+
+
 @dataclass(frozen=True, slots=True)
 class StepResult:
     """The result of ``Vehicle.step``.
@@ -161,12 +186,21 @@ class StepResult:
     Attributes:
         observation: the observation after the step.
         outcome: ``Outcome.RUNNING`` while the run goes on, else why it ended.
-        info: vehicle-specific numbers (e.g. the current success and contact checks).
+        info: vehicle-specific extras (``KinematicSim``: ``contact_steps``,
+            ``clipped_commands``); nothing the protocol relies on.
+        success_check: the success test on the state after this step; a vehicle must
+            give it on the step that ends a run (it may give it on every step).
+        contact_area: the largest overlap of the truck with the pallet's solid parts so
+            far in this run, m² (0.0: never touched); a vehicle that senses contact must
+            give it on the step that ends a run. ``None`` means "not sensed": such a run
+            never counts as a clean success.
     """
 
     observation: Observation
     outcome: Outcome
     info: dict = field(default_factory=dict)
+    success_check: SuccessCheck | None = None
+    contact_area: float | None = None
 
     @property
     def done(self) -> bool:

@@ -17,7 +17,7 @@ from forkctl.bench import (
     resolve_factory,
 )
 from forkctl.bench.baselines import ScriptedPolicy, StopPolicy
-from forkctl.bench.evaluate import run_episode
+from forkctl.rollout import run_episode
 from forkctl.cli import main
 
 BLIND_SIM = partial(KinematicSim, render=False)

@@ -237,12 +237,12 @@ def test_noise_injected_demonstrations_record_the_teachers_label(tmp_path):
 
 
 def test_the_noise_envelope_fades_near_the_pallet():
-    from forkctl.data.demos import _noise_envelope
+    from forkctl.rollout import noise_envelope
     from forkctl.types import Observation, Pose2D, Privileged, Twist
 
     def at(distance):
         truck, pallet = Pose2D(0.0, -10.0 + distance, 0.0), Pose2D(0.0, -10.0, 0.0)
-        return _noise_envelope(
+        return noise_envelope(
             Observation(np.zeros((0, 0, 3)), Twist(0, 0), 0, Privileged(truck, pallet))
         )
 

@@ -10,7 +10,7 @@ from scipy.spatial.distance import cdist
 
 from forkctl import DOMAIN, GRIDS, KinematicSim, Pose2D, Situation
 from forkctl.bench import evaluate
-from forkctl.bench.evaluate import run_episode
+from forkctl.rollout import run_episode
 from forkctl.kinematics import ForkliftParams, midpoint, state_derivative
 from forkctl.planning import (
     ApproachShape,
@@ -188,7 +188,7 @@ def test_expert_replans_from_wherever_the_truck_was_left():
         observation = result.observation
         if result.done:
             break
-    assert result.outcome.value == "success" and result.info["max_contact_area"] == 0.0
+    assert result.outcome.value == "success" and result.contact_area == 0.0
 
 
 @pytest.mark.slow

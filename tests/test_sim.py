@@ -38,7 +38,7 @@ def test_stop_policy_times_out_after_60_s(blind_sim):
             break
     assert result.outcome is Outcome.TIMEOUT and steps == 600
     assert result.observation.time == pytest.approx(60.0)
-    assert not result.info["success_check"].success
+    assert not result.success_check.success
     with pytest.raises(RunEndedError):
         blind_sim.step(Command.stop())
 
@@ -67,9 +67,9 @@ def test_driving_straight_into_an_aligned_pallet_succeeds_cleanly():
         if result.done:
             break
     assert result.outcome is Outcome.SUCCESS
-    check = result.info["success_check"]
+    check = result.success_check
     assert check.insertion_depth >= 1.05 and check.stopped
-    assert result.info["max_contact_area"] == 0.0
+    assert result.contact_area == 0.0
 
 
 def test_ramming_the_pallet_sideways_ends_in_collision():
@@ -80,7 +80,7 @@ def test_ramming_the_pallet_sideways_ends_in_collision():
         if result.done:
             break
     assert result.outcome is Outcome.COLLISION
-    assert result.info["max_contact_area"] > sim.max_contact_area
+    assert result.contact_area > sim.max_contact_area
 
 
 def test_same_seed_gives_an_identical_run():

@@ -18,139 +18,19 @@ module-level function or a ``functools.partial`` of one).
 from __future__ import annotations
 
 import json
-import math
-import os
-import pickle
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from concurrent.futures import Executor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
-from forkctl.interface import Policy, Vehicle, uses_privileged
-from forkctl.types import Outcome
+from forkctl.interface import Policy, Vehicle
+from forkctl.rollout import RunRecord, run_batches, run_episode
 from forkctl.world.situations import Situation
 
 PolicyFactory = Callable[[], Policy]
 VehicleFactory = Callable[[], Vehicle]
-
-
-class EpisodeOverrunError(RuntimeError):
-    """A vehicle did not end a run within ``max_steps`` (it should time out by itself)."""
-
-
-@dataclass(frozen=True)
-class RunRecord:
-    """One run of the protocol.
-
-    Attributes:
-        situation, attempt, seed: what was run (``seed == attempt`` in the protocol).
-        outcome: why the run ended.
-        success: the success test held at the end.
-        clean_success: success without any contact with the pallet's solid parts.
-        duration: simulated time, s.
-        path: ``(N + 1, 3)`` truck poses ``[x m, y m, yaw rad]`` from the start; empty
-            where the vehicle reports no ground truth.
-        commands: ``(N, 2)`` the normalized ``[speed, steer]`` commands given.
-        insertion_depth, lateral_error, heading_error: the final errors (m, m, rad),
-            ``nan`` where the vehicle does not report them.
-        max_contact_area: the largest overlap with the pallet's solid parts, m².
-    """
-
-    situation: Situation
-    attempt: int
-    seed: int
-    outcome: Outcome
-    success: bool
-    clean_success: bool
-    duration: float
-    path: np.ndarray = field(repr=False)
-    commands: np.ndarray = field(repr=False)
-    insertion_depth: float = math.nan
-    lateral_error: float = math.nan
-    heading_error: float = math.nan
-    max_contact_area: float = math.nan
-
-    def to_dict(self, with_path: bool = True) -> dict:
-        record = {
-            "situation": {
-                "x": self.situation.x,
-                "y": self.situation.y,
-                "yaw_deg": self.situation.yaw_deg,
-            },
-            "attempt": self.attempt,
-            "seed": self.seed,
-            "outcome": self.outcome.value,
-            "success": self.success,
-            "clean_success": self.clean_success,
-            "duration": self.duration,
-            "insertion_depth": _json_float(self.insertion_depth),
-            "lateral_error": _json_float(self.lateral_error),
-            "heading_error": _json_float(self.heading_error),
-            "max_contact_area": _json_float(self.max_contact_area),
-        }
-        if with_path:
-            record["path"] = np.round(self.path, 4).tolist()
-            record["commands"] = np.round(self.commands, 4).tolist()
-        return record
-
-
-def _json_float(value: float) -> float | None:
-    return None if math.isnan(value) else float(value)
-
-
-def run_episode(
-    policy: Policy,
-    vehicle: Vehicle,
-    situation: Situation,
-    seed: int,
-    attempt: int | None = None,
-    max_steps: int = 100_000,
-) -> RunRecord:
-    """Drive one run with ``policy`` on ``vehicle`` and record it.
-
-    A policy that does not declare ``uses_privileged = True`` sees observations
-    without the ground truth.
-    """
-    privileged = uses_privileged(policy)
-    observation = vehicle.reset(situation, seed=seed)
-    policy.reset()
-    poses = [observation.privileged.truck.as_array()] if observation.privileged else []
-    commands = []
-    for _ in range(max_steps):
-        command = policy.act(observation if privileged else observation.without_privileged())
-        commands.append((command.speed, command.steer))
-        result = vehicle.step(command)
-        observation = result.observation
-        if observation.privileged is not None:
-            poses.append(observation.privileged.truck.as_array())
-        if result.done:
-            break
-    else:
-        raise EpisodeOverrunError(
-            f"{type(vehicle).__name__} did not end a run within {max_steps} steps"
-        )
-    info = result.info
-    check = info.get("success_check")
-    success = result.outcome is Outcome.SUCCESS
-    contact = float(info.get("max_contact_area", math.nan))
-    return RunRecord(
-        situation=situation,
-        attempt=seed if attempt is None else attempt,
-        seed=seed,
-        outcome=result.outcome,
-        success=success,
-        clean_success=success and contact == 0.0,
-        duration=float(observation.time),
-        path=np.array(poses).reshape(-1, 3),
-        commands=np.array(commands, dtype=np.float32).reshape(-1, 2),
-        insertion_depth=check.insertion_depth if check else math.nan,
-        lateral_error=check.lateral_error if check else math.nan,
-        heading_error=check.heading_error if check else math.nan,
-        max_contact_area=contact,
-    )
 
 
 def _run_situation(
@@ -186,42 +66,11 @@ def evaluate(
     """
     if attempts < 1:
         raise ValueError("evaluate: attempts must be at least 1")
-    own_executor = executor is None
-    if own_executor:
-        executor = ProcessPoolExecutor(max_workers=min(len(situations), os.cpu_count() or 1))
-    if isinstance(executor, ProcessPoolExecutor):
-        for name, factory in (
-            ("policy_factory", policy_factory),
-            ("vehicle_factory", vehicle_factory),
-        ):
-            try:
-                pickle.dumps(factory)
-            except (pickle.PicklingError, AttributeError, TypeError) as error:
-                if own_executor:
-                    executor.shutdown()
-                raise TypeError(
-                    f"evaluate: {name} must be picklable for a process pool (a class, a "
-                    f"module-level function or a functools.partial of one), got {factory!r}: "
-                    f"{error}"
-                ) from error
-    records: list[RunRecord] = []
-    try:
-        futures = [
-            executor.submit(_run_situation, policy_factory, vehicle_factory, s, attempts)
-            for s in situations
-        ]
-        with tqdm(
-            total=len(situations) * attempts, disable=not progress, unit="run", desc="eval"
-        ) as bar:
-            for future in as_completed(futures):
-                batch = future.result()
-                records.extend(batch)
-                bar.update(len(batch))
-    finally:
-        if own_executor:
-            executor.shutdown(cancel_futures=True)
-    order = {s: i for i, s in enumerate(situations)}
-    records.sort(key=lambda r: (order[r.situation], r.attempt))
+    batches = [(policy_factory, vehicle_factory, s, attempts) for s in situations]
+    per_situation = run_batches(
+        _run_situation, batches, executor, progress, "eval", len(situations) * attempts
+    )
+    records = [record for batch in per_situation for record in batch]
     return EvaluationResult(records, attempts, grid_name)
 
 

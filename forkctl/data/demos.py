@@ -19,21 +19,19 @@ dataset is the same whatever the executor and the finishing order. Unsaved runs
 
 from __future__ import annotations
 
-import os
 import shutil
-import zlib
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from tqdm.auto import tqdm
-
 from forkctl.data.recorder import DatasetRecorder
-from forkctl.interface import Policy, Vehicle, uses_privileged
-from forkctl.types import Command, Outcome
+from forkctl.interface import Policy, Vehicle
+from forkctl.rollout import EpisodeStep, NoisyPolicy, episode_rng, run_batches, run_episode
+from forkctl.types import Outcome
 from forkctl.world.situations import Situation
+
+_NOISE_STREAM = 7919
 
 
 @dataclass(frozen=True)
@@ -55,48 +53,24 @@ def _record_batch(
 ) -> list[_Recorded]:
     """Drive and record ``episodes`` in one worker; returns closed bags in ``.partial/``."""
     dataset = DatasetRecorder(root=root, storage=storage, image_format=image_format)
-    policy, vehicle = policy_factory(), vehicle_factory()
+    teacher, vehicle = policy_factory(), vehicle_factory()
     results = []
     for situation, seed in episodes:
-        observation = vehicle.reset(situation, seed=seed)
-        policy.reset()
+        policy = teacher
+        if command_noise > 0:
+            policy = NoisyPolicy(teacher, command_noise, episode_rng(situation, seed, _NOISE_STREAM))
         run = dataset.new_run(situation, seed, policy_name)
-        rng = np.random.default_rng([seed, 7919, zlib.crc32(repr(situation).encode())])
-        noise = np.zeros(2)
+
+        def record(step: EpisodeStep, run=run) -> None:
+            run.record(step.observation, step.label)
+
         try:
-            while True:
-                command = policy.act(
-                    observation if uses_privileged(policy) else observation.without_privileged()
-                )
-                run.record(observation, command)
-                executed = command
-                if command_noise > 0:
-                    scale = command_noise * np.array([0.5, 1.0]) * np.sqrt(1 - 0.9**2)
-                    noise = 0.9 * noise + scale * rng.standard_normal(2)
-                    noise *= _noise_envelope(observation)
-                    executed = Command(
-                        float(np.clip(command.speed + noise[0], -1, 1)),
-                        float(np.clip(command.steer + noise[1], -1, 1)),
-                    )
-                result = vehicle.step(executed)
-                observation = result.observation
-                if result.done:
-                    break
-            results.append(_Recorded(str(run.close()), run.steps, result.outcome.value))
+            outcome = run_episode(policy, vehicle, situation, seed, on_step=[record]).outcome
+            results.append(_Recorded(str(run.close()), run.steps, outcome.value))
         except BaseException:
             run.discard()
             raise
     return results
-
-
-def _noise_envelope(observation) -> float:
-    """1 far from the pallet, fading to 0 within 2.5 m of its centre: noise during the
-    final insertion would only push the tines into the blocks."""
-    if observation.privileged is None:
-        return 1.0
-    truck, pallet = observation.privileged.truck, observation.privileged.pallet
-    distance = float(np.hypot(truck.x - pallet.x, truck.y - pallet.y))
-    return float(np.clip((distance - 2.5) / 2.0, 0.0, 1.0))
 
 
 def record_demonstrations(
@@ -111,35 +85,23 @@ def record_demonstrations(
     command_noise: float = 0.0,
 ) -> dict:
     """Record ``episodes`` (``(situation, seed)`` pairs) into ``dataset``; counts saved/dropped."""
-    own = executor is None
-    executor = executor or ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
     by_situation: dict[Situation, list[tuple[Situation, int]]] = {}
     for situation, seed in episodes:
         by_situation.setdefault(situation, []).append((situation, seed))
-    try:
-        futures = [
-            executor.submit(
-                _record_batch,
-                policy_factory,
-                vehicle_factory,
-                str(dataset.root),
-                dataset.storage,
-                dataset.image_format,
-                policy_name,
-                batch,
-                command_noise,
-            )
-            for batch in by_situation.values()
-        ]
-        recorded = []
-        with tqdm(total=len(episodes), disable=not progress, unit="run", desc="demos") as bar:
-            for future in futures:  # in submission order: numbering follows the episodes
-                batch = future.result()
-                recorded.append(batch)
-                bar.update(len(batch))
-    finally:
-        if own:
-            executor.shutdown(cancel_futures=True)
+    batches = [
+        (
+            policy_factory,
+            vehicle_factory,
+            str(dataset.root),
+            dataset.storage,
+            dataset.image_format,
+            policy_name,
+            batch,
+            command_noise,
+        )
+        for batch in by_situation.values()
+    ]
+    recorded = run_batches(_record_batch, batches, executor, progress, "demos", len(episodes))
     saved = dropped = 0
     for batch, runs in zip(by_situation.values(), recorded):
         for (situation, seed), run in zip(batch, runs):

@@ -30,6 +30,7 @@ import numpy as np
 
 from forkctl.data.recorder import DatasetRecorder, RunRecorder
 from forkctl.interface import Vehicle
+from forkctl.rollout import Episode, EpisodeStep
 from forkctl.types import Command, Observation, Outcome
 from forkctl.world.situations import Situation
 
@@ -51,6 +52,9 @@ class TeleopState:
 
 class TeleopSession:
     """A window, a vehicle, an input device and (optionally) a dataset to record into.
+
+    The human is the ``Policy`` of a ``forkctl.rollout.Episode``: each ``step`` drives the
+    episode one control period with the command the input device asks for.
 
     Args:
         vehicle: the simulator (with a camera: the window shows ``observation.image``).
@@ -183,7 +187,20 @@ class TeleopSession:
         self._seed = next(self._seeds)
         self.state.outcome = Outcome.RUNNING
         self._fresh = True  # show the new start before driving on
-        return self.vehicle.reset(situation, seed=self._seed)
+        self.episode = Episode(self, self.vehicle, situation, self._seed, on_step=[self._record])
+        return self.episode.observation
+
+    # ----- the human as a Policy of the episode ----------------------------------------
+    def reset(self) -> None:
+        """Nothing to clear: the human's state is the input device's."""
+
+    def act(self, observation: Observation) -> Command:
+        """The command the input device asks for now."""
+        return self.command()
+
+    def _record(self, step: EpisodeStep) -> None:
+        if self.state.recording and self._run is not None:
+            self._run.record(step.observation, step.command)
 
     # ----- loop ----------------------------------------------------------------------
     def step(self, events: Iterable | None = None) -> None:
@@ -193,10 +210,7 @@ class TeleopSession:
         if self.state.quit:
             return
         if self.state.outcome is Outcome.RUNNING and not self._fresh:
-            command = self.command()
-            if self.state.recording and self._run is not None:
-                self._run.record(self.observation, command)
-            result = self.vehicle.step(command)
+            result = self.episode.step()
             self.observation = result.observation
             if result.done:
                 self.state.outcome = result.outcome

@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle
+from forkctl.rollout import EpisodeStep, MixedPolicy, run_episode
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 
@@ -101,7 +102,9 @@ def collect_round(
     progress: bool = True,
 ) -> RoundStats:
     """Roll out ``learner`` (β-mixed with ``expert``) and record the expert's labels."""
-    rng = np.random.default_rng([seed, round_index])
+    mixed = MixedPolicy(
+        expert, learner, beta, np.random.default_rng([seed, round_index]), ask_learner_always=True
+    )
     stats = RoundStats(round_index, beta, outcomes={})
     expert_stats = getattr(expert, "stats", None)
     for situation, episode_seed in tqdm(
@@ -109,42 +112,30 @@ def collect_round(
     ):
         if max_steps is not None and stats.steps >= max_steps:
             break
-        observation = vehicle.reset(situation, seed=episode_seed)
-        learner.reset()
-        expert.reset()
         before = _expert_counts(expert_stats)
-        learner_commands = []
         with dataset.new_run(situation, episode_seed, f"dagger-{round_index}") as run:
-            while True:
-                label = expert.act(observation)
-                own = learner.act(observation.without_privileged())
-                executed = label if rng.random() < beta else own
-                if executed is own:
-                    stats.learner_steps += 1
-                    if hasattr(expert, "executed"):
-                        expert.executed(own)
-                run.record(observation, label)
-                learner_commands.append((own.speed, own.steer))
-                result = vehicle.step(executed)
-                observation = result.observation
-                if result.done:
-                    break
+
+            def record(step: EpisodeStep, run=run) -> None:
+                run.record(step.observation, step.label)
+
+            outcome = run_episode(mixed, vehicle, situation, episode_seed, on_step=[record]).outcome
             after = _expert_counts(expert_stats)
             stops, fallbacks = after[0] - before[0], after[1] - before[1]
             run.save(
-                result.outcome.value,
+                outcome.value,
                 beta=beta,
                 expert_stop_steps=stops,
                 expert_fallback_steps=fallbacks,
-                learner_commands=np.round(learner_commands, 4).tolist(),
+                learner_commands=np.round(mixed.learner_commands, 4).tolist(),
             )
         stats.episodes += 1
         stats.steps += run.steps
-        stats.successes += result.outcome is Outcome.SUCCESS
-        stats.outcomes[result.outcome.value] = stats.outcomes.get(result.outcome.value, 0) + 1
+        stats.successes += outcome is Outcome.SUCCESS
+        stats.outcomes[outcome.value] = stats.outcomes.get(outcome.value, 0) + 1
         stats.expert_stop_steps += stops
         stats.expert_fallback_steps += fallbacks
         stats.unrecoverable_episodes += stops > 0
+    stats.learner_steps = mixed.learner_steps
     stats.dataset = str(dataset.root)
     return stats
 

@@ -36,6 +36,7 @@ from forkctl.learning.features import (
     PalletPoseFeatures,
 )
 from forkctl.learning.hebbian import PredictiveCoding, QHebb
+from forkctl.rollout import EpisodeStep, MixedPolicy, run_episode
 from forkctl.types import Command, Observation
 
 
@@ -267,29 +268,19 @@ def learn_online(
     its own mistakes lead to; a teacher that offers ``executed(command)`` is told which
     command ran. Returns counts of frames, learner-driven frames and successes.
     """
-    rng = np.random.default_rng(seed)
-    frames = learner_frames = successes = 0
+    mixed = MixedPolicy(teacher, learner, beta, np.random.default_rng(seed))
+    frames = successes = 0
+
+    def learn(step: EpisodeStep) -> None:
+        learner.learn(step.observation, step.label)
+
     for situation, episode_seed in tqdm(episodes, disable=not progress, unit="run", desc="learn"):
-        observation = vehicle.reset(situation, seed=episode_seed)
-        teacher.reset()
-        learner.reset()
-        while True:
-            command = executed = teacher.act(observation)
-            if beta < 1.0 and rng.random() >= beta:
-                executed = learner.act(observation.without_privileged())
-                learner_frames += 1
-                if hasattr(teacher, "executed"):
-                    teacher.executed(executed)
-            learner.learn(observation, command)
-            frames += 1
-            result = vehicle.step(executed)
-            observation = result.observation
-            if result.done:
-                successes += result.outcome.value == "success"
-                break
+        record = run_episode(mixed, vehicle, situation, episode_seed, on_step=[learn])
+        frames += record.steps
+        successes += record.success
     return {
         "frames": frames,
-        "learner_frames": learner_frames,
+        "learner_frames": mixed.learner_steps,
         "episodes": len(episodes),
         "successes": successes,
     }

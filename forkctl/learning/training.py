@@ -66,6 +66,7 @@ from forkctl.learning.cnn_lstm import (
     pose_target,
     save_checkpoint,
 )
+from forkctl.rollout import run_episode
 from forkctl.world.situations import Situation
 
 
@@ -835,21 +836,16 @@ def make_rollout(
 
     def rollout(model: CNNLSTM) -> dict:
         policy = CNNLSTMPolicy(model=copy.deepcopy(model).cpu(), device="cpu", threads=None)
-        successes = clean = steps = 0
-        for situation, seed in tqdm(episodes, disable=not progress, desc="rollout", leave=False):
-            observation = vehicle.reset(situation, seed=seed)
-            policy.reset()
-            while True:
-                result = vehicle.step(policy.act(observation.without_privileged()))
-                observation = result.observation
-                steps += 1
-                if result.done:
-                    success = result.outcome.value == "success"
-                    successes += success
-                    clean += success and result.info.get("max_contact_area", 0.0) == 0.0
-                    break
-        n = max(1, len(episodes))
-        return {"success": successes / n, "clean_success": clean / n, "steps": steps}
+        records = [
+            run_episode(policy, vehicle, situation, seed)
+            for situation, seed in tqdm(episodes, disable=not progress, desc="rollout", leave=False)
+        ]
+        n = max(1, len(records))
+        return {
+            "success": sum(r.success for r in records) / n,
+            "clean_success": sum(r.clean_success for r in records) / n,
+            "steps": sum(r.steps for r in records),
+        }
 
     return rollout
 

@@ -107,7 +107,7 @@ class MPCExpert:
         odometry_gain: weight of the measured speed against the observer's prediction.
 
     >>> from forkctl import KinematicSim, Situation
-    >>> from forkctl.bench.evaluate import run_episode
+    >>> from forkctl.rollout import run_episode
     >>> record = run_episode(MPCExpert(), KinematicSim(render=False), Situation(0, -10, 20), seed=0)
     >>> record.outcome.value, record.clean_success
     ('success', True)

@@ -198,15 +198,16 @@ class KinematicSim:
         yaw_rate += twist_noise_angular
         outcome = self._judge()
         self._outcome = outcome
-        info = {}
-        if outcome.done:
-            info = {
-                "success_check": self.success_check(),
-                "max_contact_area": self.max_contact_area_seen,
-                "contact_steps": self.contact_steps,
-                "clipped_commands": self.drive.controller.clipped_commands,
-            }
-        return StepResult(self._observe(forward, yaw_rate), outcome, info)
+        observation = self._observe(forward, yaw_rate)
+        if not outcome.done:
+            return StepResult(observation, outcome)
+        info = {
+            "contact_steps": self.contact_steps,
+            "clipped_commands": self.drive.controller.clipped_commands,
+        }
+        return StepResult(
+            observation, outcome, info, self.success_check(), self.max_contact_area_seen
+        )
 
     # -- state and checks --------------------------------------------------------------------
     @property

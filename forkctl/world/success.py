@@ -14,7 +14,7 @@ import shapely
 
 from forkctl.kinematics.footprint import TruckFootprint
 from forkctl.kinematics.params import ForkliftParams
-from forkctl.types import Pose2D
+from forkctl.types import Pose2D, SuccessCheck
 from forkctl.world.pallet import EuroPallet
 
 MIN_INSERTION_DEPTH = 1.05
@@ -35,31 +35,6 @@ def wrap_angle(angle: float) -> float:
     """``angle`` wrapped to (−π, π]."""
     wrapped = math.remainder(angle, 2 * math.pi)
     return math.pi if wrapped == -math.pi else wrapped
-
-
-@dataclass(frozen=True)
-class SuccessCheck:
-    """The verdict of the success test and the numbers behind it.
-
-    Attributes:
-        success: all of the conditions below hold.
-        correct_face: the forks point into the entry face (|heading_error| < 90°).
-        insertion_depth: how far the shallower tine tip is past the face the forks
-            point into, along the pallet axis, m (negative before the face).
-        lateral_error: offset of the fork centreline (at the carriage face) from the
-            pallet's axis, m, positive to the pallet's left.
-        heading_error: truck yaw minus pallet yaw, rad, in (−π, π].
-        tines_in_pockets: each tine's part under the pallet lies inside its own pocket.
-        stopped: |wheel speed| < ``STOP_SPEED``.
-    """
-
-    success: bool
-    correct_face: bool
-    insertion_depth: float
-    lateral_error: float
-    heading_error: float
-    tines_in_pockets: bool
-    stopped: bool
 
 
 @dataclass(frozen=True)
