@@ -27,7 +27,7 @@ import torch
 from forkctl import GRIDS, KinematicSim
 from forkctl.bench.evaluate import evaluate
 from forkctl.learning.cnn_lstm import CNNLSTMPolicy
-from forkctl.learning.training import selection_key
+from forkctl.learning.cnn_lstm.train import selection_key
 
 
 def _row(path: Path) -> dict:

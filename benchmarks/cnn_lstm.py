@@ -25,8 +25,8 @@ import torch
 from _timing import pin_one_core, rates
 
 from forkctl.learning.cnn_lstm import CNNLSTM, load_checkpoint, save_checkpoint
-from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
-from forkctl.learning.training import RECIPES
+from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
+from forkctl.learning.cnn_lstm.recipes import RECIPES
 
 STEPS = 200
 

@@ -23,8 +23,9 @@ from pathlib import Path
 from forkctl import KNOWN, KinematicSim
 from forkctl.data import DatasetRecorder, record_demonstrations
 from forkctl.data.cache import Preprocess, open_cache
-from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
-from forkctl.learning.training import RECIPES, train
+from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
+from forkctl.learning.cnn_lstm.recipes import RECIPES
+from forkctl.learning.cnn_lstm.train import train
 from forkctl.planning.expert import MPCExpert
 
 

@@ -38,24 +38,33 @@ def _add_state_feedback(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_vehicle(parser: argparse.ArgumentParser) -> None:
+    from forkctl.sim.registry import VEHICLES
+
+    parser.add_argument(
+        "--vehicle",
+        default="kinematic",
+        metavar="NAME",
+        help=f"registered ({', '.join(VEHICLES)}) or module:factory; default kinematic",
+    )
+
+
+def _vehicle(args: argparse.Namespace, command: str, **options):
+    """The ``--vehicle`` factory with ``options``, or ``None`` after printing the error."""
+    from forkctl.registry import UnknownNameError
+    from forkctl.sim.registry import VehicleOptionError, vehicle_factory
+
+    try:
+        return vehicle_factory(args.vehicle, **options)
+    except (UnknownNameError, VehicleOptionError) as error:
+        print(f"forkctl {command}: {error}", file=sys.stderr)
+        return None
+
+
 def _add_workers(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--workers", type=int, help="processes (0: in this process); default all cores"
     )
-
-
-RECIPE_NAMES = [
-    "default",
-    "keypoints",
-    "default-linear",
-    "default-160",
-    "pose",
-    "pose-views",
-    "pose-bottleneck",
-    "default-images-only",
-    "paper",
-]
-"""``forkctl.learning.training.RECIPES``' names, listed here so that ``--help`` needs no torch."""
 
 
 def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
@@ -75,7 +84,6 @@ def _eval(args: argparse.Namespace) -> int:
     from forkctl.bench.evaluate import evaluate
     from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
     from forkctl.bench.registry import UnknownPolicyError, resolve_factory
-    from forkctl.sim.kinematic import KinematicSim
 
     try:
         factory = resolve_factory(args.policy)
@@ -90,7 +98,9 @@ def _eval(args: argparse.Namespace) -> int:
     render = not args.no_render and getattr(factory, "uses_image", True)
     if args.checkpoint:
         factory = partial(factory, checkpoint=args.checkpoint)
-    vehicle = partial(KinematicSim, noise=not args.no_noise, render=render)
+    vehicle = _vehicle(args, "eval", noise=not args.no_noise, render=render)
+    if vehicle is None:
+        return 2
     with _executor(args.workers) as executor:
         result = evaluate(
             factory,
@@ -139,27 +149,32 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _learn_online(args: argparse.Namespace) -> int:
-    from forkctl.learning.hebbian_policy import HebbianConfig, HebbianPolicy, learn_online
+    from forkctl.interface import top_view_camera
+    from forkctl.learning.hebbian import HebbianConfig, HebbianPolicy, learn_online
     from forkctl.planning.expert import MPCExpert
-    from forkctl.sim.kinematic import KinematicSim
 
+    factory = _vehicle(args, "learn-online")
+    if factory is None:
+        return 2
+    vehicle = factory()
+    camera = top_view_camera(vehicle, 160) if args.features == "pallet-pose" else None
     overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
     if args.features == "pallet-pose" and not args.init:  # see the README's Hebbian section
         overrides = {"gamma": 1e-5, "q": 1.0, **overrides}
     if args.init:
-        learner = HebbianPolicy.load(args.init, **overrides)
+        learner = HebbianPolicy.load(args.init, camera=camera, **overrides)
     else:
         for name in ("pose_channels", "lateral_scale", "heading_scale_deg"):
             if getattr(args, name) is not None:
                 overrides[name] = getattr(args, name)
         config = HebbianConfig(variant=args.variant, features=args.features, **overrides)
-        learner = HebbianPolicy(config)
+        learner = HebbianPolicy(config, camera=camera)
     seeds = range(args.first_seed, args.first_seed + args.attempts)
     episodes = [(s, k) for s in GRIDS[args.grid] for k in seeds]
     stats = learn_online(
         learner,
         MPCExpert(style_seed=0, state_feedback=args.state_feedback),
-        KinematicSim(),
+        vehicle,
         episodes,
         progress=not args.no_progress,
         beta=args.beta,
@@ -179,16 +194,16 @@ def _demos(args: argparse.Namespace) -> int:
     from forkctl.data.demos import record_demonstrations
     from forkctl.data.recorder import DatasetRecorder
     from forkctl.planning.expert import MPCExpert
-    from forkctl.sim.camera import TopViewCamera
-    from forkctl.sim.kinematic import KinematicSim
 
+    vehicle = _vehicle(args, "demos", resolution=args.resolution)
+    if vehicle is None:
+        return 2
     if args.grid == "domain":
         situations = DOMAIN.sample(args.samples, seed=args.sample_seed)
     else:
         situations = GRIDS[args.grid]
     episodes = [(s, k) for s in situations for k in range(args.runs_per_situation)]
     dataset = DatasetRecorder(root=args.out, storage=args.storage, image_format=args.image_format)
-    vehicle = partial(KinematicSim, camera=TopViewCamera(resolution=args.resolution))
     with _executor(args.workers) as executor:
         counts = record_demonstrations(
             partial(
@@ -276,17 +291,17 @@ def _import_bag(args: argparse.Namespace) -> int:
 def _teleop(args: argparse.Namespace) -> int:
     from forkctl.data.recorder import DatasetRecorder
     from forkctl.data.teleop import TeleopSession
-    from forkctl.sim.camera import TopViewCamera
-    from forkctl.sim.kinematic import KinematicSim
 
     try:
         import pygame  # noqa: F401
     except ImportError:
         print("forkctl teleop needs pygame: pip install 'forkctl[teleop]'", file=sys.stderr)
         return 2
+    factory = _vehicle(args, "teleop", resolution=args.resolution)
+    if factory is None:
+        return 2
     dataset = DatasetRecorder(root=args.out, storage=args.storage) if args.out else None
-    vehicle = KinematicSim(camera=TopViewCamera(resolution=args.resolution))
-    session = TeleopSession(vehicle, GRIDS[args.grid], dataset, scale=args.scale)
+    session = TeleopSession(factory(), GRIDS[args.grid], dataset, scale=args.scale)
     state = session.run()
     print(f"saved {state.saved} runs, discarded {state.discarded}")
     return 0
@@ -298,11 +313,11 @@ def _open_caches(folders, size: int, progress: bool) -> list:
     return [open_cache(f, Preprocess(size=(size, size)), progress=progress) for f in folders]
 
 
-def _rollout(args: argparse.Namespace, placements: Sequence[Situation]):
+def _rollout(args: argparse.Namespace, placements: Sequence[Situation], vehicle):
     """The validation rollouts of ``train``: ``--rollouts`` situations stratified over the
-    box of the training ``placements`` (or over ``DOMAIN`` with ``--rollout-domain full``)."""
-    from forkctl.learning.training import make_rollout
-    from forkctl.sim.kinematic import KinematicSim
+    box of the training ``placements`` (or over ``DOMAIN`` with ``--rollout-domain full``),
+    driven on the ``vehicle`` factory."""
+    from forkctl.learning.cnn_lstm.train import make_rollout
 
     if not args.rollouts:
         return None
@@ -313,7 +328,7 @@ def _rollout(args: argparse.Namespace, placements: Sequence[Situation]):
         else:
             print("no recorded placements in the datasets: validating on the whole domain")
     situations = domain.stratified(args.rollouts, seed=args.rollout_seed)
-    return make_rollout(KinematicSim, [(s, 10_000 + k) for k, s in enumerate(situations)])
+    return make_rollout(vehicle, [(s, 10_000 + k) for k, s in enumerate(situations)])
 
 
 def _placements(caches) -> list[Situation]:
@@ -325,7 +340,11 @@ def _placements(caches) -> list[Situation]:
 def _train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from forkctl.learning.training import RECIPES, save_learning_curve, train
+    from forkctl.learning.cnn_lstm.recipes import RECIPES
+
+    from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
+
+    from forkctl.learning.cnn_lstm.train import train
 
     recipe = RECIPES[args.recipe]
     if args.lr is not None:
@@ -338,12 +357,13 @@ def _train(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         seed=args.seed,
         device=args.device,
-        rollout=_rollout(args, _placements(caches)),
+        rollout=_rollout(args, _placements(caches), vehicle),
         rollout_every=args.rollout_every,
         keep_rollout_checkpoints=args.keep_rollout_checkpoints,
         resume=args.resume,
         init=args.init,
         threads=args.threads,
+        camera=camera,
         progress=not args.no_progress,
     )
     save_learning_curve(
@@ -368,14 +388,19 @@ def _dagger(args: argparse.Namespace) -> int:
 
     from forkctl.learning.cnn_lstm import load_checkpoint
     from forkctl.learning.dagger import DaggerConfig, dagger
-    from forkctl.learning.training import recipe_from_dict, train
+    from forkctl.learning.cnn_lstm.recipes import recipe_from_dict
+    from forkctl.learning.cnn_lstm.train import train
+    from forkctl.interface import top_view_camera
     from forkctl.planning.expert import MPCExpert
-    from forkctl.sim.kinematic import KinematicSim
 
+    vehicle = _vehicle(args, "dagger")
+    if vehicle is None:
+        return 2
     _, payload = load_checkpoint(args.checkpoint)
     recipe = recipe_from_dict(payload["recipe"])
     recipe = replace(recipe, lr=args.lr)
-    rollout = _rollout(args, GRIDS[args.grid])
+    rollout = _rollout(args, GRIDS[args.grid], vehicle)
+    camera = top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
 
     def retrain(datasets, init, out, epochs):
         caches = _open_caches(datasets, recipe.image_size, not args.no_progress)
@@ -388,6 +413,7 @@ def _dagger(args: argparse.Namespace) -> int:
             rollout=rollout,
             rollout_every=args.rollout_every,
             init=init,
+            camera=camera,
             progress=not args.no_progress,
         )
         return out / "best.pt"
@@ -405,7 +431,7 @@ def _dagger(args: argparse.Namespace) -> int:
         args.demos,
         args.out,
         partial(MPCExpert, style_seed=None, state_feedback=args.state_feedback),
-        KinematicSim,
+        vehicle,
         GRIDS[args.grid],
         config,
         retrain=retrain,
@@ -419,7 +445,7 @@ def _dagger(args: argparse.Namespace) -> int:
 
 
 def _export_onnx(args: argparse.Namespace) -> int:
-    from forkctl.learning.onnx_export import export_onnx
+    from forkctl.learning.cnn_lstm.onnx import export_onnx
 
     path = export_onnx(args.checkpoint, args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
@@ -427,6 +453,10 @@ def _export_onnx(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from forkctl.bench.registry import POLICIES
+    from forkctl.learning.cnn_lstm.recipes import DEFAULT_RECIPE, RECIPES
+    from forkctl.learning.hebbian.policy import FEATURES
+
     parser = argparse.ArgumentParser(
         prog="forkctl", description="Forklift pallet pick-up: simulate, evaluate."
     )
@@ -438,7 +468,10 @@ def build_parser() -> argparse.ArgumentParser:
         "the result in the paper's appendix layout, the paper's figures beside ours.",
     )
     evaluate.add_argument(
-        "--policy", default="stop", help="registered name (stop) or module:factory"
+        "--policy",
+        default="stop",
+        metavar="NAME",
+        help=f"registered ({', '.join(POLICIES)}) or module:factory",
     )
     evaluate.add_argument(
         "--grid",
@@ -456,6 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="save the paths (paper's figure 3) and, beside, the command histograms "
         "(figures 4 and 5)",
     )
+    _add_vehicle(evaluate)
     _add_workers(evaluate)
     evaluate.add_argument("--no-noise", action="store_true", help="no start perturbation, no noise")
     evaluate.add_argument(
@@ -496,6 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="raw",
         help="raw sensor_msgs/Image (default) or sensor_msgs/CompressedImage",
     )
+    _add_vehicle(demos)
     _add_workers(demos)
     demos.add_argument("--save-failures", action="store_true", help="keep unsuccessful runs too")
     demos.add_argument("--no-progress", action="store_true")
@@ -558,6 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
     teleop.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     teleop.add_argument("--resolution", type=int, default=160)
     teleop.add_argument("--scale", type=int, default=4, help="window pixels per image pixel")
+    _add_vehicle(teleop)
     teleop.set_defaults(run=_teleop)
 
     trainer = commands.add_parser(
@@ -571,10 +607,10 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("datasets", nargs="+", metavar="DATASET")
     trainer.add_argument(
         "--recipe",
-        choices=RECIPE_NAMES,
-        default="pose-bottleneck",
-        help="default pose-bottleneck (needs the recorded ground truth: forkctl demos; "
-        "'default' trains on any dataset, imported bags included)",
+        choices=list(RECIPES),
+        default=DEFAULT_RECIPE,
+        help=f"default {DEFAULT_RECIPE} (needs the recorded ground truth: forkctl demos; "
+        "'bc' trains on any dataset, imported bags included)",
     )
     trainer.add_argument("--epochs", type=int, help="override the recipe's epochs")
     trainer.add_argument("--lr", type=float, help="override the recipe's learning rate")
@@ -582,6 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--seed", type=int, default=0)
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     trainer.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    _add_vehicle(trainer)
     _add_rollouts(trainer, every=1)
     trainer.add_argument(
         "--keep-rollout-checkpoints",
@@ -621,6 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dagger.add_argument("--seed", type=int, default=0)
     _add_state_feedback(dagger)
+    _add_vehicle(dagger)
     _add_rollouts(dagger, every=2)
     dagger.add_argument("--no-progress", action="store_true")
     dagger.set_defaults(run=_dagger)
@@ -643,7 +681,7 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--variant", choices=["qhebb", "solar"], default="solar")
     online.add_argument(
         "--features",
-        choices=["gist", "pallet-pose"],
+        choices=list(FEATURES),
         default="gist",
         help="the paper's GIST, or the pallet's pose read off the image, coded jointly",
     )
@@ -659,6 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--heading-scale", dest="heading_scale_deg", type=float, help="pallet-pose: deg"
     )
     _add_state_feedback(online)
+    _add_vehicle(online)
     online.add_argument("--grid", choices=sorted(GRIDS), default="known")
     online.add_argument("--attempts", type=int, default=5)
     online.add_argument(

@@ -19,6 +19,9 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 from forkctl.types import Command, Observation, StepResult
 
 if TYPE_CHECKING:
+    import numpy as np
+
+    from forkctl.types import Pose2D
     from forkctl.world.situations import Situation
 
 
@@ -26,16 +29,70 @@ if TYPE_CHECKING:
 class Vehicle(Protocol):
     """Something that drives: a simulator, an adapter to another simulator, a real truck.
 
-    ``reset(situation, seed)`` places truck and pallet for a situation (the seed picks
-    the start perturbation and the noise, so a run is reproducible from it) and
-    returns the first observation. ``step(command)`` applies one normalized command
-    for one control period and returns a ``StepResult`` whose ``done`` and
-    ``outcome`` say whether and how the run ended.
+    The contract (``forkctl.testing.check_vehicle`` checks it on any factory):
+
+    - ``reset(situation, seed=0) -> Observation`` places truck and pallet for a
+      situation and returns the first observation. The truck starts at the situation's
+      start pose (``forkctl.world.START_POSE``: front axle at the origin, facing −y),
+      perturbed by the seed where the vehicle has noise; the seed fixes every random
+      draw of the run, so the same ``(situation, seed)`` gives the same run.
+    - ``step(command) -> StepResult`` applies one normalized ``Command`` for one control
+      period (0.1 s at the default 10 Hz) and returns the observation after it.
+    - Observations: ``image`` an ``(H, W, 3) uint8`` array (``(0, 0, 3)`` without a
+      camera); ``twist`` in m/s and rad/s; ``time`` in s, 0 at reset, growing by one
+      period per step; ``privileged`` the true truck and pallet poses (or ``None`` where
+      the vehicle cannot know them; experts and the recorded paths need them).
+    - Ending: ``StepResult.outcome`` is ``Outcome.RUNNING`` until the run ends, and the
+      run ends by itself (a timeout at the latest; the protocol's 60 s). The ending step
+      carries ``success_check`` (the success test on the final state, ``SUCCESS`` exactly
+      when it holds) and ``contact_area`` (largest overlap with the pallet's solid parts,
+      m²; ``None`` where contact is not sensed: no clean success then).
+    - After the end, ``step`` raises until the next ``reset``.
+    - Non-finite commands never get this far (``Command`` refuses them); out-of-range
+      ones are clipped by the vehicle's controller layer.
+
+    Optional capability: ``top_view_camera(resolution) -> TopViewRenderer``, the
+    vehicle's own rendering of any relative pose (learning parts that render views off
+    the demonstrations' paths ask the vehicle for it).
     """
 
     def reset(self, situation: Situation, seed: int = 0) -> Observation: ...
 
     def step(self, command: Command) -> StepResult: ...
+
+
+@runtime_checkable
+class TopViewRenderer(Protocol):
+    """A vehicle's egocentric top-view camera, usable without driving.
+
+    ``render(truck, pallet)`` is the ``(resolution, resolution, 3) uint8`` view from the
+    truck pose with the pallet at its pose (world frame, only the relative pose counts);
+    ``pixel_to_truck(row, col)`` maps pixel coordinates to the truck frame (m);
+    ``pallet_fully_visible(truck, pallet)`` says whether the whole pallet is in view.
+    """
+
+    resolution: int
+
+    def render(self, truck: Pose2D, pallet: Pose2D) -> np.ndarray: ...
+
+    def pixel_to_truck(self, row, col) -> tuple: ...
+
+    def pallet_fully_visible(self, truck: Pose2D, pallet: Pose2D) -> bool: ...
+
+
+class NoRendererError(TypeError):
+    """The vehicle offers no ``top_view_camera`` (the optional rendering capability)."""
+
+
+def top_view_camera(vehicle: object, resolution: int) -> TopViewRenderer:
+    """``vehicle.top_view_camera(resolution)``, or a ``NoRendererError`` that says what is missing."""
+    method = getattr(vehicle, "top_view_camera", None)
+    if method is None:
+        raise NoRendererError(
+            f"{type(vehicle).__name__} offers no top_view_camera(resolution); the rendered "
+            "views need the vehicle that recorded the data to render any relative pose"
+        )
+    return method(resolution)
 
 
 @runtime_checkable

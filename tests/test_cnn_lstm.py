@@ -17,7 +17,9 @@ from forkctl.learning.cnn_lstm import (  # noqa: E402
     load_checkpoint,
     save_checkpoint,
 )
-from forkctl.learning.training import Recipe, RunChunks, train  # noqa: E402
+from forkctl.learning.cnn_lstm.recipes import Recipe  # noqa: E402
+from forkctl.learning.cnn_lstm.batches import RunChunks  # noqa: E402
+from forkctl.learning.cnn_lstm.train import train  # noqa: E402
 from forkctl.sim.camera import TopViewCamera  # noqa: E402
 from forkctl.types import Observation, Pose2D, Privileged, Twist  # noqa: E402
 
@@ -131,7 +133,10 @@ def tiny_recipe(name: str, **changes) -> Recipe:
 
 
 def train_tiny(tmp_path, cache, recipe):
-    return train([cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0)
+    camera = KinematicSim().top_view_camera(cache.images.shape[1])  # renders views when asked
+    return train(
+        [cache], recipe, tmp_path / "run", validation=0.0, progress=False, seed=0, camera=camera
+    )
 
 
 def test_a_tiny_dataset_is_overfit_in_seconds(tmp_path, tiny_cache):
@@ -219,7 +224,7 @@ def test_swap_halves_takes_the_controller_of_one_checkpoint_and_the_rest_of_the_
 def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, monkeypatch):
     from argparse import Namespace
 
-    import forkctl.learning.training as training
+    import forkctl.learning.cnn_lstm.train as training
     from forkctl.cli import _placements, _rollout
 
     placements = _placements([tiny_cache])
@@ -228,21 +233,21 @@ def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, 
     monkeypatch.setattr(
         training, "make_rollout", lambda _, episodes: seen.extend(s for s, _ in episodes)
     )
-    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements)
+    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements, KinematicSim)
     assert len(seen) == 12
     xs, yaws = [p.x for p in placements], [p.yaw_deg for p in placements]
     assert all(min(xs) <= s.x <= max(xs) and s.y == -10.0 for s in seen)
     assert all(min(yaws) <= s.yaw_deg <= max(yaws) for s in seen)
     seen.clear()
-    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="full"), placements)
+    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="full"), placements, KinematicSim)
     assert len({s.y for s in seen}) == 12  # the whole domain: every distance differs
-    assert _rollout(Namespace(rollouts=0, rollout_seed=7, rollout_domain="data"), []) is None
+    assert _rollout(Namespace(rollouts=0, rollout_seed=7, rollout_domain="data"), [], KinematicSim) is None
 
 
 def test_input_reliance_sees_which_inputs_a_model_ignores(tiny_cache):
     from dataclasses import replace
 
-    from forkctl.learning.training import input_reliance
+    from forkctl.learning.cnn_lstm.diagnostics import input_reliance
 
     torch.manual_seed(0)
     blind_to_twist = CNNLSTM(replace(SMALL, use_twist=False))
@@ -307,7 +312,7 @@ def test_spatial_softmax_finds_a_peak_with_sub_pixel_precision():
 @EVERY_KIND
 def test_onnx_equals_torch_over_a_whole_episode(tmp_path, config):
     pytest.importorskip("onnxruntime")
-    from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
+    from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
 
     torch.manual_seed(3)
     save_checkpoint(tmp_path / "m.pt", CNNLSTM(config))
@@ -394,8 +399,9 @@ def test_demonstrations_to_an_onnx_policy_end_to_end(tmp_path):
     from dataclasses import replace
 
     from forkctl.data import record_demonstrations
-    from forkctl.learning.onnx_export import OnnxPolicy, export_onnx
-    from forkctl.learning.training import RECIPES, make_rollout
+    from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
+    from forkctl.learning.cnn_lstm.recipes import RECIPES
+    from forkctl.learning.cnn_lstm.train import make_rollout
     from forkctl.planning import MPCExpert
 
     dataset = DatasetRecorder(root=tmp_path / "demos")
@@ -406,7 +412,7 @@ def test_demonstrations_to_an_onnx_policy_end_to_end(tmp_path):
     rollout = make_rollout(KinematicSim, [(KNOWN[9], 0)])
     result = train(
         [cache],
-        replace(RECIPES["default"], epochs=3),
+        replace(RECIPES["bc"], epochs=3),
         tmp_path / "train",
         rollout=rollout,
         progress=False,
@@ -426,7 +432,7 @@ def test_demonstrations_to_an_onnx_policy_end_to_end(tmp_path):
 
 def test_the_train_command_offers_every_recipe():
     from forkctl.cli import build_parser
-    from forkctl.learning.training import RECIPES
+    from forkctl.learning.cnn_lstm.recipes import RECIPES
 
     parser = build_parser()
     train_parser = parser._subparsers._group_actions[0].choices["train"]
@@ -482,7 +488,7 @@ def test_the_pose_target_warps_near_the_axis_and_inverts():
 
 
 def test_pallet_frame_poses_follow_the_recorded_ground_truth(tiny_cache):
-    from forkctl.learning.training import pallet_frame_poses
+    from forkctl.learning.cnn_lstm.views import pallet_frame_poses
     from forkctl.world.situations import Situation
     from forkctl.world.success import relative_pose
 
@@ -512,10 +518,11 @@ def test_the_pose_head_is_trained_beside_the_commands(tmp_path, tiny_cache):
 
 def test_pose_views_render_the_recorded_frames_and_shift_around_them(tiny_cache):
     from forkctl.learning.cnn_lstm import pose_from_target
-    from forkctl.learning.training import PoseViews, pallet_frame_poses
+    from forkctl.learning.cnn_lstm.views import PoseViews, pallet_frame_poses
     from forkctl.types import Pose2D
 
-    views = PoseViews([tiny_cache], along=0.0, lateral=0.0, heading_deg=0.0)
+    camera = KinematicSim().top_view_camera(tiny_cache.images.shape[1])
+    views = PoseViews([tiny_cache], camera, along=0.0, lateral=0.0, heading_deg=0.0)
     poses = pallet_frame_poses(tiny_cache)
     for row in (0, 25, len(tiny_cache) - 1):  # unshifted, a view is the recorded frame
         image = views.camera.render(Pose2D(*poses[row]), Pose2D(0, 0, 0))
@@ -523,7 +530,7 @@ def test_pose_views_render_the_recorded_frames_and_shift_around_them(tiny_cache)
     images, targets = views.batch(6, np.random.default_rng(0))
     labelled = pose_from_target(targets.numpy())  # each the pose of some recorded frame
     assert np.abs(labelled[:, None] - poses[None]).max(axis=2).min(axis=1).max() < 1e-4
-    shifted = PoseViews([tiny_cache], lateral=0.5)
+    shifted = PoseViews([tiny_cache], camera, lateral=0.5)
     images, targets = shifted.batch(32, np.random.default_rng(1))
     assert images.shape == (32, 3, 32, 32) and images.dtype == torch.uint8
     lateral = pose_from_target(targets.numpy())[:, 1]
@@ -537,11 +544,14 @@ def test_rendered_views_train_the_pose_head(tmp_path, tiny_cache):
     assert all(np.isfinite(row["view_loss"]) for row in result.history)
     with pytest.raises(ValueError, match="pose_weight"):
         Recipe("bad", pose_views=8, model=SMALL_POSE)
+    with pytest.raises(ValueError, match="camera"):  # views come from the vehicle's camera
+        train([tiny_cache], recipe, tmp_path / "nocam", validation=0.0, progress=False)
 
 
 def test_pose_head_errors_are_zero_for_a_head_that_reads_the_truth(tiny_cache):
     from forkctl.learning.cnn_lstm import pose_target
-    from forkctl.learning.training import pallet_frame_poses, pose_head_errors
+    from forkctl.learning.cnn_lstm.views import pallet_frame_poses
+    from forkctl.learning.cnn_lstm.diagnostics import pose_head_errors
 
     torch.manual_seed(0)
     model = CNNLSTM(SMALL_FOVEA).eval()
@@ -635,7 +645,7 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
     tmp_path, tiny_cache, config
 ):
     from forkctl.learning.cnn_lstm import pose_target
-    from forkctl.learning.training import pallet_frame_poses
+    from forkctl.learning.cnn_lstm.views import pallet_frame_poses
 
     recipe = tiny_recipe(
         "bottleneck-test",
@@ -663,7 +673,7 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
 
 
 def test_a_teacher_forced_command_loss_never_reaches_the_cnn(tiny_cache):
-    from forkctl.learning.training import RunChunks
+    from forkctl.learning.cnn_lstm.batches import RunChunks
 
     torch.manual_seed(0)
     model = CNNLSTM(SMALL_BOTTLENECK)
@@ -678,7 +688,7 @@ def test_a_teacher_forced_command_loss_never_reaches_the_cnn(tiny_cache):
 
 
 def test_init_loads_the_tensors_another_architecture_shares(tmp_path):
-    from forkctl.learning.training import load_matching
+    from forkctl.learning.cnn_lstm.train import load_matching
 
     torch.manual_seed(0)
     pose = CNNLSTM(SMALL_POSE)
@@ -706,7 +716,7 @@ def test_a_memoryless_model_forgets_and_keeps_a_placeholder_state():
 def test_the_bottleneck_recipe_refuses_datasets_without_ground_truth(
     tmp_path, tiny_cache, monkeypatch
 ):
-    from forkctl.learning import training
+    from forkctl.learning.cnn_lstm import train as training
 
     recipe = tiny_recipe(
         "bottleneck-test", epochs=1, pose_weight=1.0, pose_teacher=True, model=SMALL_MEMORYLESS

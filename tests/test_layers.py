@@ -1,4 +1,4 @@
-"""The layering of DESIGN.md: imports point downward, planning and learning never meet."""
+"""The layering of docs/design.md: imports point downward, planning and learning never meet."""
 
 import ast
 from pathlib import Path
@@ -8,33 +8,35 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "forkctl"
 ORDER = [
     "types",
+    "registry",
+    "imaging",
     "interface",
     "kinematics",
     "world",
+    "rollout",
     "sim",
     "planning",
     "data",
     "learning",
     "bench",
+    "testing",
     "cli",
 ]
+BASE = {"types", "registry", "imaging", "interface"}
 ALLOWED = {
     "types": set(),
+    "registry": set(),
+    "imaging": set(),
     "interface": {"types", "world"},  # world only for type hints (TYPE_CHECKING)
     "kinematics": {"types"},
     "world": {"types", "kinematics"},
-    "sim": {"types", "interface", "kinematics", "world"},
-    "planning": {"types", "interface", "kinematics", "world"},
-    "data": {"types", "interface", "kinematics", "world", "sim"},
-    "learning": {
-        "types",
-        "interface",
-        "kinematics",
-        "world",
-        "sim",
-        "data",
-    },  # sim: the camera's geometry
-    "bench": {"types", "interface", "kinematics", "world", "sim"},  # policies by name only
+    "rollout": BASE | {"world"},
+    "sim": BASE | {"kinematics", "world"},
+    "planning": BASE | {"kinematics", "world"},
+    "data": BASE | {"kinematics", "world", "rollout", "sim"},
+    "learning": BASE | {"kinematics", "world", "rollout", "sim", "data"},  # sim: the camera
+    "bench": BASE | {"kinematics", "world", "rollout", "sim"},  # policies by name only
+    "testing": BASE | {"kinematics", "world", "rollout", "sim"},
     "cli": set(ORDER),
 }
 
@@ -45,12 +47,19 @@ def layer_of(path: Path) -> str:
 
 
 def imported_layers(path: Path) -> set[str]:
+    """The layers ``path`` imports, absolute (``forkctl.x``) and relative (``.x``, ``..x``)."""
     tree = ast.parse(path.read_text())
+    package = list(path.relative_to(PACKAGE.parent).with_suffix("").parts[:-1])
     layers = set()
     for node in ast.walk(tree):
         names = []
-        if isinstance(node, ast.ImportFrom) and node.module:
-            names = [node.module]
+        if isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against this file's package
+                base = package[: len(package) - node.level + 1]
+                module = [*base, *(node.module.split(".") if node.module else [])]
+                names = [".".join(module + [alias.name]) for alias in node.names]
+            elif node.module:
+                names = [node.module]
         elif isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
         for name in names:
@@ -58,6 +67,23 @@ def imported_layers(path: Path) -> set[str]:
             if parts[0] == "forkctl" and len(parts) > 1:
                 layers.add(parts[1])
     return layers
+
+
+def test_relative_imports_are_resolved():
+    """A relative import is no way around the layering."""
+    source = PACKAGE / "sim" / "kinematic.py"
+    assert "kinematics" in imported_layers(source)
+    fake = PACKAGE / "world" / "__probe__.py"
+    try:
+        fake.write_text("from ..learning import channels\nfrom . import pallet\n")
+        assert imported_layers(fake) == {"learning", "world"}
+    finally:
+        fake.unlink()
+
+
+def test_every_layer_is_known():
+    found = {layer_of(p) for p in PACKAGE.rglob("*.py")} - {"root"}
+    assert found <= set(ALLOWED), f"layers without rules: {sorted(found - set(ALLOWED))}"
 
 
 @pytest.mark.parametrize(

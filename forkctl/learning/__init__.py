@@ -1,45 +1,13 @@
-"""Learned controllers: channel representations, qHebb/SOLAR, GIST features, Hebbian policy.
+"""Learned controllers, one package per method, and DAgger beside them.
 
-``learning`` never imports ``planning``: a teacher (the MPC expert) is handed in as a ``Policy``.
+- ``forkctl.learning.cnn_lstm``: the paper's CNN-LSTM (config, model, policy, recipes,
+  objectives, trainer, ONNX export); needs the ``learning`` extra (torch).
+- ``forkctl.learning.hebbian``: qHebb / SOLAR channel-representation learners (numpy).
+- ``forkctl.learning.dagger``: DAgger with any expert ``Policy``.
+
+``learning`` never imports ``planning``: a teacher (the MPC expert) is handed in as a
+``Policy``. The Hebbian learners are re-exported here (they need no torch).
 """
 
-from forkctl.learning.channels import ChannelBasis, outer_encode
-from forkctl.learning.features import (
-    ChannelEncodedFeatures,
-    FeatureExtractor,
-    GistFeatures,
-    JointChannelFeatures,
-    PalletPoseFeatures,
-)
-from forkctl.learning.hebbian import PredictiveCoding, QHebb, absolute_prior
-from forkctl.learning.hebbian_policy import (
-    CommandChannels,
-    HebbianConfig,
-    HebbianPolicy,
-    learn_online,
-    map_steer,
-    qhebb_policy,
-    solar_policy,
-    unmap_steer,
-)
-
-__all__ = [
-    "ChannelBasis",
-    "ChannelEncodedFeatures",
-    "CommandChannels",
-    "FeatureExtractor",
-    "GistFeatures",
-    "HebbianConfig",
-    "HebbianPolicy",
-    "JointChannelFeatures",
-    "PalletPoseFeatures",
-    "PredictiveCoding",
-    "QHebb",
-    "absolute_prior",
-    "learn_online",
-    "map_steer",
-    "outer_encode",
-    "qhebb_policy",
-    "solar_policy",
-    "unmap_steer",
-]
+from forkctl.learning.hebbian import *  # noqa: F403
+from forkctl.learning.hebbian import __all__  # noqa: F401

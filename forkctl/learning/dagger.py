@@ -166,12 +166,12 @@ def dagger(
             every round's labels).
         out: ``out/round_k/`` holds round k's dataset (``data/``) and training (``train/``).
         retrain: ``(dataset folders, init checkpoint, out folder, epochs) → best
-            checkpoint``; the CLI passes ``forkctl.learning.training.train`` on caches.
+            checkpoint``; the CLI passes ``forkctl.learning.cnn_lstm.train.train`` on caches.
         learner_factory: checkpoint → ``Policy`` (default: ``CNNLSTMPolicy``).
     """
     import torch
 
-    from forkctl.learning.cnn_lstm import CNNLSTMPolicy
+    from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 
     threads = torch.get_num_threads()
     out = Path(out)

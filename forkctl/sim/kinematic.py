@@ -96,6 +96,7 @@ class KinematicSim:
         timeout: run length limit, s of simulated time (the paper's 60 s).
         noise_config, perturbation, workspace: the details of the above.
         max_contact_area: overlap with the pallet's solid parts that ends a run, m².
+        resolution: the default camera's image side, px (when ``camera`` is not given).
 
     >>> from forkctl import KNOWN, Command
     >>> sim = KinematicSim(noise=False, render=False)
@@ -121,6 +122,7 @@ class KinematicSim:
         perturbation: StartPerturbation = StartPerturbation(),
         workspace: Workspace = Workspace(),
         max_contact_area: float = 0.02,
+        resolution: int = 160,
     ) -> None:
         if control_rate <= 0 or substeps < 1 or timeout <= 0:
             raise ValueError("KinematicSim: control_rate, substeps and timeout must be positive")
@@ -128,7 +130,9 @@ class KinematicSim:
         self.pallet = pallet
         self.noise = noise
         self.render = render
-        self.camera = (camera or TopViewCamera(params=params, pallet=pallet)) if render else None
+        if camera is None and render:
+            camera = TopViewCamera(params=params, pallet=pallet, resolution=resolution)
+        self.camera = camera if render else None
         self.control_period = 1.0 / control_rate
         self.substeps = substeps
         self.substep = self.control_period / substeps
@@ -208,6 +212,12 @@ class KinematicSim:
         return StepResult(
             observation, outcome, info, self.success_check(), self.max_contact_area_seen
         )
+
+    # -- optional capability: rendering any relative pose ------------------------------------
+    def top_view_camera(self, resolution: int = 160) -> TopViewCamera:
+        """This vehicle's top-view camera at ``resolution`` (``forkctl.interface.TopViewRenderer``):
+        learning parts render views of poses the demonstrations never visited with it."""
+        return TopViewCamera(params=self.params, pallet=self.pallet, resolution=resolution)
 
     # -- state and checks --------------------------------------------------------------------
     @property

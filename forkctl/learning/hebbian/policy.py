@@ -19,24 +19,21 @@ predictions); ``qhebb`` stays fixed once taught.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from tqdm.auto import tqdm
 
-from forkctl.interface import Policy, Vehicle
-from forkctl.learning.channels import ChannelBasis
-from forkctl.learning.features import (
+from forkctl.learning.hebbian.channels import ChannelBasis
+from forkctl.learning.hebbian.features import (
     ChannelEncodedFeatures,
     GistFeatures,
     JointChannelFeatures,
     PalletPoseFeatures,
 )
-from forkctl.learning.hebbian import PredictiveCoding, QHebb
-from forkctl.rollout import EpisodeStep, MixedPolicy, run_episode
+from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb
+from forkctl.interface import TopViewRenderer
 from forkctl.types import Command, Observation
 
 
@@ -97,15 +94,18 @@ class CommandChannels:
 
 
 FEATURES = {
-    "gist": lambda config: ChannelEncodedFeatures(GistFeatures()),
-    "pallet-pose": lambda config: JointChannelFeatures(
+    "gist": lambda config, camera=None: ChannelEncodedFeatures(GistFeatures()),
+    "pallet-pose": lambda config, camera=None: JointChannelFeatures(
         PalletPoseFeatures(
-            lateral_scale=config.lateral_scale, heading_scale_deg=config.heading_scale_deg
+            lateral_scale=config.lateral_scale,
+            heading_scale_deg=config.heading_scale_deg,
+            camera=camera,
         ),
         channels=config.pose_channels,
     ),
 }
-"""The learners' input codings by name (``HebbianConfig.features``), built from the config."""
+"""The learners' input codings by name (``HebbianConfig.features``), built from the config
+and, for ``pallet-pose``, the vehicle's top-view camera (default: the kinematic vehicle's)."""
 
 
 @dataclass(frozen=True)
@@ -167,9 +167,10 @@ class HebbianPolicy:
         self,
         config: HebbianConfig = HebbianConfig(),
         features: ChannelEncodedFeatures | None = None,
+        camera: TopViewRenderer | None = None,
     ) -> None:
         self.config = config
-        self.features = features or FEATURES[config.features](config)
+        self.features = features or FEATURES[config.features](config, camera)
         self.outputs = CommandChannels()
         self.learner = QHebb(self.outputs.size, self.features.size, config.gamma, config.q)
         self.coding = PredictiveCoding()
@@ -233,11 +234,14 @@ class HebbianPolicy:
         )
 
     @classmethod
-    def load(cls, path: str | Path, **overrides) -> HebbianPolicy:
-        """A policy from a file written by ``save``; ``overrides`` replace config fields."""
+    def load(
+        cls, path: str | Path, camera: TopViewRenderer | None = None, **overrides
+    ) -> HebbianPolicy:
+        """A policy from a file written by ``save``; ``overrides`` replace config fields;
+        ``camera`` is the vehicle's top-view camera for the ``pallet-pose`` coding."""
         with np.load(path) as data:
             config = HebbianConfig(**{**json.loads(str(data["config"])), **overrides})
-            policy = cls(config)
+            policy = cls(config, camera=camera)
             policy.learner.load_state_dict(
                 {
                     "linkage": data["linkage"],
@@ -247,43 +251,6 @@ class HebbianPolicy:
                 }
             )
         return policy
-
-
-def learn_online(
-    learner: HebbianPolicy,
-    teacher: Policy,
-    vehicle: Vehicle,
-    episodes: Sequence[tuple],
-    progress: bool = True,
-    beta: float = 1.0,
-    seed: int = 0,
-) -> dict:
-    """Let ``teacher`` label ``episodes`` (``(situation, seed)`` pairs) while ``learner`` learns.
-
-    The teacher gets the full observation (it may be a privileged expert); the learner
-    learns from the image and twist only, every frame, the teacher's command as target.
-    With ``beta = 1`` the teacher drives (learning from demonstration). With ``beta < 1``
-    the learner's own command is executed at each step with probability ``1 − beta``
-    (learning while driving, DAgger-style), so that it meets, and is taught, the states
-    its own mistakes lead to; a teacher that offers ``executed(command)`` is told which
-    command ran. Returns counts of frames, learner-driven frames and successes.
-    """
-    mixed = MixedPolicy(teacher, learner, beta, np.random.default_rng(seed))
-    frames = successes = 0
-
-    def learn(step: EpisodeStep) -> None:
-        learner.learn(step.observation, step.label)
-
-    for situation, episode_seed in tqdm(episodes, disable=not progress, unit="run", desc="learn"):
-        record = run_episode(mixed, vehicle, situation, episode_seed, on_step=[learn])
-        frames += record.steps
-        successes += record.success
-    return {
-        "frames": frames,
-        "learner_frames": mixed.learner_steps,
-        "episodes": len(episodes),
-        "successes": successes,
-    }
 
 
 def qhebb_policy(checkpoint: str | None = None, **overrides) -> HebbianPolicy:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from forkctl.data.cache import resize_area
+from forkctl.imaging import resize_area
 from forkctl.types import Command, Observation
 
 
@@ -29,7 +29,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
     """Write one step of the checkpoint's policy as an ONNX graph to ``out``."""
     import torch
 
-    from forkctl.learning.cnn_lstm import StepModule, load_checkpoint
+    from forkctl.learning.cnn_lstm.model import StepModule, load_checkpoint
 
     model, payload = load_checkpoint(checkpoint, "cpu")
     config = model.config

@@ -18,13 +18,14 @@ forward speed (an outer-product channel vector, 81 non-zero entries).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 import scipy.fft
 
-from forkctl.learning.channels import ChannelBasis
+from forkctl.learning.hebbian.channels import ChannelBasis
+from forkctl.interface import TopViewRenderer
 from forkctl.types import Pose2D, Twist
 
 
@@ -222,6 +223,9 @@ class PalletPoseFeatures:
             final pose's 1.0 m).
         lateral_scale, heading_scale_deg: the asinh warps' scales (m, degrees): channels
             are about this fine next to the axis and coarser away from it.
+        camera: the vehicle's top-view camera (``vehicle.top_view_camera(resolution)``),
+            which renders the empty scene and maps pixels to the truck frame; default the
+            kinematic vehicle's.
     """
 
     resolution: int = 160
@@ -231,15 +235,23 @@ class PalletPoseFeatures:
     lateral_scale: float = 0.05
     heading_range_deg: tuple[float, float] = (-110.0, 110.0)
     heading_scale_deg: float = 1.5
+    camera: TopViewRenderer | None = field(default=None, compare=False, repr=False)
 
     @property
     def size(self) -> int:
         return 3
 
     def __post_init__(self) -> None:
-        from forkctl.sim.camera import TopViewCamera  # the scene's geometry and colours
+        camera = self.camera
+        if camera is None:  # the default vehicle's camera
+            from forkctl.sim.kinematic import KinematicSim
 
-        camera = TopViewCamera(resolution=self.resolution)
+            camera = KinematicSim(render=False).top_view_camera(self.resolution)
+        if camera.resolution != self.resolution:
+            raise ValueError(
+                f"PalletPoseFeatures: the camera renders {camera.resolution}², "
+                f"the features expect {self.resolution}²"
+            )
         empty = camera.render(Pose2D(0.0, 0.0, 0.0), Pose2D(1e4, 1e4, 0.0))
         rows = camera.pixel_to_truck(np.arange(self.resolution) + 0.5, 0.0)[0]
         cols = camera.pixel_to_truck(0.0, np.arange(self.resolution) + 0.5)[1]

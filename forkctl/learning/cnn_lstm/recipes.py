@@ -1,0 +1,121 @@
+"""Training recipes of the CNN-LSTM, by name (plain data, no torch: the CLI lists them).
+
+- ``pose-bottleneck`` (the default): the CNN as a pose estimator and a memoryless
+  controller on its estimate (``CNNLSTMConfig.pose_bottleneck``). The controller learns
+  from the recorded pallet-frame poses (teacher forcing, noise-free), the estimator from
+  recorded frames and views rendered widely around them (``PoseViews``: 0.5 m, 1 m,
+  20°). 30 epochs. The policy reads only the image and the speed; training needs the
+  recorded ground truth (``forkctl demos`` writes it) and the recording vehicle's camera.
+- ``bc``: plain behaviour cloning for datasets without ground truth (imported bags):
+  80 × 80 images, a 2-layer LSTM, AdamW with a cosine decay and gradient clipping,
+  truncated back-propagation through whole runs in 32-step chunks.
+- ``paper``: the paper's section 3.3 — MSE loss, Adagrad at a fixed 0.0005, 300
+  epochs, 160 × 160 images, shuffled 16-step windows from a zero LSTM state.
+
+Recipes that lost (keypoints, images only, no angular rate, 160² without a fovea, the
+pose head beside an LSTM, with and without rendered views) are documented with their
+results in ``docs/results/cnn_lstm.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from forkctl.learning.cnn_lstm.config import CNNLSTMConfig
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How to train: optimizer, schedule, sequences, image size, model sizes."""
+
+    name: str
+    optimizer: str = "adamw"  # "adagrad" | "adamw"
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    epochs: int = 30
+    schedule: str = "cosine"  # "constant" | "cosine"
+    sequence_length: int = 32
+    batch_size: int = 16  # sequences (stateful: runs) per batch
+    stateful: bool = True  # truncated BPTT through whole runs, else shuffled windows
+    grad_clip: float | None = 1.0
+    pose_weight: float = 0.0  # weight of the pose head's MSE beside the commands' MSE
+    pose_views: int = 0  # rendered views per batch for the pose head (``PoseViews``)
+    view_scale: tuple[float, float, float] = (0.3, 0.5, 10.0)  # PoseViews: m, m, degrees
+    pose_teacher: bool = False  # a pose_bottleneck's controller learns from recorded poses
+    pose_noise: float = 0.0  # teacher poses' noise, pose_target units (half per chunk)
+    pose_frames: int = 0  # with pose_teacher: recorded frames per batch for the pose head
+    model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
+
+    def __post_init__(self) -> None:
+        if self.pose_weight < 0:
+            raise ValueError("Recipe.pose_weight must be ≥ 0")
+        if self.pose_weight > 0 and not self.model.pose_head:
+            raise ValueError("Recipe.pose_weight needs a model with pose_head=True")
+        if self.pose_weight > 0 and not self.stateful:
+            raise ValueError("Recipe.pose_weight needs stateful=True (runs cut into chunks)")
+        if self.pose_views and not self.pose_weight:
+            raise ValueError("Recipe.pose_views needs pose_weight > 0")
+        if self.pose_teacher and not (self.model.pose_bottleneck and self.pose_weight > 0):
+            raise ValueError("Recipe.pose_teacher needs pose_weight > 0 and a pose_bottleneck")
+        if self.pose_noise < 0 or self.pose_frames < 0:
+            raise ValueError("Recipe.pose_noise and pose_frames must be ≥ 0")
+        object.__setattr__(self, "view_scale", tuple(float(v) for v in self.view_scale))
+
+    @property
+    def image_size(self) -> int:
+        """Side of the images the model takes (the size of the cache to train on)."""
+        return self.model.input_side
+
+
+RECIPES = {
+    "pose-bottleneck": Recipe(
+        "pose-bottleneck",
+        epochs=30,
+        pose_weight=1.0,
+        pose_views=192,
+        view_scale=(0.5, 1.0, 20.0),
+        pose_teacher=True,
+        pose_noise=0.0,
+        pose_frames=192,
+        model=CNNLSTMConfig(
+            input_size=160,
+            fovea=(96, 48, 64),
+            pose_head=True,
+            pose_hidden=128,
+            pose_extended=True,
+            lstm_layers=0,
+            head_hidden=256,
+            head_layers=3,
+            pose_bottleneck=True,
+            use_angular=False,
+        ),
+    ),
+    "bc": Recipe("bc"),
+    "paper": Recipe(
+        "paper",
+        optimizer="adagrad",
+        lr=5e-4,
+        epochs=300,
+        schedule="constant",
+        sequence_length=16,
+        batch_size=32,
+        stateful=False,
+        grad_clip=None,
+        model=CNNLSTMConfig(
+            image_size=160, conv_channels=(24, 36, 48, 64, 64), conv_kernels=(5, 5, 5, 3, 3)
+        ),
+    ),
+}
+"""The recipes a user should choose from, by name; the first is ``forkctl train``'s default."""
+
+DEFAULT_RECIPE = next(iter(RECIPES))
+
+
+def recipe_dict(recipe: Recipe) -> dict:
+    return asdict(recipe)
+
+
+def recipe_from_dict(values: dict) -> Recipe:
+    values = dict(values)
+    values["model"] = CNNLSTMConfig(**values["model"])
+    return Recipe(**values)

@@ -1,0 +1,351 @@
+"""The CNN-LSTM's trainer (``forkctl train``): generic over the recipe's objective.
+
+Each batch goes through the recipe's ``Objective`` (``objectives.py``), which returns the
+loss; the trainer does the rest: the optimizer and its schedule, gradient clipping,
+checkpoints, the log, the validation loss and closed-loop rollouts. The recipes are in
+``recipes.py``.
+
+The checkpoint kept as ``best.pt`` is chosen by closed-loop rollout success on
+validation situations (robomimic found loss-selected checkpoints 50–100 % worse), clean
+success and then the validation loss breaking ties (``selection_key``); ``last.pt`` can
+be resumed. Every epoch appends a row to ``log.csv`` (losses, rollout success,
+seconds). Training is seeded.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from forkctl.data.cache import Cache
+from forkctl.data.datasets import split_runs
+from forkctl.interface import TopViewRenderer
+from forkctl.learning.cnn_lstm.batches import RunChunks, frames_per_epoch
+from forkctl.learning.cnn_lstm.batches import batches as run_batches
+from forkctl.learning.cnn_lstm.config import Normalization
+from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device, load_checkpoint, save_checkpoint
+from forkctl.learning.cnn_lstm.objectives import objective_for
+from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
+from forkctl.learning.cnn_lstm.recipes import Recipe, recipe_dict
+from forkctl.learning.cnn_lstm.views import PoseViews, pallet_frame_poses
+from forkctl.rollout import run_episode
+
+
+@dataclass
+class TrainResult:
+    """Where the checkpoints went and the per-epoch history."""
+
+    out: Path
+    history: list[dict]
+    best_epoch: int
+    best: dict
+    seconds: float
+
+
+def _optimizer(recipe: Recipe, model: nn.Module) -> torch.optim.Optimizer:
+    if recipe.optimizer == "adagrad":
+        return torch.optim.Adagrad(model.parameters(), lr=recipe.lr)
+    if recipe.optimizer == "adamw":
+        return torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
+    raise ValueError(f"Recipe.optimizer must be 'adagrad' or 'adamw', got {recipe.optimizer!r}")
+
+
+def train(
+    caches: Sequence[Cache],
+    recipe: Recipe,
+    out: str | Path,
+    *,
+    epochs: int | None = None,
+    seed: int = 0,
+    device: str | torch.device | None = None,
+    validation: float = 0.1,
+    rollout: Callable[[CNNLSTM], dict] | None = None,
+    rollout_every: int = 1,
+    keep_rollout_checkpoints: bool = False,
+    resume: str | Path | None = None,
+    init: str | Path | None = None,
+    threads: int | None = None,
+    camera: TopViewRenderer | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train the CNN-LSTM on ``caches`` (their images at ``recipe.image_size``).
+
+    Args:
+        epochs: override the recipe's epoch count (the schedule follows it).
+        validation: fraction of runs held out for the validation loss.
+        rollout: ``model → {"success": rate, "clean_success": rate, ...}``, closed-loop
+            success on validation situations; picks ``best.pt`` (success first, then
+            clean success where given, then the validation loss). Without it the
+            validation loss picks.
+        rollout_every: epochs between rollouts (and always after the last epoch).
+        keep_rollout_checkpoints: also save each rollout epoch's weights as
+            ``epoch_NNN.pt``, to compare checkpoint-selection rules afterwards.
+        resume: continue from a ``last.pt`` (model, optimizer, schedule, RNG, history).
+        init: start from another checkpoint's weights (e.g. the previous DAgger round);
+            of another architecture, the tensors whose names and shapes match.
+        camera: the recording vehicle's top-view camera at the caches' resolution
+            (``vehicle.top_view_camera(side)``), for recipes that render views.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    epochs = recipe.epochs if epochs is None else epochs
+    device = torch.device(device) if device is not None else default_device()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    for cache in caches:
+        if cache.images is None or cache.images.shape[1:3] != (recipe.image_size,) * 2:
+            shape = None if cache.images is None else cache.images.shape[1:3]
+            raise ValueError(
+                f"train: cache {cache.root} holds images {shape}; the recipe needs "
+                f"{recipe.image_size}² (build it with Preprocess(size=({recipe.image_size}, "
+                f"{recipe.image_size})))"
+            )
+    train_items, val_items = [], []
+    for cache in caches:
+        t, v = split_runs(cache, validation, seed=seed)
+        train_items += [(cache, k) for k in t]
+        val_items += [(cache, k) for k in v]
+    if not train_items:
+        raise ValueError("train: no training runs")
+    if recipe.pose_teacher and not any(
+        np.isfinite(pallet_frame_poses(cache)).all(axis=1).any() for cache in caches
+    ):
+        raise ValueError(
+            f"train: the {recipe.name} recipe learns from the recorded truck and pallet poses, "
+            "and no frame of these datasets has them (an imported bag?); the 'bc' "
+            "recipe trains on images, twists and commands alone"
+        )
+    all_images = np.concatenate([np.asarray(c.images[:: max(1, len(c) // 4000)]) for c in caches])
+    all_twists = np.concatenate([np.asarray(c.twists) for c in caches])
+    model = CNNLSTM(recipe.model, Normalization.from_arrays(all_images, all_twists, seed=seed))
+    if init is not None:
+        skipped = load_matching(model, load_checkpoint(init)[0].state_dict())
+        if skipped and progress:
+            tqdm.write(
+                f"init from {init}: {len(skipped)} tensors left fresh ({', '.join(skipped)})"
+            )
+    model.to(device)
+    optimizer = _optimizer(recipe, model)
+    epoch_frames = frames_per_epoch(recipe, train_items)
+    views = None
+    if recipe.pose_views:
+        if camera is None:
+            raise ValueError(
+                f"train: the {recipe.name} recipe renders views around the demonstrations and "
+                "needs the recording vehicle's camera (camera=vehicle.top_view_camera(side))"
+            )
+        along, lateral, heading = recipe.view_scale
+        views = PoseViews(
+            caches, camera, along, lateral, heading, extended=recipe.model.pose_extended
+        )
+    objective = objective_for(recipe, views)
+
+    def learning_rate(progress: float) -> float:
+        """The schedule over training progress in epochs (fractions count)."""
+        if recipe.schedule == "cosine":
+            return recipe.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress / epochs)))
+        return recipe.lr
+
+    history: list[dict] = []
+    start_epoch, best, best_epoch = 0, {"success": -1.0, "val_loss": math.inf}, -1
+    if resume is not None:
+        payload = torch.load(resume, map_location="cpu", weights_only=False)
+        model.load_state_dict(payload["state_dict"])
+        optimizer.load_state_dict(payload["optimizer"])
+        rng.bit_generator.state = payload["rng"]
+        torch.set_rng_state(payload["torch_rng"])
+        history, start_epoch = payload["history"], payload["epoch"] + 1
+        best, best_epoch = payload["best"], payload["best_epoch"]
+    started = time.perf_counter()
+    log = out / "log.csv"
+    for epoch in range(start_epoch, epochs):
+        t0 = time.perf_counter()
+        model.train()
+        losses: dict[str, list[float]] = {}
+        frames = 0
+        batches = run_batches(recipe, train_items, rng)
+        bar = tqdm(
+            total=epoch_frames,
+            disable=not progress,
+            desc=f"epoch {epoch + 1}/{epochs}",
+            unit="frame",
+            leave=False,
+        )
+        state = None
+        for images, twists, commands, mask, first, *poses in batches:
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(epoch + frames / epoch_frames)
+            if first or not recipe.stateful:
+                state = None
+            batch = tuple(
+                None if x is None else x.to(device)
+                for x in (images, twists, commands, mask, *(poses or (None, None)))
+            )
+            loss, parts, state = objective.loss(model, batch, state, rng)
+            if state is not None:
+                state = tuple(s.detach() for s in state)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if recipe.grad_clip:
+                nn.utils.clip_grad_norm_(model.parameters(), recipe.grad_clip)
+            optimizer.step()
+            for name, value in parts.items():
+                losses.setdefault(name, []).append(value)
+            done = int(mask.sum().item()) if mask is not None else images.shape[0] * images.shape[1]
+            frames += done
+            bar.update(done)
+            bar.set_postfix(loss=f"{np.mean(losses['command'][-20:]):.4f}")
+        bar.close()
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses["command"])),
+            "val_loss": evaluate_loss(model, recipe, val_items, device) if val_items else math.nan,
+            **{f"{name}_loss": float(np.mean(v)) for name, v in losses.items() if name != "command"},
+            "lr": optimizer.param_groups[0]["lr"],
+            "frames_per_s": frames / (time.perf_counter() - t0),
+        }
+        if rollout is not None and ((epoch + 1) % rollout_every == 0 or epoch + 1 == epochs):
+            model.eval()
+            row.update({f"rollout_{k}": v for k, v in rollout(model).items()})
+            if keep_rollout_checkpoints:
+                save_checkpoint(
+                    out / f"epoch_{epoch + 1:03d}.pt",
+                    model,
+                    recipe=recipe_dict(recipe),
+                    epoch=epoch,
+                    row=dict(row),
+                )
+        row["seconds"] = time.perf_counter() - t0
+        history.append(row)
+        score = selection_key(row)
+        loss = -score[2]
+        if "rollout_success" in row or rollout is None:
+            kept = (best.get("success", -1.0), best.get("clean", -1.0), -best.get("loss", math.inf))
+            if score > kept:
+                best = {
+                    "success": row.get("rollout_success", -1.0),
+                    "clean": row.get("rollout_clean_success", -1.0),
+                    "val_loss": row["val_loss"],
+                    "loss": loss,
+                }
+                best_epoch = epoch + 1
+                save_checkpoint(
+                    out / "best.pt", model, recipe=recipe_dict(recipe), epoch=epoch, row=row
+                )
+        _write_csv(log, history)
+        save_checkpoint(
+            out / "last.pt",
+            model,
+            recipe=recipe_dict(recipe),
+            epoch=epoch,
+            optimizer=optimizer.state_dict(),
+            rng=rng.bit_generator.state,
+            torch_rng=torch.get_rng_state(),
+            history=history,
+            best=best,
+            best_epoch=best_epoch,
+        )
+        if progress:
+            tqdm.write(_format_row(row))
+    return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
+
+
+def load_matching(model: nn.Module, state_dict: dict) -> list[str]:
+    """Load the tensors of ``state_dict`` whose names and shapes match ``model``'s; return
+    the names of ``model``'s tensors left as they were."""
+    own = model.state_dict()
+    matching = {k: v for k, v in state_dict.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(matching, strict=False)
+    return [k for k in own if k not in matching]
+
+
+@torch.no_grad()
+def evaluate_loss(model: CNNLSTM, recipe: Recipe, items, device) -> float:
+    """Mean squared error over whole runs, each driven from a zero state (as deployed)."""
+    model.eval()
+    total, count = 0.0, 0.0
+    chunks = RunChunks(items, recipe.sequence_length, max(1, recipe.batch_size))
+    state = None
+    for images, twists, commands, mask, first in chunks.epoch(np.random.default_rng(0)):
+        if first:
+            state = None
+        prediction, state = model(images.to(device), twists.to(device), state)
+        error = ((prediction.cpu() - commands) ** 2).sum(-1) * mask
+        total += float(error.sum())
+        count += float(mask.sum()) * 2
+    return total / max(count, 1.0)
+
+
+def _write_csv(path: Path, history: list[dict]) -> None:
+    """The whole history as CSV (rewritten each epoch: rollout columns join when they appear)."""
+    fields: list[str] = []
+    for row in history:
+        fields += [k for k in row if k not in fields]
+    partial = path.with_suffix(".csv.partial")
+    with partial.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(history)
+    partial.replace(path)
+
+
+def selection_key(row: dict) -> tuple[float, float, float]:
+    """How ``train`` ranks an epoch's ``log.csv`` row for ``best.pt``, higher first: rollout
+    success, then rollout clean success (no contact with the pallet), then the lower
+    validation loss (the training loss when nothing is held out), which alone picks
+    when there are no rollouts."""
+    loss = row["val_loss"] if math.isfinite(row["val_loss"]) else row["train_loss"]
+    return (row.get("rollout_success", -1.0), row.get("rollout_clean_success", -1.0), -loss)
+
+
+def _format_row(row: dict) -> str:
+    parts = [
+        f"epoch {row['epoch']}",
+        f"train {row['train_loss']:.5f}",
+        f"val {row['val_loss']:.5f}",
+    ]
+    if "rollout_success" in row:
+        parts.append(f"rollout success {100 * row['rollout_success']:.0f} %")
+    if "rollout_clean_success" in row:
+        parts.append(f"clean {100 * row['rollout_clean_success']:.0f} %")
+    parts.append(f"{row['frames_per_s']:,.0f} frames/s")
+    parts.append(f"{row['seconds']:.0f} s")
+    return ", ".join(parts)
+
+
+def make_rollout(
+    vehicle_factory: Callable[[], object], episodes: Sequence[tuple], progress: bool = False
+) -> Callable[[CNNLSTM], dict]:
+    """A ``rollout`` for ``train``: closed-loop success and clean success (no contact
+    with the pallet's solid parts) of the model on ``episodes`` (``(situation, seed)``
+    pairs), driven on CPU in this process."""
+    vehicle = vehicle_factory()
+
+    def rollout(model: CNNLSTM) -> dict:
+        policy = CNNLSTMPolicy(model=copy.deepcopy(model).cpu(), device="cpu", threads=None)
+        records = [
+            run_episode(policy, vehicle, situation, seed)
+            for situation, seed in tqdm(episodes, disable=not progress, desc="rollout", leave=False)
+        ]
+        n = max(1, len(records))
+        return {
+            "success": sum(r.success for r in records) / n,
+            "clean_success": sum(r.clean_success for r in records) / n,
+            "steps": sum(r.steps for r in records),
+        }
+
+    return rollout
+
+
