@@ -1,0 +1,145 @@
+"""The Vehicle contract is checkable: KinematicSim conforms, and each broken vehicle is
+told exactly what it breaks; vehicles resolve by name like policies."""
+
+import dataclasses
+from functools import partial
+
+import numpy as np
+import pytest
+
+from forkctl import KinematicSim
+from forkctl.registry import UnknownNameError
+from forkctl.sim.registry import VEHICLES, VehicleOptionError, vehicle_factory
+from forkctl.testing import VehicleConformanceError, check_vehicle
+from forkctl.types import Observation, Outcome, StepResult
+
+SHORT = partial(KinematicSim, timeout=3.0)
+
+
+def test_the_kinematic_simulator_conforms():
+    assert check_vehicle(SHORT) == []
+
+
+class FloatImages(KinematicSim):
+    def step(self, command):
+        result = super().step(command)
+        o = result.observation
+        image = o.image.astype(np.float32)
+        return dataclasses.replace(result, observation=Observation(image, o.twist, o.time))
+
+
+class NoVerdict(KinematicSim):
+    def step(self, command):
+        return dataclasses.replace(super().step(command), success_check=None)
+
+
+class FrozenClock(KinematicSim):
+    def step(self, command):
+        result = super().step(command)
+        o = result.observation
+        observation = Observation(o.image, o.twist, 0.0, o.privileged)
+        return dataclasses.replace(result, observation=observation)
+
+
+class Unseeded(KinematicSim):
+    def reset(self, situation, seed=0, start=None):
+        return super().reset(situation, seed=int(np.random.default_rng().integers(1 << 30)))
+
+
+class EndlessSteps(KinematicSim):
+    def step(self, command):
+        if self.outcome is not Outcome.RUNNING:
+            return StepResult(self._observe(0.0, 0.0), self.outcome)
+        return super().step(command)
+
+
+class NeverEnds(KinematicSim):
+    def _judge(self):
+        return Outcome.RUNNING
+
+
+@pytest.mark.parametrize(
+    ("vehicle", "violation"),
+    [
+        (FloatImages, "image must be a uint8"),
+        (NoVerdict, "carries no success_check"),
+        (FrozenClock, "observation.time is 0.0, expected 0.100"),
+        (Unseeded, "same seed drove the same commands differently"),
+        (EndlessSteps, "after the run ended did not raise"),
+        (NeverEnds, "did not end within"),
+    ],
+    ids=["image dtype", "no success check", "clock", "seeding", "step after done", "no end"],
+)
+def test_each_violation_is_named(vehicle, violation):
+    problems = check_vehicle(partial(vehicle, timeout=3.0), max_steps=60, raise_on_error=False)
+    assert any(violation in p for p in problems), problems
+    with pytest.raises(VehicleConformanceError, match="violation"):
+        check_vehicle(partial(vehicle, timeout=3.0), max_steps=60)
+
+
+def test_a_vehicle_without_step_is_named():
+    class Half:
+        def reset(self, situation, seed=0):
+            return None
+
+    assert check_vehicle(Half, raise_on_error=False) == ["has no step() method"]
+
+
+def test_vehicles_resolve_by_name_or_module_factory():
+    assert "kinematic" in VEHICLES
+    assert type(vehicle_factory("kinematic", render=False)()) is KinematicSim
+    assert vehicle_factory("forkctl.sim.kinematic:KinematicSim", noise=False)().noise is False
+    with pytest.raises(UnknownNameError, match="unknown vehicle 'gazebo'; registered: kinematic"):
+        vehicle_factory("gazebo")
+
+
+def test_an_option_a_factory_lacks_is_refused_unless_it_is_the_default():
+    def plain():
+        return KinematicSim(render=False)
+
+    import sys
+    import types
+
+    module = types.ModuleType("plain_vehicle_module")
+    module.plain = plain
+    sys.modules["plain_vehicle_module"] = module
+    try:
+        assert isinstance(vehicle_factory("plain_vehicle_module:plain", noise=True)(), KinematicSim)
+        with pytest.raises(VehicleOptionError, match="takes no 'resolution' option"):
+            vehicle_factory("plain_vehicle_module:plain", resolution=64)
+    finally:
+        del sys.modules["plain_vehicle_module"]
+
+
+def test_module_factory_imports_from_the_working_directory(tmp_path, monkeypatch):
+    """``--policy my_module:Factory`` works without PYTHONPATH, like ``python -m``."""
+    import sys
+
+    (tmp_path / "my_truck_adapter.py").write_text(
+        "from forkctl import KinematicSim\n\ndef make(**options):\n    return KinematicSim(**options)\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    assert isinstance(vehicle_factory("my_truck_adapter:make", render=False)(), KinematicSim)
+
+
+def test_the_cli_drives_a_vehicle_named_on_the_command_line(tmp_path, monkeypatch, capsys):
+    from forkctl.cli import main
+
+    (tmp_path / "slow_truck.py").write_text(
+        "from forkctl import KinematicSim\n\n"
+        "def make(noise=True, render=True):\n"
+        "    return KinematicSim(noise=noise, render=render, timeout=2.0)\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    code = main(
+        ["eval", "--policy", "stop", "--vehicle", "slow_truck:make", "--grid", "known",
+         "--attempts", "1", "--workers", "0", "--no-progress", "--json", "out.json"]
+    )
+    assert code == 0
+    import json
+
+    runs = json.loads((tmp_path / "out.json").read_text())["runs"]
+    assert {r["duration"] for r in runs} == {2.0}  # the named vehicle's timeout, not 60 s
+    assert main(["eval", "--vehicle", "nowhere:make", "--no-progress"]) == 2
+    assert "cannot import 'nowhere'" in capsys.readouterr().err
