@@ -27,6 +27,7 @@ from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
 from forkctl.learning.cnn_lstm.recipes import RECIPES
 from forkctl.learning.cnn_lstm.train import train
 from forkctl.planning.expert import MPCExpert
+from forkctl.rollout import run_episode
 
 
 def main(out: Path) -> None:
@@ -38,7 +39,7 @@ def main(out: Path) -> None:
     cache = open_cache(dataset.root, Preprocess(size=(80, 80)))
     print(cache.describe())
 
-    recipe = replace(RECIPES["default"], epochs=4)
+    recipe = replace(RECIPES["bc"], epochs=4)
     result = train([cache], recipe, out / "train")
     print(
         f"trained {len(result.history)} epochs; train loss {result.history[-1]['train_loss']:.4f}"
@@ -47,16 +48,8 @@ def main(out: Path) -> None:
     onnx_path = export_onnx(out / "train" / "best.pt", out / "policy.onnx")
     policy, sim = OnnxPolicy(onnx_path), KinematicSim()
     for situation in KNOWN[::14]:
-        observation = sim.reset(situation, seed=0)
-        policy.reset()
-        while True:
-            result = sim.step(policy.act(observation.without_privileged()))
-            observation = result.observation
-            if result.done:
-                break
-        print(
-            f"ONNX policy from {situation}: {result.outcome.value} after {observation.time:.1f} s"
-        )
+        record = run_episode(policy, sim, situation, seed=0)
+        print(f"ONNX policy from {situation}: {record.outcome.value} after {record.duration:.1f} s")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """Drive the simulator by hand-written commands, look at the camera, and evaluate a policy.
 
-    python examples/drive_and_look.py          # writes top_view.png and prints a table
+    python examples/drive_and_look.py [OUT_DIR]   # writes OUT_DIR/top_view.png, prints a table
+
+OUT_DIR defaults to a new temporary folder.
 
 Shows the two protocols: a ``Vehicle`` (``KinematicSim``) and a ``Policy`` (anything
 with ``reset`` and ``act``), and the evaluation protocol that joins them.
@@ -9,8 +11,11 @@ with ``reset`` and ``act``), and the evaluation protocol that joins them.
 from __future__ import annotations
 
 import math
+import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
+from pathlib import Path
 
 import matplotlib
 
@@ -40,7 +45,7 @@ class StraightInPolicy:
         return Command(min(1.0, math.sqrt(max(0.0, 2 * 0.25 * (remaining - 0.03))) / 1.6), 0.0)
 
 
-def main() -> None:
+def main(out: Path) -> None:
     sim = KinematicSim(noise=False)
     situation = Situation(0.0, -10.0, 0.0)
     observation = sim.reset(situation)
@@ -64,8 +69,9 @@ def main() -> None:
         axis.imshow(image)
         axis.axis("off")
     figure.suptitle("egocentric top view, every 3 s")
-    figure.savefig("top_view.png", dpi=120, bbox_inches="tight")
-    print("wrote top_view.png")
+    out.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out / "top_view.png", dpi=120, bbox_inches="tight")
+    print(f"wrote {out / 'top_view.png'}")
 
     # The same policy on the paper's centre row, with noise: only the straight-on pallet
     # works; the turned ones need a planner (the MPC expert) or a learned policy.
@@ -84,4 +90,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tempfile.mkdtemp(prefix="forkctl-")))

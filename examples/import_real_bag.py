@@ -2,7 +2,8 @@
 
     python examples/import_real_bag.py [BAG]
 
-Defaults to the Autoware INS recording in ``../shared/realbags/autoware-ins-odometry``
+Defaults to the Autoware INS recording shipped as test data,
+``tests/data/realbags/autoware-ins-odometry``
 (sqlite3, ``nav_msgs/Odometry`` at 32 Hz, no camera). The odometry gives twist and pose;
 without a command topic the command is derived from the measured twist through the
 truck's inverse kinematics. Everything is resampled to the 10 Hz command rate and every
@@ -19,7 +20,7 @@ from forkctl.data import DatasetRecorder
 from forkctl.data.cache import open_cache
 from forkctl.data.importer import BagMapping, import_bag
 
-DEFAULT = Path(__file__).resolve().parents[1].parent / "shared/realbags/autoware-ins-odometry"
+DEFAULT = Path(__file__).resolve().parents[1] / "tests/data/realbags/autoware-ins-odometry"
 
 
 def main(bag: Path) -> None:

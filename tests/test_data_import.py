@@ -15,14 +15,9 @@ from forkctl.data.reader import TYPESTORE, decode_image
 from forkctl.kinematics import ForkliftParams, body_rates
 
 ROOT = Path(__file__).resolve().parents[1]
-REALBAGS = next(
-    (p for p in (ROOT.parent / "shared" / "realbags", ROOT / "shared" / "realbags") if p.is_dir()),
-    None,
-)
-needs_realbags = pytest.mark.skipif(REALBAGS is None, reason="shared/realbags is not here")
+REALBAGS = ROOT / "tests" / "data" / "realbags"  # provenance and licences in its README
 
 
-@needs_realbags
 def test_an_autoware_sqlite3_bag_with_odometry_imports_at_the_command_rate(tmp_path):
     bag = REALBAGS / "autoware-ins-odometry"
     dataset = DatasetRecorder(root=tmp_path / "ds")
@@ -60,7 +55,6 @@ def test_an_autoware_sqlite3_bag_with_odometry_imports_at_the_command_rate(tmp_p
     assert cache.images is None and len(cache) == 395
 
 
-@needs_realbags
 def test_a_mapping_file_and_the_cli_import_the_same_run(tmp_path, capsys):
     mapping = tmp_path / "mapping.toml"
     mapping.write_text('odometry = "/ins/odometry"\ncommand_from_twist = true\nrate_hz = 5.0\n')
@@ -83,7 +77,6 @@ def test_a_mapping_file_and_the_cli_import_the_same_run(tmp_path, capsys):
     assert len(read_run(tmp_path / "ds" / "run_0001")) == 198
 
 
-@needs_realbags
 def test_images_of_a_ros2_record_mcap_decode_raw_and_jpeg():
     path = REALBAGS / "ros2-record-mcap" / "rosbag2_2025_09_10-13_03_56_0.mcap"
     with AnyReader([path]) as reader:
@@ -105,7 +98,6 @@ def test_images_of_a_ros2_record_mcap_decode_raw_and_jpeg():
     assert np.abs(resized[0] - block).max() < 1  # the exact block mean, rounded
 
 
-@needs_realbags
 def test_unusable_mappings_say_what_is_there(tmp_path):
     dataset = DatasetRecorder(root=tmp_path / "ds")
     bag = REALBAGS / "ros2-record-mcap"

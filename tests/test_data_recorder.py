@@ -11,11 +11,7 @@ from forkctl import KNOWN, Command, KinematicSim
 from forkctl.data import BagError, DatasetRecorder, MissingTopicError, read_run
 
 ROOT = Path(__file__).resolve().parents[1]
-# shared/ lies beside the checkout (sessions and CI) or inside it (the device machine).
-REALBAGS = next(
-    (p for p in (ROOT.parent / "shared" / "realbags", ROOT / "shared" / "realbags") if p.is_dir()),
-    None,
-)
+REALBAGS = ROOT / "tests" / "data" / "realbags"  # provenance and licences in its README
 
 
 def record(recorder, steps=15, situation=KNOWN[3], seed=1, save=True):
@@ -111,7 +107,6 @@ def test_a_truncated_bag_gives_an_error_naming_the_file(tmp_path):
         read_run(path)
 
 
-@pytest.mark.skipif(REALBAGS is None, reason="shared/realbags is not beside this checkout")
 def test_a_missing_topic_lists_the_topics_that_are_there():
     with pytest.raises(MissingTopicError) as error:
         read_run(REALBAGS / "ros2-record-mcap")  # written by ros2 bag record, not by us
