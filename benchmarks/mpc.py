@@ -25,6 +25,7 @@ import numpy as np
 from forkctl import KNOWN, KinematicSim
 from forkctl.bench import evaluate
 from forkctl.planning import MPCConfig, MPCExpert, PathTrackingMPC
+from forkctl.rollout import run_episode
 
 
 class RecordingMPC(PathTrackingMPC):
@@ -46,14 +47,7 @@ def record_closed_loop() -> tuple[list, list[int], float, float]:
     wall = time.perf_counter()
     for situation in KNOWN:
         starts.append(len(RecordingMPC.problems))
-        observation = vehicle.reset(situation, seed=0)
-        expert.reset()
-        while True:
-            result = vehicle.step(expert.act(observation))
-            observation = result.observation
-            if result.done:
-                break
-        simulated += observation.time
+        simulated += run_episode(expert, vehicle, situation, seed=0).duration
     return RecordingMPC.problems, starts, simulated, time.perf_counter() - wall
 
 

@@ -50,9 +50,10 @@ from forkctl.learning.cnn_lstm import (
     load_checkpoint,
     pose_target,
 )
-from forkctl.learning.cnn_lstm.recipes import RECIPES
 from forkctl.learning.cnn_lstm.batches import RunChunks
-from forkctl.learning.cnn_lstm.objectives import masked_mse as _loss, noisy_poses as _noisy
+from forkctl.learning.cnn_lstm.objectives import masked_mse as _loss
+from forkctl.learning.cnn_lstm.objectives import noisy_poses as _noisy
+from forkctl.learning.cnn_lstm.recipes import RECIPES
 from forkctl.learning.cnn_lstm.views import pallet_frame_poses
 from forkctl.sim.kinematic import KinematicSim
 from forkctl.types import Command, Observation

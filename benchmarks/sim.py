@@ -20,6 +20,7 @@ from scipy.integrate import solve_ivp
 
 from forkctl import KNOWN, Command, ForkliftParams, KinematicSim
 from forkctl.kinematics import state_derivative
+from forkctl.kinematics.actuators import command_setpoints
 
 COMMANDS = [Command(0.6, 0.5 * math.sin(0.07 * k)) for k in range(400)]
 
@@ -38,7 +39,7 @@ def solve_ivp_baseline() -> int:
     state = np.array([0.0, 0.0, -math.pi / 2, 0.0, 0.0])
     taus = np.array([params.drive_time_constant, params.swivel_time_constant])
     for command in COMMANDS[:100]:
-        targets = np.array([command.speed * params.max_speed, -command.steer * params.max_swivel])
+        targets = np.array(command_setpoints(command, params))
 
         def rhs(t, s, targets=targets):
             return state_derivative(s, (targets - s[3:]) / taus, params.wheelbase)

@@ -340,16 +340,19 @@ def _placements(caches) -> list[Situation]:
 def _train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from forkctl.learning.cnn_lstm.recipes import RECIPES
-
+    from forkctl.interface import top_view_camera
     from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
-
+    from forkctl.learning.cnn_lstm.recipes import RECIPES
     from forkctl.learning.cnn_lstm.train import train
 
+    vehicle = _vehicle(args, "train")
+    if vehicle is None:
+        return 2
     recipe = RECIPES[args.recipe]
     if args.lr is not None:
         recipe = replace(recipe, lr=args.lr)
     caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
+    camera = top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
     result = train(
         caches,
         recipe,
@@ -386,11 +389,11 @@ def _train(args: argparse.Namespace) -> int:
 def _dagger(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from forkctl.interface import top_view_camera
     from forkctl.learning.cnn_lstm import load_checkpoint
-    from forkctl.learning.dagger import DaggerConfig, dagger
     from forkctl.learning.cnn_lstm.recipes import recipe_from_dict
     from forkctl.learning.cnn_lstm.train import train
-    from forkctl.interface import top_view_camera
+    from forkctl.learning.dagger import DaggerConfig, dagger
     from forkctl.planning.expert import MPCExpert
 
     vehicle = _vehicle(args, "dagger")

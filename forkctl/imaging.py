@@ -1,4 +1,5 @@
-"""Image resampling shared by the cache and the policies that resize what they see (numpy and Pillow)."""
+"""Image resampling shared by the cache and the policies that resize what they see
+(numpy and Pillow)."""
 
 from __future__ import annotations
 

@@ -85,7 +85,7 @@ class NoRendererError(TypeError):
 
 
 def top_view_camera(vehicle: object, resolution: int) -> TopViewRenderer:
-    """``vehicle.top_view_camera(resolution)``, or a ``NoRendererError`` that says what is missing."""
+    """``vehicle.top_view_camera(resolution)``, or a ``NoRendererError`` naming what is missing."""
     method = getattr(vehicle, "top_view_camera", None)
     if method is None:
         raise NoRendererError(

@@ -64,7 +64,9 @@ def check_vehicle(
         problems.append(f"raised {type(error).__name__}: {error}")
     if problems and raise_on_error:
         lines = "\n".join(f"  - {p}" for p in problems)
-        raise VehicleConformanceError(f"{len(problems)} violation(s) of the Vehicle contract:\n{lines}")
+        raise VehicleConformanceError(
+            f"{len(problems)} violation(s) of the Vehicle contract:\n{lines}"
+        )
     return problems
 
 

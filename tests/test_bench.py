@@ -17,8 +17,8 @@ from forkctl.bench import (
     resolve_factory,
 )
 from forkctl.bench.baselines import ScriptedPolicy, StopPolicy
-from forkctl.rollout import run_episode
 from forkctl.cli import main
+from forkctl.rollout import run_episode
 
 BLIND_SIM = partial(KinematicSim, render=False)
 EXACT_SIM = partial(KinematicSim, render=False, noise=False)

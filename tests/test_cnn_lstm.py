@@ -17,8 +17,8 @@ from forkctl.learning.cnn_lstm import (  # noqa: E402
     load_checkpoint,
     save_checkpoint,
 )
-from forkctl.learning.cnn_lstm.recipes import Recipe  # noqa: E402
 from forkctl.learning.cnn_lstm.batches import RunChunks  # noqa: E402
+from forkctl.learning.cnn_lstm.recipes import Recipe  # noqa: E402
 from forkctl.learning.cnn_lstm.train import train  # noqa: E402
 from forkctl.sim.camera import TopViewCamera  # noqa: E402
 from forkctl.types import Observation, Pose2D, Privileged, Twist  # noqa: E402
@@ -233,15 +233,22 @@ def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, 
     monkeypatch.setattr(
         training, "make_rollout", lambda _, episodes: seen.extend(s for s, _ in episodes)
     )
-    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements, KinematicSim)
+    _rollout(
+        Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements, KinematicSim
+    )
     assert len(seen) == 12
     xs, yaws = [p.x for p in placements], [p.yaw_deg for p in placements]
     assert all(min(xs) <= s.x <= max(xs) and s.y == -10.0 for s in seen)
     assert all(min(yaws) <= s.yaw_deg <= max(yaws) for s in seen)
     seen.clear()
-    _rollout(Namespace(rollouts=12, rollout_seed=7, rollout_domain="full"), placements, KinematicSim)
+    _rollout(
+        Namespace(rollouts=12, rollout_seed=7, rollout_domain="full"), placements, KinematicSim
+    )
     assert len({s.y for s in seen}) == 12  # the whole domain: every distance differs
-    assert _rollout(Namespace(rollouts=0, rollout_seed=7, rollout_domain="data"), [], KinematicSim) is None
+    assert (
+        _rollout(Namespace(rollouts=0, rollout_seed=7, rollout_domain="data"), [], KinematicSim)
+        is None
+    )
 
 
 def test_input_reliance_sees_which_inputs_a_model_ignores(tiny_cache):
@@ -550,8 +557,8 @@ def test_rendered_views_train_the_pose_head(tmp_path, tiny_cache):
 
 def test_pose_head_errors_are_zero_for_a_head_that_reads_the_truth(tiny_cache):
     from forkctl.learning.cnn_lstm import pose_target
-    from forkctl.learning.cnn_lstm.views import pallet_frame_poses
     from forkctl.learning.cnn_lstm.diagnostics import pose_head_errors
+    from forkctl.learning.cnn_lstm.views import pallet_frame_poses
 
     torch.manual_seed(0)
     model = CNNLSTM(SMALL_FOVEA).eval()

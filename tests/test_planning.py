@@ -10,7 +10,6 @@ from scipy.spatial.distance import cdist
 
 from forkctl import DOMAIN, GRIDS, KinematicSim, Pose2D, Situation
 from forkctl.bench import evaluate
-from forkctl.rollout import run_episode
 from forkctl.kinematics import ForkliftParams, midpoint, state_derivative
 from forkctl.planning import (
     ApproachShape,
@@ -21,6 +20,7 @@ from forkctl.planning import (
     SolveStatus,
     final_pose,
 )
+from forkctl.rollout import run_episode
 from forkctl.world import START_POSE, EuroPallet, check_success
 
 REPRESENTATIVE = [

@@ -116,7 +116,8 @@ def test_module_factory_imports_from_the_working_directory(tmp_path, monkeypatch
     import sys
 
     (tmp_path / "my_truck_adapter.py").write_text(
-        "from forkctl import KinematicSim\n\ndef make(**options):\n    return KinematicSim(**options)\n"
+        "from forkctl import KinematicSim\n\n"
+        "def make(**options):\n    return KinematicSim(**options)\n"
     )
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
@@ -133,8 +134,22 @@ def test_the_cli_drives_a_vehicle_named_on_the_command_line(tmp_path, monkeypatc
     )
     monkeypatch.chdir(tmp_path)
     code = main(
-        ["eval", "--policy", "stop", "--vehicle", "slow_truck:make", "--grid", "known",
-         "--attempts", "1", "--workers", "0", "--no-progress", "--json", "out.json"]
+        [
+            "eval",
+            "--policy",
+            "stop",
+            "--vehicle",
+            "slow_truck:make",
+            "--grid",
+            "known",
+            "--attempts",
+            "1",
+            "--workers",
+            "0",
+            "--no-progress",
+            "--json",
+            "out.json",
+        ]
     )
     assert code == 0
     import json
@@ -143,3 +158,18 @@ def test_the_cli_drives_a_vehicle_named_on_the_command_line(tmp_path, monkeypatc
     assert {r["duration"] for r in runs} == {2.0}  # the named vehicle's timeout, not 60 s
     assert main(["eval", "--vehicle", "nowhere:make", "--no-progress"]) == 2
     assert "cannot import 'nowhere'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["train", "dagger", "demos", "learn-online", "eval"])
+def test_every_driving_command_takes_a_vehicle_and_names_a_bad_one(command, tmp_path, capsys):
+    from forkctl.cli import main
+
+    required = {
+        "train": [str(tmp_path), "--out", str(tmp_path / "run")],
+        "dagger": ["--checkpoint", "x.pt", "--demos", str(tmp_path), "--out", str(tmp_path)],
+        "demos": ["--out", str(tmp_path / "ds")],
+        "learn-online": ["--out", str(tmp_path / "l.npz")],
+        "eval": [],
+    }[command]
+    assert main([command, *required, "--vehicle", "gazebo"]) == 2
+    assert f"forkctl {command}: unknown vehicle 'gazebo'" in capsys.readouterr().err

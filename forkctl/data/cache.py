@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.imaging import resize_area
 from forkctl.data.reader import BagError, read_run
 from forkctl.data.recorder import Topics
+from forkctl.imaging import resize_area
 
 CACHE_FORMAT = "forkctl-cache-2"  # bump when preprocessing changes its output
 _ARRAYS = {"twists": ("f32", 2), "commands": ("f32", 2), "poses": ("f32", 3), "times": ("f64", 0)}

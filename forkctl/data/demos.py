@@ -58,7 +58,8 @@ def _record_batch(
     for situation, seed in episodes:
         policy = teacher
         if command_noise > 0:
-            policy = NoisyPolicy(teacher, command_noise, episode_rng(situation, seed, _NOISE_STREAM))
+            rng = episode_rng(situation, seed, _NOISE_STREAM)
+            policy = NoisyPolicy(teacher, command_noise, rng)
         run = dataset.new_run(situation, seed, policy_name)
 
         def record(step: EpisodeStep, run=run) -> None:

@@ -41,19 +41,34 @@ class ControllerLayer:
         self.clipped_commands = 0
 
     def setpoints(self, command: Command) -> tuple[float, float]:
-        speed = min(1.0, max(-1.0, command.speed))
-        steer = min(1.0, max(-1.0, command.steer))
-        if speed != command.speed or steer != command.steer:
+        """The wheel-speed (m/s) and swivel (rad) set-points of ``command``, clipped and counted."""
+        if not (-1.0 <= command.speed <= 1.0 and -1.0 <= command.steer <= 1.0):
             self.clipped_commands += 1
-        return speed * self.params.max_speed, -steer * self.params.max_swivel
+        return command_setpoints(command, self.params)
 
     def command_for(self, speed: float, swivel: float) -> Command:
         """The normalized command whose set-points are ``speed`` m/s and ``swivel`` rad
         (clipped to [−1, 1]): the inverse of ``setpoints``."""
-        return Command(
-            max(-1.0, min(1.0, speed / self.params.max_speed)),
-            max(-1.0, min(1.0, -swivel / self.params.max_swivel)),
-        )
+        return setpoint_command(speed, swivel, self.params)
+
+
+def command_setpoints(command: Command, params: ForkliftParams) -> tuple[float, float]:
+    """The one mapping of a normalized ``command`` to set-points: wheel speed
+    ``speed × max_speed`` m/s and swivel ``δ = −steer × max_swivel`` rad, each component
+    clipped to [−1, 1] first (a positive steer turns the truck left, which on a
+    rear-steered truck swivels the rear wheel clockwise)."""
+    speed = min(1.0, max(-1.0, command.speed))
+    steer = min(1.0, max(-1.0, command.steer))
+    return speed * params.max_speed, -steer * params.max_swivel
+
+
+def setpoint_command(speed: float, swivel: float, params: ForkliftParams) -> Command:
+    """The inverse of ``command_setpoints``: the normalized command of ``speed`` m/s and
+    ``swivel`` rad, each clipped to [−1, 1]."""
+    return Command(
+        max(-1.0, min(1.0, speed / params.max_speed)),
+        max(-1.0, min(1.0, -swivel / params.max_swivel)),
+    )
 
 
 class SetpointShaper:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from forkctl.kinematics.actuators import ActuatorLags
+from forkctl.kinematics.actuators import ActuatorLags, command_setpoints, setpoint_command
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.planning.mpc import (
     MPCConfig,
@@ -229,8 +229,7 @@ class MPCExpert:
         if self._before_send is None:
             return
         self.actuators.reset(*self._before_send)
-        speed = min(1.0, max(-1.0, command.speed)) * self.params.max_speed
-        swivel = -min(1.0, max(-1.0, command.steer)) * self.params.max_swivel
+        speed, swivel = command_setpoints(command, self.params)
         self.actuators.respond([speed], [swivel])
         self._before_send = None
 
@@ -260,7 +259,7 @@ class MPCExpert:
         swivel = float(np.clip(swivel, -self.params.max_swivel, self.params.max_swivel))
         self._before_send = (self.actuators.speed, self.actuators.swivel)
         self.actuators.respond([speed], [swivel])
-        return Command(speed / self.params.max_speed, -swivel / self.params.max_swivel)
+        return setpoint_command(speed, swivel, self.params)
 
     def _replan(self, truck: Pose2D, pallet_pose: Pose2D) -> None:
         if self.path is not None:

@@ -55,4 +55,10 @@ def vehicle_factory(spec: str, **options: object) -> Callable[[], Vehicle]:
     return partial(factory, **bound)
 
 
-__all__ = ["VEHICLES", "VEHICLE_OPTIONS", "UnknownNameError", "VehicleOptionError", "vehicle_factory"]
+__all__ = [
+    "VEHICLES",
+    "VEHICLE_OPTIONS",
+    "UnknownNameError",
+    "VehicleOptionError",
+    "vehicle_factory",
+]

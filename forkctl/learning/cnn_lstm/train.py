@@ -33,7 +33,12 @@ from forkctl.interface import TopViewRenderer
 from forkctl.learning.cnn_lstm.batches import RunChunks, frames_per_epoch
 from forkctl.learning.cnn_lstm.batches import batches as run_batches
 from forkctl.learning.cnn_lstm.config import Normalization
-from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device, load_checkpoint, save_checkpoint
+from forkctl.learning.cnn_lstm.model import (
+    CNNLSTM,
+    default_device,
+    load_checkpoint,
+    save_checkpoint,
+)
 from forkctl.learning.cnn_lstm.objectives import objective_for
 from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 from forkctl.learning.cnn_lstm.recipes import Recipe, recipe_dict
@@ -212,7 +217,9 @@ def train(
             "epoch": epoch + 1,
             "train_loss": float(np.mean(losses["command"])),
             "val_loss": evaluate_loss(model, recipe, val_items, device) if val_items else math.nan,
-            **{f"{name}_loss": float(np.mean(v)) for name, v in losses.items() if name != "command"},
+            **{
+                f"{name}_loss": float(np.mean(v)) for name, v in losses.items() if name != "command"
+            },
             "lr": optimizer.param_groups[0]["lr"],
             "frames_per_s": frames / (time.perf_counter() - t0),
         }
@@ -347,5 +354,3 @@ def make_rollout(
         }
 
     return rollout
-
-

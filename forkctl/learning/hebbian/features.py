@@ -24,8 +24,8 @@ from typing import Protocol
 import numpy as np
 import scipy.fft
 
-from forkctl.learning.hebbian.channels import ChannelBasis
 from forkctl.interface import TopViewRenderer
+from forkctl.learning.hebbian.channels import ChannelBasis
 from forkctl.types import Pose2D, Twist
 
 

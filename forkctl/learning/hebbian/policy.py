@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from forkctl.interface import TopViewRenderer
 from forkctl.learning.hebbian.channels import ChannelBasis
 from forkctl.learning.hebbian.features import (
     ChannelEncodedFeatures,
@@ -33,7 +34,6 @@ from forkctl.learning.hebbian.features import (
     PalletPoseFeatures,
 )
 from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb
-from forkctl.interface import TopViewRenderer
 from forkctl.types import Command, Observation
 
 
