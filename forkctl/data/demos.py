@@ -27,7 +27,7 @@ from pathlib import Path
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle
-from forkctl.rollout import EpisodeStep, NoisyPolicy, episode_rng, run_batches, run_episode
+from forkctl.rollout import NoisyPolicy, episode_rng, run_batches, run_episode
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 
@@ -61,13 +61,9 @@ def _record_batch(
             rng = episode_rng(situation, seed, _NOISE_STREAM)
             policy = NoisyPolicy(teacher, command_noise, rng)
         run = dataset.new_run(situation, seed, policy_name)
-
-        def record(step: EpisodeStep, run=run) -> None:
-            run.record(step.observation, step.label)
-
         try:
-            outcome = run_episode(policy, vehicle, situation, seed, on_step=[record]).outcome
-            results.append(_Recorded(str(run.close()), run.steps, outcome.value))
+            record = run_episode(policy, vehicle, situation, seed, on_step=[run.record_step])
+            results.append(_Recorded(str(run.close()), run.steps, record.outcome.value))
         except BaseException:
             run.discard()
             raise

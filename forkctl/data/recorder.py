@@ -38,6 +38,7 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from forkctl.rollout import EpisodeStep
 from forkctl.types import Command, Observation
 from forkctl.world.situations import Situation
 
@@ -94,6 +95,11 @@ class RunRecorder:
                 "policy": policy,
             }
         )
+
+    def record_step(self, step: EpisodeStep) -> None:
+        """An ``on_step`` callback of ``forkctl.rollout``: write the step's observation with
+        its label (the teacher's command; the executed one where no teacher labels)."""
+        self.record(step.observation, step.label)
 
     def record(self, observation: Observation, command: Command) -> None:
         """Write one control step: the observation and the command given in reply to it."""

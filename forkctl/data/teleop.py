@@ -200,7 +200,7 @@ class TeleopSession:
 
     def _record(self, step: EpisodeStep) -> None:
         if self.state.recording and self._run is not None:
-            self._run.record(step.observation, step.command)
+            self._run.record_step(step)
 
     # ----- loop ----------------------------------------------------------------------
     def step(self, events: Iterable | None = None) -> None:

@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle
-from forkctl.rollout import EpisodeStep, MixedPolicy, run_episode
+from forkctl.rollout import MixedPolicy, run_episode
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 
@@ -114,11 +114,8 @@ def collect_round(
             break
         before = _expert_counts(expert_stats)
         with dataset.new_run(situation, episode_seed, f"dagger-{round_index}") as run:
-
-            def record(step: EpisodeStep, run=run) -> None:
-                run.record(step.observation, step.label)
-
-            outcome = run_episode(mixed, vehicle, situation, episode_seed, on_step=[record]).outcome
+            record = run_episode(mixed, vehicle, situation, episode_seed, on_step=[run.record_step])
+            outcome = record.outcome
             after = _expert_counts(expert_stats)
             stops, fallbacks = after[0] - before[0], after[1] - before[1]
             run.save(
