@@ -150,14 +150,20 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _learn_online(args: argparse.Namespace) -> int:
     from forkctl.interface import top_view_camera
-    from forkctl.learning.hebbian import HebbianConfig, HebbianPolicy, learn_online
+    from forkctl.learning.hebbian import (
+        HebbianConfig,
+        HebbianPolicy,
+        PalletPoseFeatures,
+        learn_online,
+    )
     from forkctl.planning.expert import MPCExpert
 
     factory = _vehicle(args, "learn-online")
     if factory is None:
         return 2
     vehicle = factory()
-    camera = top_view_camera(vehicle, 160) if args.features == "pallet-pose" else None
+    side = PalletPoseFeatures.resolution  # the image side the pose front end reads
+    camera = top_view_camera(vehicle, side) if args.features == "pallet-pose" else None
     overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
     if args.features == "pallet-pose" and not args.init:  # see the README's Hebbian section
         overrides = {"gamma": 1e-5, "q": 1.0, **overrides}
@@ -331,6 +337,14 @@ def _rollout(args: argparse.Namespace, placements: Sequence[Situation], vehicle)
     return make_rollout(vehicle, [(s, 10_000 + k) for k, s in enumerate(situations)])
 
 
+def _views_camera(vehicle, recipe):
+    """The ``vehicle`` factory's top-view camera at the recipe's input size, for recipes that
+    render pose views (``None`` for the others)."""
+    from forkctl.interface import top_view_camera
+
+    return top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
+
+
 def _placements(caches) -> list[Situation]:
     """The pallet placements recorded in the caches' runs (runs without one are skipped)."""
     found = (run.info.get("situation") for cache in caches for run in cache.runs)
@@ -340,7 +354,6 @@ def _placements(caches) -> list[Situation]:
 def _train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from forkctl.interface import top_view_camera
     from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
     from forkctl.learning.cnn_lstm.recipes import RECIPES
     from forkctl.learning.cnn_lstm.train import train
@@ -352,7 +365,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.lr is not None:
         recipe = replace(recipe, lr=args.lr)
     caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
-    camera = top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
+    camera = _views_camera(vehicle, recipe)
     result = train(
         caches,
         recipe,
@@ -389,7 +402,6 @@ def _train(args: argparse.Namespace) -> int:
 def _dagger(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from forkctl.interface import top_view_camera
     from forkctl.learning.cnn_lstm import load_checkpoint
     from forkctl.learning.cnn_lstm.recipes import recipe_from_dict
     from forkctl.learning.cnn_lstm.train import train
@@ -403,7 +415,7 @@ def _dagger(args: argparse.Namespace) -> int:
     recipe = recipe_from_dict(payload["recipe"])
     recipe = replace(recipe, lr=args.lr)
     rollout = _rollout(args, GRIDS[args.grid], vehicle)
-    camera = top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
+    camera = _views_camera(vehicle, recipe)
 
     def retrain(datasets, init, out, epochs):
         caches = _open_caches(datasets, recipe.image_size, not args.no_progress)

@@ -118,7 +118,7 @@ def _window_batches(datasets, batch_size, rng) -> Iterator[tuple]:
         )
 
 
-def batches(recipe: Recipe, items, rng):
+def epoch_batches(recipe: Recipe, items, rng):
     if recipe.stateful:
         poses = recipe.pose_weight > 0
         extended = recipe.model.pose_extended

@@ -30,8 +30,7 @@ from tqdm.auto import tqdm
 from forkctl.data.cache import Cache
 from forkctl.data.datasets import split_runs
 from forkctl.interface import TopViewRenderer
-from forkctl.learning.cnn_lstm.batches import RunChunks, frames_per_epoch
-from forkctl.learning.cnn_lstm.batches import batches as run_batches
+from forkctl.learning.cnn_lstm.batches import RunChunks, epoch_batches, frames_per_epoch
 from forkctl.learning.cnn_lstm.config import Normalization
 from forkctl.learning.cnn_lstm.model import (
     CNNLSTM,
@@ -180,7 +179,7 @@ def train(
         model.train()
         losses: dict[str, list[float]] = {}
         frames = 0
-        batches = run_batches(recipe, train_items, rng)
+        batches = epoch_batches(recipe, train_items, rng)
         bar = tqdm(
             total=epoch_frames,
             disable=not progress,
