@@ -72,7 +72,7 @@ class Pose2D:
         return np.array([self.x, self.y, self.yaw])
 
     def to_local(self, x: float, y: float) -> tuple[float, float]:
-        """Express the world point ``(x, y)`` in this pose's frame."""
+        """Express the world point ``(x, y)`` in this pose's frame (elementwise for arrays)."""
         dx, dy = x - self.x, y - self.y
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return c * dx + s * dy, -s * dx + c * dy

@@ -27,10 +27,9 @@ def pallet_frame_poses(cache: Cache) -> np.ndarray:
             continue
         pallet = Situation(**situation).pallet_pose
         truck = np.asarray(cache.poses[run.start : run.stop], dtype=np.float64)
-        c, s = math.cos(pallet.yaw), math.sin(pallet.yaw)
-        dx, dy = truck[:, 0] - pallet.x, truck[:, 1] - pallet.y
+        along, lateral = pallet.to_local(truck[:, 0], truck[:, 1])  # elementwise on arrays
         heading = np.remainder(truck[:, 2] - pallet.yaw + math.pi, 2 * math.pi) - math.pi
-        out[run.start : run.stop] = np.stack([c * dx + s * dy, -s * dx + c * dy, heading], 1)
+        out[run.start : run.stop] = np.stack([along, lateral, heading], 1)
     return out
 
 
