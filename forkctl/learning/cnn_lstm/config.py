@@ -35,14 +35,14 @@ class CNNLSTMConfig:
             follows the steer command with a lag, so a model fed it can predict the
             expert's steer from it alone and ignore the image: the "copycat" shortcut of
             behaviour cloning with observation histories (Wen et al. 2020), which can
-            fit the demonstrations and fail in closed loop (the ``keypoints`` recipe
-            does). Off, the velocity MLP sees the forward speed only (the angular input
+            fit the demonstrations and fail in closed loop (the retired ``keypoints``
+            recipe did). Off, the velocity MLP sees the forward speed only (the angular input
             is zeroed).
         input_size: side of the images the model takes (0: ``image_size``). Larger than
             ``image_size``, the image is area-averaged to ``image_size`` for the main CNN
             and the fovea is cut from it at full resolution.
         fovea: ``(top, left, side)`` in input pixels: a square of the full-resolution
-            image, seen by a second CNN of the same layer sizes. The default ``pose``
+            image, seen by a second CNN of the same layer sizes. The ``pose-bottleneck``
             recipe puts it in front of the forks (the last 5 m of the approach), where
             the tines need the pallet's pose to a few centimetres and the downsampled
             view has 16 cm pixels.

@@ -21,9 +21,8 @@ whose prediction also feeds the LSTM. Normalization statistics
 (per-channel image mean and std, twist mean and std) are buffers of the module and
 travel with its checkpoint.
 
-``CNNLSTMPolicy`` implements ``Policy``: it uses only the image and the twist (never the
-privileged ground truth), carries the LSTM state from step to step and resets it per
-episode. The model runs on CPU and on CUDA when present.
+The model runs on CPU and on CUDA when present; ``policy.CNNLSTMPolicy`` drives it as a
+``Policy``.
 """
 
 from __future__ import annotations
