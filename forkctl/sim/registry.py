@@ -1,6 +1,6 @@
 """Named vehicles for every command that drives: the one place that knows every vehicle.
 
-A vehicle is named by a registered name (``kinematic``) or as ``module:factory`` (any
+A vehicle is named by a registered name (``kinematic``, ``pybullet``) or as ``module:factory`` (any
 callable that returns a ``Vehicle``, imported with the working directory on the path).
 The commands build vehicles with up to three keyword options, which a factory takes if
 it can: ``noise`` (bool: start perturbation, sensor and actuator noise), ``render``
@@ -17,7 +17,13 @@ from functools import partial
 from forkctl.interface import Vehicle
 from forkctl.registry import Registry, UnknownNameError
 
-VEHICLES = Registry("vehicle", {"kinematic": "forkctl.sim.kinematic:KinematicSim"})
+VEHICLES = Registry(
+    "vehicle",
+    {
+        "kinematic": "forkctl.sim.kinematic:KinematicSim",
+        "pybullet": "forkctl.sim.bullet:BulletSim",
+    },
+)
 """Registered vehicle names → ``module:factory``."""
 
 VEHICLE_OPTIONS = {"noise": True, "render": True, "resolution": 160}
