@@ -163,14 +163,20 @@ class BulletSim:
         self.close()
 
     # -- Vehicle protocol --------------------------------------------------------------------
-    def reset(self, situation: Situation, seed: int = 0) -> Observation:
-        """Rebuild the world for ``situation``; ``seed`` fixes perturbation and noise."""
+    def reset(
+        self, situation: Situation, seed: int = 0, start: Pose2D | None = None
+    ) -> Observation:
+        """Rebuild the world for ``situation``; ``seed`` fixes perturbation and noise.
+
+        ``start`` overrides the truck's start pose (as in ``KinematicSim.reset``).
+        """
         client = self._client
         if client is None:
             raise RunEndedError("BulletSim.reset: the vehicle was closed")
         self._situation = situation
         self.seed = seed
-        start = self.perturbation.start_pose(seed) if self.noise else START_POSE
+        if start is None:
+            start = self.perturbation.start_pose(seed) if self.noise else START_POSE
         client.resetSimulation()
         client.setGravity(0.0, 0.0, -9.81)
         client.setPhysicsEngineParameter(
@@ -191,7 +197,9 @@ class BulletSim:
             client.changeDynamics(self._truck, link, lateralFriction=0.9)
         client.changeDynamics(self._truck, -1, lateralFriction=0.3)  # steel tines on wood
         self.initial_pallet_pose = situation.pallet_pose
-        self._pallet = add_pallet(client, self.pallet, situation.pallet_pose, self.build.pallet_mass)
+        self._pallet = add_pallet(
+            client, self.pallet, situation.pallet_pose, self.build.pallet_mass
+        )
         client.changeDynamics(self._pallet, -1, lateralFriction=0.5)
         inertial = client.getDynamicsInfo(self._truck, -1)[3:5]
         self._from_com = client.invertTransform(*inertial)
@@ -248,8 +256,7 @@ class BulletSim:
             client.stepSimulation()
             if not touched:
                 touched = any(
-                    point[9] > TOUCH_FORCE
-                    for point in client.getContactPoints(truck, self._pallet)
+                    point[9] > TOUCH_FORCE for point in client.getContactPoints(truck, self._pallet)
                 )
         self.drive_swivel_target = previous
         self.steps += 1
@@ -291,7 +298,11 @@ class BulletSim:
     def success_check(self) -> SuccessCheck:
         """The success test on the current state (the pallet where it is now)."""
         return check_success(
-            self.truck_pose, self.wheel_speed, self.pallet_pose, self.params, self.pallet,
+            self.truck_pose,
+            self.wheel_speed,
+            self.pallet_pose,
+            self.params,
+            self.pallet,
             self.footprint,
         )
 

@@ -112,7 +112,7 @@ def forklift_urdf(
     colours: CameraColours = CameraColours(),
 ) -> str:
     """The truck's URDF text for ``params`` (see the module docstring)."""
-    heel, tip, half_width = params.fork_heel, params.tine_tip, params.body_width / 2
+    heel, tip = params.fork_heel, params.tine_tip
     body_x = heel - params.body_length / 2
     body_z = (build.body_clearance + build.body_height) / 2
     body_size = (params.body_length, params.body_width, build.body_height - build.body_clearance)
@@ -182,10 +182,19 @@ def forklift_urdf(
         "</inertial>\n  </link>\n"
     )
     text += wheel_link("drive_wheel", build.drive_wheel_mass, build.drive_wheel_width)
-    text += joint("load_axle_left", "continuous", "chassis", "load_wheel_left", (0, track, r), (0, 1, 0))
-    text += joint("load_axle_right", "continuous", "chassis", "load_wheel_right", (0, -track, r), (0, 1, 0))
     text += joint(
-        "swivel", "revolute", "chassis", "swivel_carrier", (-params.wheelbase, 0, r), (0, 0, 1),
+        "load_axle_left", "continuous", "chassis", "load_wheel_left", (0, track, r), (0, 1, 0)
+    )
+    text += joint(
+        "load_axle_right", "continuous", "chassis", "load_wheel_right", (0, -track, r), (0, 1, 0)
+    )
+    text += joint(
+        "swivel",
+        "revolute",
+        "chassis",
+        "swivel_carrier",
+        (-params.wheelbase, 0, r),
+        (0, 0, 1),
         swivel_limit,
     )
     text += joint("drive_axle", "continuous", "swivel_carrier", "drive_wheel", (0, 0, 0), (0, 1, 0))
@@ -367,14 +376,15 @@ class BulletTopViewCamera:
         build: TruckBuild = TruckBuild(),
         supersample: int = 2,
     ) -> None:
-        from pybullet_utils.bullet_client import BulletClient
         import pybullet
+        from pybullet_utils.bullet_client import BulletClient
 
         self.resolution = resolution
         self.params, self.pallet, self.build = params, pallet, build
         self.camera = BulletCamera("top", resolution, supersample)
-        self._geometry = TopViewCamera(resolution=resolution, params=params, pallet=pallet,
-                                       oversample=1)
+        self._geometry = TopViewCamera(
+            resolution=resolution, params=params, pallet=pallet, oversample=1
+        )
         self._client = BulletClient(connection_mode=pybullet.DIRECT)
         add_floor(self._client)
         self._truck = load_truck(self._client, params, Pose2D(0, 0, 0), build, fixed=True)
