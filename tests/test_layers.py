@@ -15,6 +15,7 @@ ORDER = [
     "world",
     "rollout",
     "sim",
+    "envs",
     "planning",
     "data",
     "learning",
@@ -32,6 +33,7 @@ ALLOWED = {
     "world": {"types", "kinematics"},
     "rollout": BASE | {"world"},
     "sim": BASE | {"kinematics", "world"},
+    "envs": BASE | {"kinematics", "world", "sim"},
     "planning": BASE | {"kinematics", "world"},
     "data": BASE | {"kinematics", "world", "rollout", "sim"},
     "learning": BASE | {"kinematics", "world", "rollout", "sim", "data"},  # sim: the camera

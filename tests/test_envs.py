@@ -1,0 +1,82 @@
+"""The Gymnasium environment over forkctl vehicles: it passes Gymnasium's own checker on
+both simulators, vectorizes, seeds, and rewards and ends episodes as documented."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import forkctl.envs  # noqa: F401  (registers the environment)
+from forkctl import KNOWN, Situation
+from forkctl.envs import ENV_ID, PalletPickupEnv
+from forkctl.planning.expert import MPCExpert
+
+
+@pytest.mark.parametrize("vehicle", ["kinematic", "pybullet"])
+def test_check_env_passes(vehicle):
+    if vehicle == "pybullet":
+        pytest.importorskip("pybullet")
+    env = gym.make(ENV_ID, vehicle=vehicle, render_mode="rgb_array", privileged=True)
+    check_env(env.unwrapped)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (160, 160, 3) and frame.dtype == np.uint8
+    env.close()
+
+
+def test_make_vec_steps_several_environments():
+    envs = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", resolution=64)
+    observations, _ = envs.reset(seed=0)
+    assert observations["image"].shape == (2, 64, 64, 3)
+    for _ in range(3):
+        observations, rewards, terminated, truncated, _ = envs.step(envs.action_space.sample())
+    assert rewards.shape == (2,) and observations["twist"].dtype == np.float32
+    envs.close()
+
+
+def test_reset_takes_a_situation_and_seeds_reproducibly():
+    env = PalletPickupEnv(privileged=True)
+    first, info = env.reset(seed=5, options={"situation": (2.0, -9.0, 10.0)})
+    assert info["situation"] == Situation(2.0, -9.0, 10.0)
+    assert first["pose"][3:5] == pytest.approx([2.0, -9.0])
+    a, _ = env.reset(seed=11)
+    b, _ = env.reset(seed=11)
+    assert np.array_equal(a["pose"], b["pose"])
+    _, info = env.reset(options={"situation": 4})
+    assert info["situation"] == KNOWN[4]
+
+
+def test_non_finite_or_misshapen_actions_are_refused():
+    env = PalletPickupEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3, np.float32))
+
+
+def test_the_mpc_expert_driving_through_the_env_succeeds_and_earns_the_bonus():
+    env = PalletPickupEnv(noise=False, privileged=True)
+    expert = MPCExpert()
+    env.reset(seed=0, options={"situation": KNOWN[9]})
+    expert.reset()
+    total, steps, terminated, truncated = 0.0, 0, False, False
+    while not (terminated or truncated):
+        command = expert.act(env.observation)  # forkctl's Observation behind the dict
+        _, reward, terminated, truncated, info = env.step([command.speed, command.steer])
+        total, steps = total + reward, steps + 1
+    assert terminated and info["success"] and info["clean_success"]
+    # The shaping telescopes to φ(end) − φ(start): the goal lies 9 m from the start, and
+    # the expert stops within a few cm of it; then the time penalty and the two bonuses.
+    assert total == pytest.approx(9.0 - 0.01 * steps + 15.0, abs=0.1)
+
+
+def test_a_stalled_truck_is_truncated_at_the_time_limit():
+    env = PalletPickupEnv(noise=False, resolution=32)
+    env.reset(seed=0)
+    steps, truncated, terminated = 0, False, False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, info = env.step([0.0, 0.0])
+        steps += 1
+    assert truncated and not terminated and steps == 600
+    assert info["outcome"] == "timeout" and not info["success"]
