@@ -83,7 +83,7 @@ def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
 def _eval(args: argparse.Namespace) -> int:
     from forkctl.bench.evaluate import evaluate
     from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
-    from forkctl.bench.registry import UnknownPolicyError, resolve_factory
+    from forkctl.bench.registry import UnknownPolicyError, resolve_factory, with_vehicle_camera
 
     try:
         factory = resolve_factory(args.policy)
@@ -101,6 +101,8 @@ def _eval(args: argparse.Namespace) -> int:
     vehicle = _vehicle(args, "eval", noise=not args.no_noise, render=render)
     if vehicle is None:
         return 2
+    if render:
+        factory = with_vehicle_camera(factory, vehicle)
     with _executor(args.workers) as executor:
         result = evaluate(
             factory,

@@ -2,14 +2,19 @@
 
 A policy is named either by a registered name (``stop``) or as ``module:factory``
 (any callable that returns a ``Policy``, imported with the working directory on the
-path). A factory may take ``checkpoint=FILE`` (``--checkpoint``) and may declare
-``uses_image = False`` (the evaluation then skips the camera).
+path). A factory may take ``checkpoint=FILE`` (``--checkpoint``) and ``camera=`` (the
+driven vehicle's top-view renderer, for perception that compares what it sees with
+what the vehicle would render), and may declare ``uses_image = False`` (the evaluation
+then skips the camera).
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
+from functools import partial
 
+from forkctl.interface import NoRendererError, top_view_camera
 from forkctl.registry import Registry, UnknownNameError
 
 POLICIES = Registry(
@@ -33,3 +38,21 @@ UnknownPolicyError = UnknownNameError
 def resolve_factory(spec: str) -> Callable[..., object]:
     """The policy factory that ``spec`` (a registered name or ``module:factory``) names."""
     return POLICIES.resolve(spec)
+
+
+def with_vehicle_camera(
+    factory: Callable[..., object], vehicle_factory: Callable[[], object], resolution: int = 160
+) -> Callable[..., object]:
+    """``factory`` with ``camera=`` the vehicle's top view at ``resolution`` bound, where the
+    factory takes a ``camera`` and the vehicle offers one; ``factory`` unchanged otherwise."""
+    try:
+        takes_camera = "camera" in inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return factory
+    if not takes_camera:
+        return factory
+    try:
+        camera = top_view_camera(vehicle_factory(), resolution)
+    except NoRendererError:
+        return factory
+    return partial(factory, camera=camera)

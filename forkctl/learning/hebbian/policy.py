@@ -253,19 +253,25 @@ class HebbianPolicy:
         return policy
 
 
-def qhebb_policy(checkpoint: str | None = None, **overrides) -> HebbianPolicy:
-    """The ``qhebb`` policy (``forkctl eval --policy qhebb --checkpoint FILE``)."""
+def qhebb_policy(
+    checkpoint: str | None = None, camera: TopViewRenderer | None = None, **overrides
+) -> HebbianPolicy:
+    """The ``qhebb`` policy (``forkctl eval --policy qhebb --checkpoint FILE``); ``camera``
+    is the driven vehicle's top view (the evaluation passes it)."""
     if checkpoint is None:
-        return HebbianPolicy(HebbianConfig(variant="qhebb", **overrides))
-    return HebbianPolicy.load(checkpoint, variant="qhebb", **overrides)
+        return HebbianPolicy(HebbianConfig(variant="qhebb", **overrides), camera=camera)
+    return HebbianPolicy.load(checkpoint, camera=camera, variant="qhebb", **overrides)
 
 
-def solar_policy(checkpoint: str | None = None, **overrides) -> HebbianPolicy:
-    """The ``solar`` policy (``forkctl eval --policy solar --checkpoint FILE``).
+def solar_policy(
+    checkpoint: str | None = None, camera: TopViewRenderer | None = None, **overrides
+) -> HebbianPolicy:
+    """The ``solar`` policy (``forkctl eval --policy solar --checkpoint FILE``); ``camera``
+    as for ``qhebb_policy``.
 
     Self-feedback by predictive coding is on unless overridden.
     """
     overrides = {"self_feedback": True, **overrides}
     if checkpoint is None:
-        return HebbianPolicy(HebbianConfig(variant="solar", **overrides))
-    return HebbianPolicy.load(checkpoint, variant="solar", **overrides)
+        return HebbianPolicy(HebbianConfig(variant="solar", **overrides), camera=camera)
+    return HebbianPolicy.load(checkpoint, camera=camera, variant="solar", **overrides)
