@@ -43,8 +43,8 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
-from forkctl.imaging import resize_area
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.sim.camera import CameraColours, TopViewCamera
 from forkctl.types import Pose2D
@@ -287,7 +287,7 @@ CAMERAS = ("top", "mast")
 """The cameras ``BulletSim`` can observe with."""
 
 _TOP_HEIGHT = 1000.0
-_CLEAR = 255
+_CLEAR = np.array([255, 255, 255, 255], np.uint8).view(np.uint32)[0]
 _FLAT_LIGHT = {"lightAmbientCoeff": 1.0, "lightDiffuseCoeff": 0.0, "lightSpecularCoeff": 0.0}
 
 
@@ -352,12 +352,17 @@ class BulletCamera:
             flags=client.ER_NO_SEGMENTATION_MASK,
             **_FLAT_LIGHT,
         )
-        image = np.asarray(rgba, dtype=np.uint8).reshape(side, side, 4)[..., :3]
-        background = image.min(axis=-1) == _CLEAR  # TinyRenderer clears to white
-        image[background] = self.floor
-        if self.supersample > 1:
-            image = resize_area(image[None], (self.resolution, self.resolution))[0]
-        return np.ascontiguousarray(image)
+        # RGBA words; TinyRenderer clears to opaque white, which no surface here is.
+        words = np.asarray(rgba, dtype=np.uint8).reshape(side, side, 4).view(np.uint32)[..., 0]
+        words = np.where(words == _CLEAR, self._floor_word, words)
+        pixels = words.view(np.uint8).reshape(side, side, 4)
+        if self.supersample > 1:  # box average of each block (Pillow, within a grey level)
+            pixels = np.asarray(Image.fromarray(pixels, "RGBA").reduce(self.supersample))
+        return np.ascontiguousarray(pixels[..., :3])
+
+    @cached_property
+    def _floor_word(self) -> np.uint32:
+        return np.array([*self.floor, 255], np.uint8).view(np.uint32)[0]
 
 
 class BulletTopViewCamera:
