@@ -382,6 +382,7 @@ def _train(args: argparse.Namespace) -> int:
         init=args.init,
         threads=args.threads,
         camera=camera,
+        view_pool=args.view_pool,
         progress=not args.no_progress,
     )
     save_learning_curve(
@@ -635,6 +636,14 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--seed", type=int, default=0)
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     trainer.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    trainer.add_argument(
+        "--view-pool",
+        type=int,
+        default=0,
+        metavar="N",
+        help="render N pose views once and sample batches from them (0: fresh views every "
+        "batch, default); for slow renderers, e.g. 20000 for --vehicle pybullet",
+    )
     _add_vehicle(trainer)
     _add_rollouts(trainer, every=1)
     trainer.add_argument(

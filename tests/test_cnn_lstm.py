@@ -545,6 +545,31 @@ def test_pose_views_render_the_recorded_frames_and_shift_around_them(tiny_cache)
     assert (pose_from_target(targets.numpy())[:, 0] <= views.deepest + 1e-6).all()
 
 
+def test_a_view_pool_renders_once_and_batches_sample_from_it(tiny_cache):
+    from forkctl.learning.cnn_lstm.views import PoseViews
+
+    class CountingCamera:
+        def __init__(self, camera):
+            self.camera, self.resolution, self.renders = camera, camera.resolution, 0
+
+        def render(self, truck, pallet):
+            self.renders += 1
+            return self.camera.render(truck, pallet)
+
+        def pallet_fully_visible(self, truck, pallet):
+            return self.camera.pallet_fully_visible(truck, pallet)
+
+    camera = CountingCamera(KinematicSim().top_view_camera(tiny_cache.images.shape[1]))
+    views = PoseViews([tiny_cache], camera, lateral=0.5, pool=40, pool_seed=3)
+    assert camera.renders == 40
+    images, targets = views.batch(64, np.random.default_rng(0))
+    assert camera.renders == 40 and images.shape[0] == 64
+    distinct = {bytes(image.numpy()) for image in images}
+    assert len(distinct) <= 40  # drawn from the pool, with repeats
+    again = PoseViews([tiny_cache], camera, lateral=0.5, pool=40, pool_seed=3)
+    assert np.array_equal(views._pool[0], again._pool[0])  # the pool is seeded
+
+
 def test_rendered_views_train_the_pose_head(tmp_path, tiny_cache):
     recipe = tiny_recipe("views-test", epochs=3, pose_weight=1.0, pose_views=8, model=SMALL_POSE)
     result = train_tiny(tmp_path, tiny_cache, recipe)

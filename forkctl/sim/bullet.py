@@ -40,6 +40,7 @@ from forkctl.sim.bullet_scene import (
     TruckBuild,
     add_floor,
     add_pallet,
+    connect,
     load_truck,
 )
 from forkctl.sim.kinematic import NoiseConfig, RunEndedError, Workspace
@@ -112,13 +113,6 @@ class BulletSim:
         max_pallet_turn_deg: float = 5.0,
         build: TruckBuild = TruckBuild(),
     ) -> None:
-        try:
-            import pybullet
-            from pybullet_utils.bullet_client import BulletClient
-        except ImportError as error:  # pragma: no cover - the extra is missing
-            raise ImportError(
-                "BulletSim needs pybullet: pip install 'forkctl[pybullet]'"
-            ) from error
         for name, value in (
             ("control_rate", control_rate),
             ("physics_rate", physics_rate),
@@ -144,7 +138,7 @@ class BulletSim:
         self.footprint = TruckFootprint.from_params(params)
         self.drive = DriveTrain(params, self.physics_dt)
         self._max_steps = int(round(timeout * control_rate))
-        self._client = BulletClient(connection_mode=pybullet.DIRECT)
+        self._client = connect()
         self._outcome = Outcome.TIMEOUT  # no run yet: stepping is an error
 
     def __getstate__(self):

@@ -38,6 +38,8 @@ surface has exactly its colour, like the kinematic camera's):
 from __future__ import annotations
 
 import math
+import os
+import sys
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -283,6 +285,29 @@ def load_truck(client, params: ForkliftParams, pose: Pose2D, build: TruckBuild, 
         return client.loadURDF(str(path), position, orientation, useFixedBase=fixed)
 
 
+def connect():
+    """A new headless pybullet client (``DIRECT``), without the banners pybullet prints to
+    the process's standard output and error on import and on every connection."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    sink = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(sink, 1)
+    os.dup2(sink, 2)
+    try:
+        try:
+            import pybullet
+            from pybullet_utils.bullet_client import BulletClient
+        except ImportError as error:
+            raise ImportError("pybullet is missing: pip install 'forkctl[pybullet]'") from error
+        return BulletClient(connection_mode=pybullet.DIRECT)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for descriptor in (*saved, sink):
+            os.close(descriptor)
+
+
 CAMERAS = ("top", "mast")
 """The cameras ``BulletSim`` can observe with."""
 
@@ -381,16 +406,13 @@ class BulletTopViewCamera:
         build: TruckBuild = TruckBuild(),
         supersample: int = 2,
     ) -> None:
-        import pybullet
-        from pybullet_utils.bullet_client import BulletClient
-
         self.resolution = resolution
         self.params, self.pallet, self.build = params, pallet, build
         self.camera = BulletCamera("top", resolution, supersample)
         self._geometry = TopViewCamera(
             resolution=resolution, params=params, pallet=pallet, oversample=1
         )
-        self._client = BulletClient(connection_mode=pybullet.DIRECT)
+        self._client = connect()
         add_floor(self._client)
         self._truck = load_truck(self._client, params, Pose2D(0, 0, 0), build, fixed=True)
         self._pallet = add_pallet(self._client, pallet, Pose2D(1e3, 1e3, 0.0), mass=0.0)

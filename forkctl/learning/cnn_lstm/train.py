@@ -80,6 +80,7 @@ def train(
     init: str | Path | None = None,
     threads: int | None = None,
     camera: TopViewRenderer | None = None,
+    view_pool: int = 0,
     progress: bool = True,
 ) -> TrainResult:
     """Train the CNN-LSTM on ``caches`` (their images at ``recipe.image_size``).
@@ -99,6 +100,8 @@ def train(
             of another architecture, the tensors whose names and shapes match.
         camera: the recording vehicle's top-view camera at the caches' resolution
             (``vehicle.top_view_camera(side)``), for recipes that render views.
+        view_pool: render that many views once and sample each batch's from them (0:
+            fresh views every batch); for slow renderers (``PoseViews``).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -152,7 +155,15 @@ def train(
             )
         along, lateral, heading = recipe.view_scale
         views = PoseViews(
-            caches, camera, along, lateral, heading, extended=recipe.model.pose_extended
+            caches,
+            camera,
+            along,
+            lateral,
+            heading,
+            extended=recipe.model.pose_extended,
+            pool=view_pool,
+            pool_seed=seed,
+            progress=progress,
         )
     objective = objective_for(recipe, views)
 

@@ -48,6 +48,11 @@ class PoseViews:
     ``forkctl.interface.Vehicle``) at the caches' resolution, the pallet at the origin:
     the view depends only on the relative pose. Only for uncropped caches recorded by
     that vehicle: their frames are these renders.
+
+    With ``pool > 0`` the views are rendered once, ``pool`` of them drawn as above with
+    ``pool_seed``, and each batch samples from that pool: for renderers that cost
+    milliseconds a view (pybullet's TinyRenderer: 2–5 ms at 160², where a training run
+    of the pose-bottleneck recipe asks for some 460,000 views).
     """
 
     def __init__(
@@ -58,7 +63,12 @@ class PoseViews:
         lateral: float = 0.5,
         heading_deg: float = 10.0,
         extended: bool = False,
+        pool: int = 0,
+        pool_seed: int = 0,
+        progress: bool = False,
     ) -> None:
+        if pool < 0:
+            raise ValueError(f"PoseViews: pool must be ≥ 0, got {pool}")
         self.extended = extended
         poses = [pallet_frame_poses(cache) for cache in caches]
         poses = np.concatenate(poses) if poses else np.zeros((0, 3))
@@ -79,10 +89,30 @@ class PoseViews:
         self.camera = camera
         self.scale = np.array([along, lateral, math.radians(heading_deg)])
         self.deepest = float(np.max(self.poses[:, 0]))  # the demonstrations' full insertion
+        self._pool: tuple[np.ndarray, np.ndarray] | None = None
+        if pool:
+            rng = np.random.default_rng(pool_seed)
+            chunks = [self._render(min(256, pool - k), rng) for k in _progress(pool, progress)]
+            self._pool = (
+                np.concatenate([c[0] for c in chunks]),
+                np.concatenate([c[1] for c in chunks]),
+            )
 
     def batch(self, count: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """``count`` views ``(count, 3, H, W) uint8`` and their ``pose_target`` ``(count, 3)``
         (``(count, 6)`` with ``extended``)."""
+        if self._pool is None:
+            images, poses = self._render(count, rng)
+        else:
+            index = rng.integers(len(self._pool[0]), size=count)
+            images, poses = self._pool[0][index], self._pool[1][index]
+        return (
+            torch.from_numpy(images).permute(0, 3, 1, 2),
+            torch.from_numpy(pose_target(poses, self.extended)),
+        )
+
+    def _render(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` fresh views ``(count, H, W, 3) uint8`` and their poses ``(count, 3)``."""
         side = self.camera.resolution
         images = np.empty((count, side, side, 3), np.uint8)
         poses = np.empty((count, 3))
@@ -98,7 +128,14 @@ class PoseViews:
             images[k] = self.camera.render(truck, origin)
             poses[k] = pose
             k += 1
-        return (
-            torch.from_numpy(images).permute(0, 3, 1, 2),
-            torch.from_numpy(pose_target(poses, self.extended)),
-        )
+        return images, poses
+
+
+def _progress(total: int, show: bool):
+    """Chunk starts ``0, 256, …`` below ``total``, with a bar of views when ``show``."""
+    from tqdm import tqdm
+
+    with tqdm(total=total, desc="rendering views", unit="view", disable=not show) as bar:
+        for start in range(0, total, 256):
+            yield start
+            bar.update(min(256, total - start))
