@@ -199,6 +199,7 @@ class BulletSim:
         self._from_com = client.invertTransform(*inertial)
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB011E7]))
         self.drive.reset()
+        self._swivel_target = 0.0  # the swivel motor's last target, rad
         self.time = 0.0
         self.steps = 0
         self.max_contact_area_seen = 0.0
@@ -225,7 +226,7 @@ class BulletSim:
         self.drive.set_command(command)
         speeds, swivels = self.drive.advance(self.substeps)
         radius, limit = self.build.wheel_radius, self.params.max_swivel
-        previous = self.drive_swivel_target if self.steps else 0.0
+        previous = self._swivel_target
         touched = False
         for speed, swivel in zip(speeds, swivels):
             target = max(-limit, min(limit, swivel + swivel_error))
@@ -252,7 +253,7 @@ class BulletSim:
                 touched = any(
                     point[9] > TOUCH_FORCE for point in client.getContactPoints(truck, self._pallet)
                 )
-        self.drive_swivel_target = previous
+        self._swivel_target = previous
         self.steps += 1
         self.time = self.steps * self.control_period
         forward, yaw_rate = self._read_state()
