@@ -1,6 +1,9 @@
 """BulletSim beside KinematicSim: physics steps/s, camera frames/s, closed-loop real time.
 
-    python benchmarks/pybullet.py
+    python benchmarks/pybullet_sim.py
+
+(Not ``pybullet.py``: a script's folder comes first on the import path, and a file of
+that name would stand in for the pybullet package.)
 
 On one core, each figure the median of 7 interleaved repeats, both simulators in the
 same run:
