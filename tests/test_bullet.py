@@ -128,7 +128,7 @@ def test_the_top_view_is_the_kinematic_camera_s_window():
         reference = kinematic_camera.render(truck, situation.pallet_pose).astype(int)
         difference = np.abs(ours - reference).sum(axis=-1)
         # Same colours and placement; only the anti-aliasing of edges differs.
-        assert difference.mean() < 1.0
+        assert difference.mean() < 0.4
         assert (difference > 60).sum() < 128  # edge pixels: under 0.5 % of 25 600
 
 

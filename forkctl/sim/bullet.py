@@ -127,6 +127,7 @@ class BulletSim:
             raise ValueError("BulletSim: physics_rate must be a multiple of control_rate")
         self.params, self.pallet, self.build = params, pallet, build
         self.noise, self.render = noise, render
+        self.supersample = supersample
         self.camera = BulletCamera(camera, resolution, supersample) if render else None
         self.control_period = 1.0 / control_rate
         self.substeps = int(round(substeps))
@@ -276,8 +277,9 @@ class BulletSim:
     def top_view_camera(self, resolution: int = 160) -> BulletTopViewCamera:
         """This vehicle's top view at ``resolution`` for any relative pose
         (``forkctl.interface.TopViewRenderer``), rendered by pybullet."""
-        supersample = self.camera.supersample if self.camera is not None else 2
-        return BulletTopViewCamera(resolution, self.params, self.pallet, self.build, supersample)
+        return BulletTopViewCamera(
+            resolution, self.params, self.pallet, self.build, self.supersample
+        )
 
     # -- state and checks --------------------------------------------------------------------
     @property

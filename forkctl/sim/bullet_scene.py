@@ -355,8 +355,13 @@ class BulletCamera:
         """The ``(resolution, resolution, 3) uint8`` image from the truck at ``truck``."""
         c, s = math.cos(truck.yaw), math.sin(truck.yaw)
         if self.kind == "top":
-            ahead = self.extent - self.behind - self.extent / 2  # window centre, truck frame
-            x, y = truck.x + c * ahead, truck.y + s * ahead
+            # The window's centre in the truck frame, moved by half a rendered pixel forward
+            # and to the right: TinyRenderer samples each pixel at its corner (row r at
+            # x = centre − ½ px, column k at y = centre + ½ px), the kinematic camera at
+            # its centre; after the shift both sample the same points.
+            half = self.extent / (2 * self.resolution * self.supersample)
+            ahead = self.extent / 2 - self.behind + half
+            x, y = truck.x + c * ahead + s * half, truck.y + s * ahead - c * half
             view = client.computeViewMatrix([x, y, _TOP_HEIGHT], [x, y, 0.0], [c, s, 0.0])
             projection = self._top_projection
             side = self.resolution * self.supersample
