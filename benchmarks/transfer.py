@@ -12,8 +12,10 @@ folders demonstrations recorded on ``--vehicle kinematic`` and ``--vehicle pybul
    head sees the world only through this pose.
 2. Closed loop, on KNOWN × K attempts: the policy on ``KinematicSim``; on pybullet's
    physics with the kinematic simulator's renderer (``HybridSim`` below: the truck and
-   pallet of ``BulletSim``, the images of ``TopViewCamera``); and on ``BulletSim``. The
-   first step isolates the dynamics, the second the renderer.
+   pallet of ``BulletSim``, the images of ``TopViewCamera``); on ``BulletSim``; and on
+   ``BulletSim`` with its camera supersampled 4× instead of 2× (closer to the kinematic
+   camera's exact pixel coverage). The first step isolates the dynamics, the rest the
+   renderer.
 """
 
 from __future__ import annotations
@@ -76,6 +78,7 @@ def main() -> None:
         ("kinematic simulator", KinematicSim),
         ("pybullet physics, kinematic renderer", HybridSim),
         ("pybullet", BulletSim),
+        ("pybullet, 4× supersampled camera", partial(BulletSim, supersample=4)),
     ):
         result = evaluate(policy, vehicle, KNOWN, attempts=args.attempts, progress=False)
         print(f"   {name:<38} {result.summary()}")

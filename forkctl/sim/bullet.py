@@ -128,7 +128,8 @@ class BulletSim:
         self.params, self.pallet, self.build = params, pallet, build
         self.noise, self.render = noise, render
         self.supersample = supersample
-        self.camera = BulletCamera(camera, resolution, supersample) if render else None
+        view = BulletCamera(camera, resolution, supersample)  # validates even without images
+        self.camera = view if render else None
         self.control_period = 1.0 / control_rate
         self.substeps = int(round(substeps))
         self.physics_dt = 1.0 / physics_rate

@@ -30,7 +30,9 @@ surface has exactly its colour, like the kinematic camera's):
   down from 1 km with a field of view that spans the window on the floor; a point at the
   truck's roof (2 m) is imaged 0.2 % off the orthographic position, a pallet's top
   0.014 %. It renders at ``supersample``× the resolution and box-averages, the
-  anti-aliasing that the kinematic camera computes exactly.
+  anti-aliasing that the kinematic camera computes exactly, and its window is shifted
+  by half a rendered pixel, because TinyRenderer samples pixels at a corner, not at the
+  centre as the kinematic camera does.
 - ``mast``: a perspective camera on the mast, 2.3 m up at the carriage, looking ahead and
   down at the floor 4 m before the forks (75° field of view).
 """
