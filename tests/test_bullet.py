@@ -149,3 +149,17 @@ def test_bad_settings_are_one_line_errors():
         BulletSim(timeout=math.nan)
     with pytest.raises(ValueError, match="multiple"):
         BulletSim(physics_rate=205.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("grid", ["known", "unknown-position", "unknown-both"])
+def test_the_mpc_expert_copes_with_pybullet_physics_on_every_grid(grid):
+    from forkctl.bench.evaluate import evaluate
+    from forkctl.planning.expert import MPCExpert
+    from forkctl.world.situations import GRIDS
+
+    result = evaluate(
+        MPCExpert, partial(BulletSim, render=False), GRIDS[grid], attempts=5, progress=False
+    )
+    # The goal: ≥ 98 % success and ≥ 95 % clean success (measured: 100 % and 100 %).
+    assert result.success_rate >= 0.98 and result.clean_success_rate >= 0.95
