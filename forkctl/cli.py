@@ -642,7 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         metavar="N",
         help="render N pose views once and sample batches from them (0: fresh views every "
-        "batch, default); for slow renderers, e.g. 20000 for --vehicle pybullet",
+        "batch, default); for slow renderers, e.g. 30000 for --vehicle pybullet",
     )
     _add_vehicle(trainer)
     _add_rollouts(trainer, every=1)

@@ -205,3 +205,23 @@ def test_cli_eval_stop_prints_a_zero_table(capsys, tmp_path):
 def test_cli_rejects_an_unknown_policy(capsys):
     assert main(["eval", "--policy", "nope", "--workers", "0"]) == 2
     assert "unknown policy" in capsys.readouterr().err
+
+
+def test_policies_that_take_a_camera_get_the_driven_vehicle_s():
+    from forkctl.bench.registry import with_vehicle_camera
+    from forkctl.sim.camera import TopViewCamera
+
+    def perceiving(camera=None):
+        return camera
+
+    bound = with_vehicle_camera(perceiving, partial(KinematicSim, render=False), resolution=64)
+    camera = bound()
+    assert isinstance(camera, TopViewCamera) and camera.resolution == 64
+    assert with_vehicle_camera(StopPolicy, KinematicSim) is StopPolicy  # takes none: unchanged
+
+    class Blind:  # a vehicle without the rendering capability
+        def reset(self, situation, seed=0): ...
+
+        def step(self, command): ...
+
+    assert with_vehicle_camera(perceiving, Blind) is perceiving
