@@ -43,7 +43,7 @@ from forkctl.sim.bullet_scene import (
     connect,
     load_truck,
 )
-from forkctl.sim.kinematic import NoiseConfig, RunEndedError, Workspace
+from forkctl.sim.kinematic import NO_NOISE, NoiseConfig, RunEndedError, Workspace
 from forkctl.types import Command, Observation, Outcome, Pose2D, Privileged, StepResult, Twist
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import START_POSE, Situation, StartPerturbation
@@ -215,14 +215,9 @@ class BulletSim:
         """Apply ``command`` for one control period (``substeps`` physics steps)."""
         if self._outcome is not Outcome.RUNNING:
             raise RunEndedError("BulletSim.step: the run has ended; call reset(situation, seed)")
-        slip = swivel_error = twist_noise_linear = twist_noise_angular = 0.0
-        if self.noise:
-            noise = self._rng.standard_normal(4).tolist()
-            config = self.noise_config
-            slip = config.slip_sigma * noise[0]
-            swivel_error = config.swivel_sigma * noise[1]
-            twist_noise_linear = config.twist_linear_sigma * noise[2]
-            twist_noise_angular = config.twist_angular_sigma * noise[3]
+        slip, swivel_error, twist_noise_linear, twist_noise_angular = (
+            self.noise_config.draw(self._rng) if self.noise else NO_NOISE
+        )
         client, truck = self._client, self._truck
         drive_joint, swivel_joint = self._joints["drive_axle"], self._joints["swivel"]
         self.drive.set_command(command)

@@ -67,6 +67,21 @@ class NoiseConfig:
     twist_angular_sigma: float = 0.005
     """Measured yaw rate noise, rad/s."""
 
+    def draw(self, rng: np.random.Generator) -> tuple[float, float, float, float]:
+        """One control step's ``(slip, swivel error, twist linear, twist angular)`` noise,
+        from four standard normal draws of ``rng``."""
+        noise = rng.standard_normal(4).tolist()
+        return (
+            self.slip_sigma * noise[0],
+            self.swivel_sigma * noise[1],
+            self.twist_linear_sigma * noise[2],
+            self.twist_angular_sigma * noise[3],
+        )
+
+
+NO_NOISE = (0.0, 0.0, 0.0, 0.0)
+"""``NoiseConfig.draw``'s result with the noise switched off."""
+
 
 @dataclass(frozen=True)
 class Workspace:
@@ -175,14 +190,9 @@ class KinematicSim:
         """Apply ``command`` for one control period."""
         if self._outcome is not Outcome.RUNNING:
             raise RunEndedError("KinematicSim.step: the run has ended; call reset(situation, seed)")
-        slip = swivel_error = twist_noise_linear = twist_noise_angular = 0.0
-        if self.noise:
-            noise = self._rng.standard_normal(4).tolist()
-            config = self.noise_config
-            slip = config.slip_sigma * noise[0]
-            swivel_error = config.swivel_sigma * noise[1]
-            twist_noise_linear = config.twist_linear_sigma * noise[2]
-            twist_noise_angular = config.twist_angular_sigma * noise[3]
+        slip, swivel_error, twist_noise_linear, twist_noise_angular = (
+            self.noise_config.draw(self._rng) if self.noise else NO_NOISE
+        )
         drive, dt, wheelbase = self.drive, self.substep, self.params.wheelbase
         drive.set_command(command)
         speed, swivel = drive.speed, drive.swivel
