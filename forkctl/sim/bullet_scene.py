@@ -356,24 +356,23 @@ class BulletCamera:
     def render(self, client, truck: Pose2D, fork_heel: float) -> np.ndarray:
         """The ``(resolution, resolution, 3) uint8`` image from the truck at ``truck``."""
         c, s = math.cos(truck.yaw), math.sin(truck.yaw)
+        side = self.resolution * self.supersample  # rendered pixels per image side
         if self.kind == "top":
             # The window's centre in the truck frame, moved by half a rendered pixel forward
             # and to the right: TinyRenderer samples each pixel at its corner (row r at
             # x = centre − ½ px, column k at y = centre + ½ px), the kinematic camera at
             # its centre; after the shift both sample the same points.
-            half = self.extent / (2 * self.resolution * self.supersample)
+            half = self.extent / (2 * side)
             ahead = self.extent / 2 - self.behind + half
             x, y = truck.x + c * ahead + s * half, truck.y + s * ahead - c * half
             view = client.computeViewMatrix([x, y, _TOP_HEIGHT], [x, y, 0.0], [c, s, 0.0])
             projection = self._top_projection
-            side = self.resolution * self.supersample
         else:
             eye = [truck.x + c * fork_heel, truck.y + s * fork_heel, self.mast_height]
             reach = fork_heel + self.mast_look_ahead
             target = [truck.x + c * reach, truck.y + s * reach, 0.0]
             view = client.computeViewMatrix(eye, target, [0.0, 0.0, 1.0])
             projection = self._mast_projection
-            side = self.resolution * self.supersample
         _w, _h, rgba, _depth, _seg = client.getCameraImage(
             side,
             side,
