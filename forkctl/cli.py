@@ -61,6 +61,27 @@ def _vehicle(args: argparse.Namespace, command: str, **options):
         return None
 
 
+def _add_grid(parser: argparse.ArgumentParser, default: str, sample_seed: int) -> None:
+    """``--grid`` (a paper grid or ``domain``) with ``--samples`` and ``--sample-seed``."""
+    parser.add_argument(
+        "--grid",
+        choices=[*sorted(GRIDS), "domain"],
+        default=default,
+        help="a grid of the paper, or 'domain': a random sample of the whole domain",
+    )
+    parser.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
+    parser.add_argument(
+        "--sample-seed", type=int, default=sample_seed, help="seed of --grid domain"
+    )
+
+
+def _situations(args: argparse.Namespace) -> tuple[Situation, ...]:
+    """The situations ``--grid`` (with ``--samples``, ``--sample-seed``) names."""
+    if args.grid == "domain":
+        return DOMAIN.sample(args.samples, seed=args.sample_seed)
+    return GRIDS[args.grid]
+
+
 def _add_workers(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--workers", type=int, help="processes (0: in this process); default all cores"
@@ -83,21 +104,16 @@ def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
 def _eval(args: argparse.Namespace) -> int:
     from forkctl.bench.evaluate import evaluate
     from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
-    from forkctl.bench.registry import UnknownPolicyError, resolve_factory, with_vehicle_camera
+    from forkctl.bench.registry import UnknownPolicyError, policy_factory, with_vehicle_camera
 
     try:
-        factory = resolve_factory(args.policy)
-    except UnknownPolicyError as error:
+        factory, _ = policy_factory(args.policy, args.checkpoint)
+    except (UnknownPolicyError, ValueError, FileNotFoundError) as error:
         print(f"forkctl eval: {error}", file=sys.stderr)
         return 2
-    if args.grid == "domain":
-        situations = DOMAIN.sample(args.samples, seed=args.sample_seed)
-    else:
-        situations = GRIDS[args.grid]
+    situations = _situations(args)
     # Policies that never look at the image (the MPC expert) declare it: skip the camera.
     render = not args.no_render and getattr(factory, "uses_image", True)
-    if args.checkpoint:
-        factory = partial(factory, checkpoint=args.checkpoint)
     vehicle = _vehicle(args, "eval", noise=not args.no_noise, render=render)
     if vehicle is None:
         return 2
@@ -178,7 +194,7 @@ def _learn_online(args: argparse.Namespace) -> int:
         config = HebbianConfig(variant=args.variant, features=args.features, **overrides)
         learner = HebbianPolicy(config, camera=camera)
     seeds = range(args.first_seed, args.first_seed + args.attempts)
-    episodes = [(s, k) for s in GRIDS[args.grid] for k in seeds]
+    episodes = [(s, k) for s in _situations(args) for k in seeds]
     stats = learn_online(
         learner,
         MPCExpert(style_seed=0, state_feedback=args.state_feedback),
@@ -206,10 +222,7 @@ def _demos(args: argparse.Namespace) -> int:
     vehicle = _vehicle(args, "demos", resolution=args.resolution)
     if vehicle is None:
         return 2
-    if args.grid == "domain":
-        situations = DOMAIN.sample(args.samples, seed=args.sample_seed)
-    else:
-        situations = GRIDS[args.grid]
+    situations = _situations(args)
     episodes = [(s, k) for s in situations for k in range(args.runs_per_situation)]
     dataset = DatasetRecorder(root=args.out, storage=args.storage, image_format=args.image_format)
     with _executor(args.workers) as executor:
@@ -470,6 +483,205 @@ def _export_onnx(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    import shlex
+    import time
+
+    from forkctl.bench.report import write_report
+    from forkctl.bench.suite import DEFAULT_POLICIES, SETS, run_bench
+
+    policies = _names(args.policy) or list(DEFAULT_POLICIES)
+    vehicles = _names(args.vehicle) or ["kinematic"]
+    sets = _names(args.sets) or list(SETS)
+    unknown = [s for s in sets if s not in SETS]
+    if unknown:
+        print(
+            f"forkctl bench: unknown set {unknown[0]!r}; sets are {', '.join(SETS)}",
+            file=sys.stderr,
+        )
+        return 2
+    checkpoints = {}
+    for item in args.checkpoint or []:
+        policy, _, path = item.partition("=")
+        if not path:
+            print(f"forkctl bench: --checkpoint takes POLICY=FILE, got {item!r}", file=sys.stderr)
+            return 2
+        checkpoints[policy] = path
+    command = "forkctl " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    start = time.perf_counter()
+    interrupted = False
+    bench = None
+    with _executor(args.workers) as executor:
+        try:
+            bench = run_bench(
+                policies,
+                vehicles,
+                {name: _subsample(SETS[name], args.subsample) for name in sets},
+                attempts=args.attempts,
+                checkpoints=checkpoints,
+                out=args.out,
+                executor=executor,
+                progress=not args.no_progress,
+                rate_steps=args.rate_steps,
+            )
+        except KeyboardInterrupt:
+            interrupted = True
+    if interrupted:
+        print(
+            f"\nforkctl bench: interrupted; every finished pair is kept in {args.out}/cells, "
+            "and the same command picks them up",
+            file=sys.stderr,
+        )
+        return 130
+    wall = time.perf_counter() - start
+    print()
+    print(bench.table())
+    print()
+    print(bench.details())
+    report = write_report(bench, args.out, command=command, wall_seconds=wall)
+    results = Path(args.out) / "results.json"
+    print(f"\nbench finished in {wall / 60:.1f} min; wrote {report}, {results}")
+    return 1 if bench.failures else 0
+
+
+def _subsample(situations, count: int | None):
+    """``count`` situations spread evenly over ``situations`` (all of them for ``None``)."""
+    if not count or count >= len(situations):
+        return situations
+    step = len(situations) / count
+    return tuple(situations[int(i * step)] for i in range(count))
+
+
+def _names(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+def _zoo(args: argparse.Namespace) -> int:
+    from forkctl.zoo import SHIPPED, shipped
+
+    if args.zoo_command == "rebuild":
+        return _zoo_rebuild(args)
+    if args.zoo_command == "show":
+        entry = SHIPPED.get(args.policy)
+        if entry is None:
+            print(
+                f"forkctl zoo: no shipped policy {args.policy!r}; shipped: {', '.join(SHIPPED)}",
+                file=sys.stderr,
+            )
+            return 2
+        import json
+
+        print(f"{entry.policy}: {entry.path}{'' if entry.path.is_file() else ' (missing)'}")
+        print(entry.summary)
+        print(json.dumps(entry.provenance(), indent=1))
+        return 0
+    for entry in SHIPPED.values():
+        found = shipped(entry.policy)
+        size = f"{found.path.stat().st_size / 1e6:.2f} MB" if found else "missing"
+        print(f"{entry.policy:10s} {entry.file:15s} {size:>10s}  {entry.summary}")
+    return 0
+
+
+def _zoo_rebuild(args: argparse.Namespace) -> int:
+    import json
+    import shlex
+    import shutil
+    import subprocess
+    import time
+
+    from forkctl.zoo import (
+        OUTPUTS,
+        PRODUCED_BY,
+        REBUILD,
+        ZOO_DIR,
+        dataset_checksum,
+        sha256,
+        step_argv,
+    )
+
+    work = Path(args.work)
+    out = Path(args.out) if args.out else ZOO_DIR
+    work.mkdir(parents=True, exist_ok=True)
+    log_path = work / "rebuild.json"
+    log = json.loads(log_path.read_text()) if log_path.is_file() else {}
+    steps = [s for s in REBUILD if not args.only or s.name in args.only]
+    for step in steps:
+        argv = step_argv(step, work, small=args.small)
+        line = "forkctl " + shlex.join(argv)
+        done = log.get(step.name)
+        if args.resume and done and done.get("argv") == argv and done.get("rc") == 0:
+            print(
+                f"zoo rebuild: {step.name}: done in an earlier run ({done['seconds'] / 60:.1f} min)"
+            )
+            continue
+        print(f"zoo rebuild: {step.name}: {line}", flush=True)
+        start = time.perf_counter()
+        quiet = args.no_progress and argv[0] in ("demos", "train", "learn-online")
+        rc = main([*argv, *(["--no-progress"] if quiet else [])])
+        entry = {"argv": argv, "command": line, "rc": rc, "seconds": time.perf_counter() - start}
+        # Re-read before writing: rebuilds of other steps may share the folder.
+        log = json.loads(log_path.read_text()) if log_path.is_file() else {}
+        log[step.name] = entry
+        partial_log = log_path.with_name("rebuild.json.partial")
+        partial_log.write_text(json.dumps(log, indent=1))
+        partial_log.replace(log_path)
+        if rc != 0:
+            print(f"forkctl zoo rebuild: {step.name} failed (exit {rc}): {line}", file=sys.stderr)
+            return rc
+    try:
+        commit = subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parent,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = "unknown (not a git checkout)"
+    demos = work / "domain_fb"
+    checksum = dataset_checksum(demos) if demos.is_dir() else None
+    out.mkdir(parents=True, exist_ok=True)
+    written = 0
+    for name, source in OUTPUTS.items():
+        source = Path(source.replace("{work}", str(work)))
+        needed = PRODUCED_BY[name]
+        if not source.is_file() or any(log.get(n, {}).get("rc") != 0 for n in needed):
+            continue
+        shutil.copyfile(source, out / name)
+        provenance = {
+            "file": name,
+            "sha256": sha256(out / name),
+            "commands": [log[n]["command"] for n in needed],
+            "reproduce": f"forkctl zoo rebuild --only {' '.join(shlex.quote(n) for n in needed)}",
+            "wall_time_min": round(sum(log[n]["seconds"] for n in needed) / 60, 1),
+            "demonstrations_sha256": checksum,
+            "commit": commit,
+            "small": bool(args.small),
+            "results_at_training_time": _training_results(source),
+        }
+        (out / f"{name}.provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")
+        written += 1
+        print(f"zoo rebuild: wrote {out / name} ({(out / name).stat().st_size / 1e6:.2f} MB)")
+    total = sum(entry["seconds"] for entry in log.values())
+    print(f"zoo rebuild: {written} files in {out}; {total / 60:.1f} min of steps in all")
+    return 0
+
+
+def _training_results(path: Path) -> dict:
+    """What a rebuilt file scored while it was made: the kept epoch's validation rollouts
+    (CNN-LSTM checkpoints), nothing else for the others."""
+    if path.suffix != ".pt":
+        return {}
+    from forkctl.learning.cnn_lstm import load_checkpoint
+
+    _, payload = load_checkpoint(path)
+    row = payload.get("row") or {}
+    keys = ("epoch", "rollout_success", "rollout_clean_success", "val_loss", "train_loss")
+    return {k: row[k] for k in keys if k in row} | {
+        "rollouts": "DOMAIN.stratified(40, seed=7), attempt seeds 10000…"
+    }
+
+
 def build_parser() -> argparse.ArgumentParser:
     from forkctl.bench.registry import POLICIES
     from forkctl.learning.cnn_lstm.recipes import DEFAULT_RECIPE, RECIPES
@@ -491,14 +703,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME",
         help=f"registered ({', '.join(POLICIES)}) or module:factory",
     )
-    evaluate.add_argument(
-        "--grid",
-        choices=[*sorted(GRIDS), "domain"],
-        default="known",
-        help="a grid of the paper, or 'domain': a random sample of the domain",
-    )
-    evaluate.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
-    evaluate.add_argument("--sample-seed", type=int, default=0, help="seed of --grid domain")
+    _add_grid(evaluate, "known", sample_seed=0)
     evaluate.add_argument("--attempts", type=int, default=5)
     evaluate.add_argument("--json", metavar="FILE", help="write every run and the aggregates here")
     evaluate.add_argument(
@@ -523,9 +728,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="The MPC expert drives every situation of a grid RUNS times (seed k, style k); "
         "each run is recorded as a ROS 2 bag into the dataset folder OUT (created or extended).",
     )
-    demos.add_argument("--grid", choices=[*sorted(GRIDS), "domain"], default="known")
-    demos.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
-    demos.add_argument("--sample-seed", type=int, default=1, help="seed of --grid domain")
+    _add_grid(demos, "known", sample_seed=1)
     demos.add_argument("--runs-per-situation", type=int, default=5)
     demos.add_argument(
         "--nominal-style",
@@ -697,6 +900,71 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("out", metavar="OUT.onnx")
     export.set_defaults(run=_export_onnx)
 
+    bench = commands.add_parser(
+        "bench",
+        help="every policy against every other on every vehicle, one table and a report",
+        description="Runs each policy on each vehicle over the paper's three grids and a "
+        "held-out sample of the whole domain, ATTEMPTS times each, and prints one comparison "
+        "table; OUT gets report.md, results.json and figures. Learned policies load their "
+        "shipped checkpoints unless --checkpoint says otherwise. Finished pairs are kept in "
+        "OUT/cells: the same command after an interruption goes on where it stopped.",
+    )
+    bench.add_argument(
+        "--policy",
+        metavar="A,B,…",
+        help="policies, comma-separated (default: every registered one)",
+    )
+    bench.add_argument(
+        "--vehicle", metavar="A,B,…", help="vehicles, comma-separated (default kinematic)"
+    )
+    bench.add_argument(
+        "--sets",
+        metavar="A,B,…",
+        help="known, unknown-position, unknown-both, held-out (default: all four)",
+    )
+    bench.add_argument("--attempts", type=int, default=5)
+    bench.add_argument(
+        "--subsample",
+        type=int,
+        metavar="N",
+        help="only N situations of each set, spread evenly over it (a quick look)",
+    )
+    bench.add_argument(
+        "--checkpoint",
+        action="append",
+        metavar="POLICY=FILE",
+        help="a checkpoint for one policy instead of the shipped one (repeatable)",
+    )
+    bench.add_argument("--out", default="results/bench", metavar="DIR")
+    bench.add_argument(
+        "--rate-steps", type=int, default=100, help="steps of the inference-rate measurement"
+    )
+    _add_workers(bench)
+    bench.add_argument("--no-progress", action="store_true")
+    bench.set_defaults(run=_bench)
+
+    zoo = commands.add_parser(
+        "zoo",
+        help="the shipped pretrained policies: list, show provenance, rebuild from scratch",
+        description="list: the shipped files; show POLICY: one file's provenance; rebuild: "
+        "every shipped file from scratch on this machine (demonstrations, training, online "
+        "learning, ONNX), written into the package (or --out).",
+    )
+    zoo_commands = zoo.add_subparsers(dest="zoo_command")
+    zoo_commands.add_parser("list")
+    show = zoo_commands.add_parser("show")
+    show.add_argument("policy")
+    rebuild = zoo_commands.add_parser("rebuild")
+    rebuild.add_argument("--work", default="results/zoo", metavar="DIR", help="scratch folder")
+    rebuild.add_argument("--out", metavar="DIR", help="where the files go (default: the package)")
+    rebuild.add_argument("--small", action="store_true", help="a few situations and one epoch")
+    rebuild.add_argument("--only", nargs="+", metavar="STEP", help="run only these steps")
+    rebuild.add_argument(
+        "--resume", action="store_true", help="skip steps that finished in an earlier run"
+    )
+    rebuild.add_argument("--no-progress", action="store_true")
+    zoo.set_defaults(run=_zoo, zoo_command="list")
+
     online = commands.add_parser(
         "learn-online",
         help="teach a qhebb/solar policy online while the MPC expert drives",
@@ -724,7 +992,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_state_feedback(online)
     _add_vehicle(online)
-    online.add_argument("--grid", choices=sorted(GRIDS), default="known")
+    _add_grid(online, "known", sample_seed=1)
     online.add_argument("--attempts", type=int, default=5)
     online.add_argument(
         "--gamma",

@@ -108,6 +108,30 @@ class RunRecord:
             record["commands"] = np.round(self.commands, 4).tolist()
         return record
 
+    @classmethod
+    def from_dict(cls, record: dict) -> RunRecord:
+        """The record ``to_dict`` wrote (without a path and commands where it left them out)."""
+
+        def number(key: str) -> float:
+            value = record.get(key)
+            return math.nan if value is None else float(value)
+
+        return cls(
+            situation=Situation(**record["situation"]),
+            attempt=int(record["attempt"]),
+            seed=int(record["seed"]),
+            outcome=Outcome(record["outcome"]),
+            success=bool(record["success"]),
+            clean_success=bool(record["clean_success"]),
+            duration=float(record["duration"]),
+            path=np.asarray(record.get("path", []), dtype=float).reshape(-1, 3),
+            commands=np.asarray(record.get("commands", []), dtype=float).reshape(-1, 2),
+            insertion_depth=number("insertion_depth"),
+            lateral_error=number("lateral_error"),
+            heading_error=number("heading_error"),
+            max_contact_area=number("max_contact_area"),
+        )
+
 
 def _json_float(value: float) -> float | None:
     return None if math.isnan(value) else float(value)
@@ -350,14 +374,15 @@ def run_batches(
     function: Callable[..., list],
     batches: Sequence[tuple],
     executor: Executor | None = None,
-    progress: bool = True,
+    progress: bool | tqdm = True,
     desc: str = "run",
     total: int | None = None,
 ) -> list[list]:
     """``[function(*batch) for batch in batches]`` on ``executor``, in the batches' order.
 
     ``function`` returns a list per batch (one item per run); the progress bar counts
-    items as batches finish (``total``: the expected count). ``executor=None`` makes a
+    items as batches finish (``total``: the expected count; ``progress`` may be a
+    ``tqdm`` bar of the caller's, which then counts on). ``executor=None`` makes a
     process pool over ``min(len(batches), cores)`` workers, shut down afterwards; with a
     process pool ``function`` and the batches must be picklable (checked up front, with
     an error that names what is not). Any executor works: a thread pool, Dask's
@@ -371,10 +396,15 @@ def run_batches(
             _check_picklable(function, batches[0])
         futures = {executor.submit(function, *batch): i for i, batch in enumerate(batches)}
         results: list[list | None] = [None] * len(batches)
-        with tqdm(total=total, disable=not progress, unit="run", desc=desc) as bar:
+        shared = isinstance(progress, tqdm)
+        bar = progress if shared else tqdm(total=total, disable=not progress, unit="run", desc=desc)
+        try:
             for future in as_completed(futures):
                 results[futures[future]] = batch = future.result()
                 bar.update(len(batch))
+        finally:
+            if not shared:
+                bar.close()
     finally:
         if own:
             executor.shutdown(cancel_futures=True)

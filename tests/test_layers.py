@@ -19,6 +19,7 @@ ORDER = [
     "planning",
     "data",
     "learning",
+    "zoo",
     "bench",
     "testing",
     "cli",
@@ -37,7 +38,8 @@ ALLOWED = {
     "planning": BASE | {"kinematics", "world"},
     "data": BASE | {"kinematics", "world", "rollout", "sim"},
     "learning": BASE | {"kinematics", "world", "rollout", "sim", "data"},  # sim: the camera
-    "bench": BASE | {"kinematics", "world", "rollout", "sim"},  # policies by name only
+    "zoo": set(),  # the shipped files and the rebuild's plan: plain data
+    "bench": BASE | {"kinematics", "world", "rollout", "sim", "zoo"},  # policies by name only
     "testing": BASE | {"kinematics", "world", "rollout", "sim"},
     "cli": set(ORDER),
 }

@@ -125,7 +125,7 @@ def test_policy_learns_a_one_dimensional_mapping_online():
 
 
 def test_policy_save_and_load_round_trip(tmp_path):
-    policy = solar_policy()
+    policy = HebbianPolicy(HebbianConfig(variant="solar", self_feedback=True))
     observation = KinematicSim(noise=False).reset(Situation(0, -10, 10))
     policy.learn(observation, Command(0.6, 0.2))
     path = tmp_path / "solar.npz"

@@ -10,6 +10,8 @@ from forkctl.types import Command, Observation
 class StopPolicy:
     """Never moves. Every run times out: the zero line of any result table."""
 
+    uses_image = False
+
     def reset(self) -> None:
         pass
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from forkctl.interface import Policy, Vehicle
 from forkctl.rollout import RunRecord, run_batches, run_episode
@@ -50,7 +51,7 @@ def evaluate(
     situations: Sequence[Situation],
     attempts: int = 5,
     executor: Executor | None = None,
-    progress: bool = True,
+    progress: bool | tqdm = True,
     grid_name: str | None = None,
 ) -> EvaluationResult:
     """Run every situation ``attempts`` times (seeds ``0 … attempts − 1``) and collect the records.
@@ -61,7 +62,7 @@ def evaluate(
         situations: e.g. ``forkctl.KNOWN``.
         attempts: runs per situation (the paper's 5).
         executor: where runs go; ``None`` is a process pool over all cores.
-        progress: show a progress bar.
+        progress: show a progress bar (or count on this ``tqdm`` bar).
         grid_name: stored with the result, selects the paper's figures for tables.
     """
     if attempts < 1:

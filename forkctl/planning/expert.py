@@ -274,3 +274,6 @@ class MPCExpert:
 def state_feedback_expert(**kwargs) -> MPCExpert:
     """``MPCExpert(state_feedback=True)``: replans from the truck's pose every step."""
     return MPCExpert(state_feedback=True, **kwargs)
+
+
+state_feedback_expert.uses_image = False  # type: ignore[attr-defined]

@@ -6,6 +6,10 @@
   recorded frames and views rendered widely around them (``PoseViews``: 0.5 m, 1 m,
   20°). 30 epochs. The policy reads only the image and the speed; training needs the
   recorded ground truth (``forkctl demos`` writes it) and the recording vehicle's camera.
+- ``pose-lstm``: the same split with the paper's controller: the estimated pose and the
+  speed's MLP into a two-layer LSTM (2 × 128) and an MLP head (2 × 128), taught by
+  truncated back-propagation through the recorded runs in 32-step chunks. This is the
+  paper's figure 2 with the CNN's output made the pose; the shipped ``cnn-lstm``.
 - ``bc``: plain behaviour cloning for datasets without ground truth (imported bags):
   80 × 80 images, a 2-layer LSTM, AdamW with a cosine decay and gradient clipping,
   truncated back-propagation through whole runs in 32-step chunks.
@@ -86,6 +90,29 @@ RECIPES = {
             lstm_layers=0,
             head_hidden=256,
             head_layers=3,
+            pose_bottleneck=True,
+            use_angular=False,
+        ),
+    ),
+    "pose-lstm": Recipe(
+        "pose-lstm",
+        epochs=30,
+        pose_weight=1.0,
+        pose_views=192,
+        view_scale=(0.5, 1.0, 20.0),
+        pose_teacher=True,
+        pose_noise=0.0,
+        pose_frames=192,
+        model=CNNLSTMConfig(
+            input_size=160,
+            fovea=(96, 48, 64),
+            pose_head=True,
+            pose_hidden=128,
+            pose_extended=True,
+            lstm_hidden=128,
+            lstm_layers=2,
+            head_hidden=128,
+            head_layers=2,
             pose_bottleneck=True,
             use_angular=False,
         ),

@@ -253,13 +253,19 @@ class HebbianPolicy:
         return policy
 
 
+_NEEDS_CHECKPOINT = (
+    "the {} policy needs --checkpoint FILE.npz (written by forkctl learn-online); an "
+    "untrained linkage decodes nothing"
+)
+
+
 def qhebb_policy(
     checkpoint: str | None = None, camera: TopViewRenderer | None = None, **overrides
 ) -> HebbianPolicy:
     """The ``qhebb`` policy (``forkctl eval --policy qhebb --checkpoint FILE``); ``camera``
     is the driven vehicle's top view (the evaluation passes it)."""
     if checkpoint is None:
-        return HebbianPolicy(HebbianConfig(variant="qhebb", **overrides), camera=camera)
+        raise ValueError(_NEEDS_CHECKPOINT.format("qhebb"))
     return HebbianPolicy.load(checkpoint, camera=camera, variant="qhebb", **overrides)
 
 
@@ -273,5 +279,5 @@ def solar_policy(
     """
     overrides = {"self_feedback": True, **overrides}
     if checkpoint is None:
-        return HebbianPolicy(HebbianConfig(variant="solar", **overrides), camera=camera)
+        raise ValueError(_NEEDS_CHECKPOINT.format("solar"))
     return HebbianPolicy.load(checkpoint, camera=camera, variant="solar", **overrides)

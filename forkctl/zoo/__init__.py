@@ -1,0 +1,231 @@
+"""The shipped pretrained policies: their files, their provenance, and how to rebuild them.
+
+Each shipped file lies in this folder beside ``FILE.provenance.json``: the commands that
+produced it (``REBUILD``, run by ``forkctl zoo rebuild``), the seeds, the checksum of the
+demonstrations it learned from, the commit, the wall time and its results at training
+time. Registered policies (``forkctl eval --policy cnn-lstm``) load the shipped file when
+no ``--checkpoint`` is given.
+
+The plan trains on MPC demonstrations over the whole documented domain (|x| ≤ 6 m,
+−12 ≤ y ≤ −8 m, |θ| ≤ 45°; ``DOMAIN.sample`` with seeds 1–5), never on the held-out
+benchmark sample (``forkctl.bench.suite.HELD_OUT_SEED``) and never selected on it: the
+training's validation rollouts use ``DOMAIN.stratified(40, seed=7)``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+ZOO_DIR = Path(__file__).resolve().parent
+"""Where the shipped files lie (package data)."""
+
+
+@dataclass(frozen=True)
+class Shipped:
+    """One shipped policy file: the registered ``policy`` name that loads it and what it is."""
+
+    policy: str
+    file: str
+    summary: str
+
+    @property
+    def path(self) -> Path:
+        return ZOO_DIR / self.file
+
+    @property
+    def provenance_path(self) -> Path:
+        return ZOO_DIR / f"{self.file}.provenance.json"
+
+    def provenance(self) -> dict:
+        """The provenance record (``{}`` where none was written)."""
+        try:
+            return json.loads(self.provenance_path.read_text())
+        except FileNotFoundError:
+            return {}
+
+
+SHIPPED: dict[str, Shipped] = {
+    shipped.policy: shipped
+    for shipped in (
+        Shipped(
+            "cnn-lstm",
+            "cnn_lstm.pt",
+            "the paper's CNN-LSTM: a pose-estimating CNN and the speed's MLP into a 2-layer "
+            "LSTM and an MLP head (recipe pose-lstm), on MPC demonstrations over the domain",
+        ),
+        Shipped(
+            "cnn-mlp",
+            "cnn_mlp.pt",
+            "the memoryless variant: the same pose-estimating CNN and an MLP controller "
+            "(recipe pose-bottleneck), on the same demonstrations",
+        ),
+        Shipped("onnx", "cnn_lstm.onnx", "the shipped cnn-lstm exported to ONNX"),
+        Shipped(
+            "qhebb",
+            "qhebb.npz",
+            "the qHebb linkage on the pallet-pose front end, taught online by the MPC "
+            "expert over the domain (one round of demonstrations, four while driving)",
+        ),
+        Shipped("solar", "qhebb.npz", "the same linkage driven with SOLAR's self-feedback"),
+    )
+}
+"""Registered policy name → its shipped file."""
+
+
+def shipped(policy: str) -> Shipped | None:
+    """The shipped file of the registered ``policy``, or ``None`` (none ships, or it is missing)."""
+    entry = SHIPPED.get(policy)
+    return entry if entry is not None and entry.path.is_file() else None
+
+
+@dataclass(frozen=True)
+class Step:
+    """One command of the rebuild: ``forkctl ARGV``, with ``{work}`` (the scratch folder) and
+    ``{zoo}`` (where the shipped files go) filled in; ``small`` replaces arguments at the
+    small scale (``--small``: a smoke test of the whole chain)."""
+
+    name: str
+    argv: tuple[str, ...]
+    small: dict[str, str]
+    produces: str | None = None  # the shipped file this step writes, if any
+
+
+def _online(round_: int, beta: float) -> Step:
+    argv = (
+        "learn-online",
+        "--init",
+        f"{{work}}/qhebb_r{round_ - 1}.npz",
+        "--state-feedback",
+        "--grid",
+        "domain",
+        "--samples",
+        "300",
+        "--sample-seed",
+        str(round_ + 1),
+        "--attempts",
+        "1",
+        "--first-seed",
+        str(100 * round_),
+        "--beta",
+        f"{beta:g}",
+        "--seed",
+        str(round_),
+        "--out",
+        f"{{work}}/qhebb_r{round_}.npz",
+    )
+    return Step(f"qhebb round {round_}", argv, {"--samples": "4"})
+
+
+_TRAIN_COMMON = ("--epochs", "20", "--rollout-domain", "full", "--seed", "0")
+
+REBUILD: tuple[Step, ...] = (
+    Step(
+        "demonstrations",
+        (
+            "demos",
+            "--grid",
+            "domain",
+            "--samples",
+            "300",
+            "--sample-seed",
+            "1",
+            "--runs-per-situation",
+            "1",
+            "--state-feedback",
+            "--out",
+            "{work}/domain_fb",
+        ),
+        {"--samples": "6"},
+    ),
+    Step(
+        "cnn-lstm",
+        ("train", "{work}/domain_fb", "--recipe", "pose-lstm", *_TRAIN_COMMON)
+        + ("--out", "{work}/cnn_lstm"),
+        {"--epochs": "1", "--rollouts": "2"},
+    ),
+    Step(
+        "cnn-mlp",
+        ("train", "{work}/domain_fb", "--recipe", "pose-bottleneck", *_TRAIN_COMMON)
+        + ("--out", "{work}/cnn_mlp"),
+        {"--epochs": "1", "--rollouts": "2"},
+    ),
+    Step("onnx", ("export-onnx", "{work}/cnn_lstm/best.pt", "{work}/cnn_lstm.onnx"), {}),
+    Step(
+        "qhebb round 0",
+        (
+            "learn-online",
+            "--variant",
+            "qhebb",
+            "--features",
+            "pallet-pose",
+            "--state-feedback",
+            "--grid",
+            "domain",
+            "--samples",
+            "300",
+            "--sample-seed",
+            "1",
+            "--attempts",
+            "1",
+            "--out",
+            "{work}/qhebb_r0.npz",
+        ),
+        {"--samples": "4"},
+    ),
+    _online(1, 0.5),
+    _online(2, 0.0),
+    _online(3, 0.0),
+    _online(4, 0.0),
+)
+"""The commands that produce every shipped file, in order (``forkctl zoo rebuild``)."""
+
+OUTPUTS: dict[str, str] = {
+    "cnn_lstm.pt": "{work}/cnn_lstm/best.pt",
+    "cnn_mlp.pt": "{work}/cnn_mlp/best.pt",
+    "cnn_lstm.onnx": "{work}/cnn_lstm.onnx",
+    "qhebb.npz": "{work}/qhebb_r4.npz",
+}
+"""Shipped file → the rebuild's output it is copied from."""
+
+PRODUCED_BY: dict[str, tuple[str, ...]] = {
+    "cnn_lstm.pt": ("demonstrations", "cnn-lstm"),
+    "cnn_mlp.pt": ("demonstrations", "cnn-mlp"),
+    "cnn_lstm.onnx": ("demonstrations", "cnn-lstm", "onnx"),
+    "qhebb.npz": tuple(step.name for step in REBUILD if step.name.startswith("qhebb")),
+}
+"""Shipped file → the names of the steps it depends on (its provenance lists their commands)."""
+
+
+def step_argv(step: Step, work: str | Path, small: bool = False) -> list[str]:
+    """The command line of ``step`` with the folders filled in (at the small scale if asked)."""
+    argv = list(step.argv)
+    if small:
+        for flag, value in step.small.items():
+            if flag in argv:
+                argv[argv.index(flag) + 1] = value
+            else:
+                argv += [flag, value]
+    return [a.replace("{work}", str(work)) for a in argv]
+
+
+def sha256(path: str | Path) -> str:
+    """The SHA-256 of a file, hex."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def dataset_checksum(root: str | Path) -> str:
+    """One SHA-256 over a dataset's files (relative names and contents, sorted), so that the
+    same demonstrations give the same checksum wherever they lie."""
+    root = Path(root)
+    digest = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and ".partial" not in p.parts):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(sha256(path).encode())
+    return digest.hexdigest()

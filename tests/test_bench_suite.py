@@ -1,0 +1,148 @@
+"""forkctl bench: every policy on every vehicle, its report, resuming, failures; the zoo."""
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+import forkctl.zoo
+from forkctl import KNOWN, Command, Observation
+from forkctl.bench.suite import HELD_OUT, HELD_OUT_SEED, SETS, run_bench
+from forkctl.cli import main
+from forkctl.world import DOMAIN
+
+TINY = ["--sets", "known,held-out", "--subsample", "2", "--attempts", "1", "--rate-steps", "3"]
+
+
+class Interrupting:
+    """Stands for a user's Ctrl-C in the middle of a bench."""
+
+    uses_image = False
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, observation: Observation) -> Command:
+        raise KeyboardInterrupt
+
+
+def test_the_held_out_sample_is_a_seeded_stratified_sample_of_the_whole_domain():
+    assert HELD_OUT == DOMAIN.stratified(len(HELD_OUT), seed=HELD_OUT_SEED)
+    assert set(SETS) == {"known", "unknown-position", "unknown-both", "held-out"}
+    xs = sorted(s.x for s in HELD_OUT)
+    assert xs[0] < -5.5 and xs[-1] > 5.5  # it reaches the domain's edges
+    training = DOMAIN.stratified(40, seed=7)  # the training's validation rollouts
+    assert not set(HELD_OUT) & set(training)
+
+
+def test_bench_runs_the_policies_and_writes_what_it_ran(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["bench", "--policy", "stop,mpc", *TINY, "--out", str(out), "--workers", "0"]
+    assert main([*argv, "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "paper's CNN-LSTM" in printed and "`mpc` | kinematic | 100.0 / 100.0" in printed
+
+    document = json.loads((out / "results.json").read_text())
+    assert document["config"]["sets"] == ["known", "held-out"]
+    assert document["config"]["held_out_seed"] == HELD_OUT_SEED
+    cells = {c["policy"]: c for c in document["cells"]}
+    assert set(cells) == {"stop", "mpc"}
+    for cell in cells.values():
+        assert [len(cell["runs"][s]) for s in ("known", "held-out")] == [2, 2]
+        ran = [tuple(r["situation"].values()) for r in cell["runs"]["known"]]
+        assert ran == [tuple(vars(s).values()) for s in (KNOWN[0], KNOWN[28])]
+        assert cell["inference_hz"] > 0
+    assert cells["stop"]["metrics"]["known"]["success"] == 0.0
+    assert cells["stop"]["metrics"]["known"]["time_to_pick_s"] is None
+    assert cells["mpc"]["metrics"]["held-out"]["success"] == 1.0
+    assert 8.0 < cells["mpc"]["metrics"]["known"]["path_length_m"] < 20.0
+    assert cells["mpc"]["metrics"]["known"]["lateral_error_m"] < 0.05
+
+    report = (out / "report.md").read_text()
+    assert "| `stop` | kinematic | 0.0 / 0.0 | 0.0 / 0.0 |" in report
+    for figure in ("success_by_set.png", "paths_kinematic.png", "success_map_mpc@kinematic.png"):
+        assert (out / figure).stat().st_size > 10_000
+        assert f"]({figure})" in report
+
+    # The same command again reads every finished pair instead of driving it.
+    saved = {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()}
+    assert main([*argv, "--no-progress"]) == 0
+    assert capsys.readouterr().out.count("finished in an earlier run") == 2
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()} == saved
+
+
+def test_an_interrupted_bench_keeps_the_finished_pairs(tmp_path):
+    sets = {"known": KNOWN[:1]}
+    run = dict(attempts=1, out=tmp_path, executor=ThreadPoolExecutor(1), progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        run_bench(["stop", "test_bench_suite:Interrupting"], ["kinematic"], sets, **run)
+    assert (tmp_path / "cells" / "stop@kinematic.json").is_file()
+    notes = []
+    bench = run_bench(["stop"], ["kinematic"], sets, rate_steps=0, announce=notes.append, **run)
+    saved = tmp_path / "cells" / "stop@kinematic.json"
+    assert notes == [f"stop@kinematic: finished in an earlier run, read from {saved}"]
+    assert len(bench.cells[0].records["known"]) == 1
+
+
+def test_a_pair_that_cannot_run_is_reported_and_the_others_go_on(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["bench", "--policy", "stop,cnn-lstm", *TINY, "--out", str(out), "--workers", "0"]
+    argv += ["--checkpoint", f"cnn-lstm={tmp_path / 'none.pt'}", "--no-progress"]
+    assert main(argv) == 1
+    document = json.loads((out / "results.json").read_text())
+    assert [c["policy"] for c in document["cells"]] == ["stop"]
+    assert "no checkpoint file" in document["failures"]["cnn-lstm@kinematic"]
+    assert "## Failed pairs" in (out / "report.md").read_text()
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_bench_names_an_unknown_set_in_one_line(capsys):
+    assert main(["bench", "--sets", "known,nowhere", "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+
+
+@pytest.mark.parametrize("policy", ["cnn-lstm", "qhebb", "solar", "onnx"])
+def test_a_learned_policy_without_checkpoint_or_shipped_file_says_what_to_pass(
+    policy, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(forkctl.zoo, "ZOO_DIR", tmp_path)  # an installation without the zoo
+    assert main(["eval", "--policy", policy, "--workers", "0", "--no-progress"]) == 2
+    error = capsys.readouterr().err
+    assert "no shipped checkpoint" in error and "--checkpoint" in error
+    assert "Traceback" not in error
+
+
+def test_the_zoo_lists_every_shipped_policy_with_its_provenance(capsys):
+    assert main(["zoo"]) == 0
+    listed = capsys.readouterr().out
+    for policy, entry in forkctl.zoo.SHIPPED.items():
+        assert policy in listed and entry.file in listed
+        assert "missing" not in listed
+        provenance = entry.provenance()
+        assert provenance["sha256"] == forkctl.zoo.sha256(entry.path)
+        assert provenance["commands"][0].startswith("forkctl demos")
+        assert provenance["reproduce"].startswith("forkctl zoo rebuild --only")
+        assert provenance["wall_time_min"] > 0
+
+
+@pytest.mark.parametrize("policy", ["cnn-lstm", "cnn-mlp", "onnx", "qhebb", "solar"])
+def test_the_shipped_policies_load_and_pick_up_pallets(policy, capsys):
+    """Each shipped file drives a KNOWN, an UNKNOWN_BOTH and two held-out placements home."""
+    from forkctl import UNKNOWN_BOTH
+
+    pytest.importorskip("torch" if policy != "onnx" else "onnxruntime")
+    sets = {"mixed": (KNOWN[9], UNKNOWN_BOTH[4], HELD_OUT[0], HELD_OUT[1])}
+    notes = []
+    bench = run_bench(
+        [policy],
+        ["kinematic"],
+        sets,
+        attempts=1,
+        executor=ThreadPoolExecutor(1),
+        progress=False,
+        rate_steps=0,
+        announce=notes.append,
+    )
+    assert not bench.failures
+    assert notes and "the shipped" in notes[0]
+    assert [r.success for r in bench.cells[0].records["mixed"]] == [True] * 4
