@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import sys
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
@@ -206,6 +207,8 @@ def _learn_online(args: argparse.Namespace) -> int:
     )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     learner.save(args.out)
+    stats_path = Path(args.out).with_suffix(".json")  # what this round did, for provenance
+    stats_path.write_text(json.dumps({"beta": args.beta, **stats}, indent=1) + "\n")
     print(
         f"learned from {stats['frames']} frames of {stats['episodes']} runs "
         f"({stats['learner_frames']} frames driven by the learner; {stats['successes']} "
@@ -569,7 +572,6 @@ def _zoo(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
-        import json
 
         print(f"{entry.policy}: {entry.path}{'' if entry.path.is_file() else ' (missing)'}")
         print(entry.summary)
@@ -583,7 +585,6 @@ def _zoo(args: argparse.Namespace) -> int:
 
 
 def _zoo_rebuild(args: argparse.Namespace) -> int:
-    import json
     import shlex
     import shutil
     import subprocess
@@ -669,7 +670,10 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
 
 def _training_results(path: Path) -> dict:
     """What a rebuilt file scored while it was made: the kept epoch's validation rollouts
-    (CNN-LSTM checkpoints), nothing else for the others."""
+    (CNN-LSTM checkpoints), the last round's runs (Hebbian linkages)."""
+    if path.suffix == ".npz":
+        stats = path.with_suffix(".json")
+        return json.loads(stats.read_text()) if stats.is_file() else {}
     if path.suffix != ".pt":
         return {}
     from forkctl.learning.cnn_lstm import load_checkpoint

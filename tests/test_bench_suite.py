@@ -120,7 +120,7 @@ def test_the_zoo_lists_every_shipped_policy_with_its_provenance(capsys):
         assert "missing" not in listed
         provenance = entry.provenance()
         assert provenance["sha256"] == forkctl.zoo.sha256(entry.path)
-        assert provenance["commands"][0].startswith("forkctl demos")
+        assert all(c.startswith("forkctl ") for c in provenance["commands"])
         assert provenance["reproduce"].startswith("forkctl zoo rebuild --only")
         assert provenance["wall_time_min"] > 0
 
@@ -146,3 +146,25 @@ def test_the_shipped_policies_load_and_pick_up_pallets(policy, capsys):
     assert not bench.failures
     assert notes and "the shipped" in notes[0]
     assert [r.success for r in bench.cells[0].records["mixed"]] == [True] * 4
+
+
+@pytest.mark.slow
+def test_zoo_rebuild_runs_end_to_end_at_a_small_scale(tmp_path):
+    """Demonstrations, both trainings, ONNX and five online rounds, then a bench on what it wrote
+    (about 5 minutes on two cores)."""
+    zoo = tmp_path / "zoo"
+    rebuild = ["zoo", "rebuild", "--small", "--work", str(tmp_path / "work"), "--out", str(zoo)]
+    assert main([*rebuild, "--no-progress"]) == 0
+    for name in forkctl.zoo.OUTPUTS:
+        provenance = json.loads((zoo / f"{name}.provenance.json").read_text())
+        assert provenance["sha256"] == forkctl.zoo.sha256(zoo / name)
+        assert provenance["small"] and provenance["wall_time_min"] > 0
+    checkpoints = [
+        f"{policy}={zoo / entry.file}"
+        for policy, entry in forkctl.zoo.SHIPPED.items()
+        if policy != "cnn-mlp"
+    ]
+    argv = ["bench", "--policy", "cnn-lstm,onnx,qhebb,solar", *TINY, "--out", str(tmp_path / "b")]
+    for item in checkpoints:
+        argv += ["--checkpoint", item]
+    assert main([*argv, "--workers", "0", "--no-progress"]) == 0
