@@ -22,16 +22,15 @@ from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
 
-import torch
-
 from forkctl import GRIDS, KinematicSim
 from forkctl.bench.evaluate import evaluate
 from forkctl.learning.cnn_lstm import CNNLSTMPolicy
+from forkctl.learning.cnn_lstm.model import read_payload
 from forkctl.learning.cnn_lstm.train import selection_key
 
 
 def _row(path: Path) -> dict:
-    payload = torch.load(path, map_location="cpu", weights_only=False)
+    payload = read_payload(path)
     return {"epoch": payload["epoch"] + 1, **payload.get("row", {})}
 
 

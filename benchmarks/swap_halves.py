@@ -15,14 +15,15 @@ import argparse
 
 import torch
 
+from forkctl.learning.cnn_lstm.model import read_payload
+
 CONTROLLER = ("velocity", "head", "lstm")
 """The top-level modules of ``CNNLSTM`` that map the pose and the speed to the commands."""
 
 
 def swap(estimator: str, controller: str, out: str) -> list[str]:
     """Write ``out``; return the names of the tensors taken from ``controller``."""
-    base = torch.load(estimator, map_location="cpu", weights_only=False)
-    other = torch.load(controller, map_location="cpu", weights_only=False)
+    base, other = read_payload(estimator), read_payload(controller)
     if base["config"] != other["config"]:
         raise SystemExit(f"{estimator} and {controller} differ in architecture")
     state = dict(base["state_dict"])
@@ -32,7 +33,7 @@ def swap(estimator: str, controller: str, out: str) -> list[str]:
         {
             **base,
             "state_dict": state,
-            "swapped": {"estimator": estimator, "controller": controller},
+            "swapped": {"estimator": str(estimator), "controller": str(controller)},
         },
         out,
     )

@@ -758,3 +758,28 @@ def test_the_bottleneck_recipe_refuses_datasets_without_ground_truth(
     )
     with pytest.raises(ValueError, match="recorded truck and pallet poses"):
         train_tiny(tmp_path, tiny_cache, recipe)
+
+
+class _RunsCode:
+    """A pickle that calls a function when loaded (what a crafted checkpoint does)."""
+
+    def __reduce__(self):
+        return (print, ("code from the checkpoint ran",))
+
+
+def test_a_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path, capsys):
+    """A .pt that would run code when unpickled is refused, by every path that loads one."""
+    from forkctl.cli import main
+    from forkctl.learning.cnn_lstm.model import read_payload
+
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "forkctl-cnn-lstm-1", "payload": _RunsCode()}, evil)
+    with pytest.raises(ValueError, match="refused: not a plain forkctl checkpoint"):
+        read_payload(evil)
+    with pytest.raises(ValueError, match="refused"):
+        load_checkpoint(evil)
+    with pytest.raises(ValueError, match="refused"):
+        main(["export-onnx", str(evil), str(tmp_path / "m.onnx")])
+    with pytest.raises(ValueError, match="refused"):
+        CNNLSTMPolicy(str(evil))
+    assert "code from the checkpoint ran" not in capsys.readouterr().out

@@ -327,7 +327,7 @@ def run_bench(
                     factory, checkpoint = policy_factory(
                         policy_name, checkpoints.get(policy_name), announce=announce
                     )
-                except (ValueError, FileNotFoundError, ImportError) as error:
+                except (ValueError, LookupError, OSError, ImportError) as error:
                     bench.failures[key] = _one_line(error)
                     announce(f"{key}: {bench.failures[key]}")
                     bar.update(runs)

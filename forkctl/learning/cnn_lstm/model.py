@@ -328,9 +328,34 @@ def save_checkpoint(path: str | Path, model: CNNLSTM, **extra) -> None:
     partial.replace(path)
 
 
+def read_payload(path: str | Path) -> dict:
+    """A checkpoint's payload, loaded without running any code from the file.
+
+    forkctl's checkpoints hold tensors and plain data only, so they load with
+    ``weights_only=True``; a file that needs more (a pickle that would import or call
+    something) is refused with a ``ValueError`` that names it, before anything runs.
+    """
+    import pickle
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint file {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(
+            f"{path}: refused: not a plain forkctl checkpoint (loading it would run code "
+            f"or it is damaged): {first}"
+        ) from None
+    if not isinstance(payload, dict):
+        raise ValueError(f"{path}: not a forkctl CNN-LSTM checkpoint")
+    return payload
+
+
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[CNNLSTM, dict]:
     """The model of a checkpoint (in eval mode, on ``device``) and the whole payload."""
-    payload = torch.load(Path(path), map_location="cpu", weights_only=False)
+    payload = read_payload(path)
     if payload.get("format") != "forkctl-cnn-lstm-1":
         raise ValueError(f"{path}: not a forkctl CNN-LSTM checkpoint")
     model = CNNLSTM(CNNLSTMConfig(**payload["config"]), Normalization(**payload["normalization"]))

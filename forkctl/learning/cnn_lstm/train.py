@@ -36,6 +36,7 @@ from forkctl.learning.cnn_lstm.model import (
     CNNLSTM,
     default_device,
     load_checkpoint,
+    read_payload,
     save_checkpoint,
 )
 from forkctl.learning.cnn_lstm.objectives import objective_for
@@ -176,7 +177,7 @@ def train(
     history: list[dict] = []
     start_epoch, best, best_epoch = 0, {"success": -1.0, "val_loss": math.inf}, -1
     if resume is not None:
-        payload = torch.load(resume, map_location="cpu", weights_only=False)
+        payload = read_payload(resume)
         model.load_state_dict(payload["state_dict"])
         optimizer.load_state_dict(payload["optimizer"])
         rng.bit_generator.state = payload["rng"]
