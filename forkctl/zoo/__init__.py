@@ -148,9 +148,10 @@ REBUILD: tuple[Step, ...] = (
     ),
     Step(
         "cnn-mlp",
-        ("train", "{work}/domain_fb", "--recipe", "pose-bottleneck", *_TRAIN_COMMON)
+        ("train", "{work}/domain_fb", "--recipe", "pose-bottleneck", "--epochs", "12")
+        + ("--rollout-every", "2", "--rollout-domain", "full", "--seed", "0")
         + ("--out", "{work}/cnn_mlp"),
-        {"--epochs": "1", "--rollouts": "2"},
+        {"--epochs": "1", "--rollouts": "2", "--rollout-every": "1"},
     ),
     Step("onnx", ("export-onnx", "{work}/cnn_lstm/best.pt", "{work}/cnn_lstm.onnx"), {}),
     Step(
