@@ -648,7 +648,9 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
         needed = PRODUCED_BY[name]
         if not source.is_file() or any(log.get(n, {}).get("rc") != 0 for n in needed):
             continue
-        shutil.copyfile(source, out / name)
+        partial_copy = out / f"{name}.partial"  # a reader never sees half a file
+        shutil.copyfile(source, partial_copy)
+        partial_copy.replace(out / name)
         provenance = {
             "file": name,
             "sha256": sha256(out / name),
@@ -658,6 +660,7 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
             "demonstrations_sha256": checksum,
             "commit": commit,
             "small": bool(args.small),
+            "notes": [log[n]["stopped"] for n in needed if "stopped" in log[n]],
             "results_at_training_time": _training_results(source),
         }
         (out / f"{name}.provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")

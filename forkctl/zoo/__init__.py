@@ -226,7 +226,8 @@ def dataset_checksum(root: str | Path) -> str:
     same demonstrations give the same checksum wherever they lie."""
     root = Path(root)
     digest = hashlib.sha256()
-    for path in sorted(p for p in root.rglob("*") if p.is_file() and ".partial" not in p.parts):
+    skip = {".partial", ".cache"}  # unfinished runs and the derived cache are not the data
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and not skip & set(p.parts)):
         digest.update(str(path.relative_to(root)).encode())
         digest.update(sha256(path).encode())
     return digest.hexdigest()
