@@ -291,3 +291,22 @@ def test_state_feedback_expert_holds_still_at_the_final_pose():
     goal = final_pose(situation.pallet_pose, expert.style.shape, ForkliftParams(), EuroPallet())
     observation = KinematicSim(render=False).reset(situation, seed=0, start=goal)
     assert expert.act(observation).speed == 0.0
+
+
+def test_experts_in_threads_of_one_process_share_the_solver_safely():
+    """Every MPC of a process shares one compiled solver; a thread pool of experts (demos and
+    evaluations with --workers 0 and more threads) must neither crash nor mix their solves."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from forkctl.planning.expert import MPCExpert
+
+    situations = [Situation(x, -10.0, t) for x, t in ((0, 0), (-5, 30), (5, -30), (2, 10))]
+
+    def drive(situation):
+        record = run_episode(MPCExpert(), KinematicSim(render=False), situation, seed=0)
+        return record.success, record.path[-1].tolist()
+
+    alone = [drive(s) for s in situations]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(drive, situations))
+    assert together == alone and all(ok for ok, _ in alone)

@@ -213,7 +213,12 @@ def write_report(
     if command:
         lines += ["```bash", command, "```", ""]
     if wall_seconds is not None:
-        lines += [f"Wall time: {wall_seconds / 60:.1f} min.", ""]
+        lines += [
+            f"Wall time of this invocation: {wall_seconds / 60:.1f} min (pairs read back from "
+            "earlier runs of the same command count only their reading; each pair's own time "
+            "is in the table below).",
+            "",
+        ]
     lines += [
         "## Success / clean success (%)",
         "",

@@ -221,8 +221,8 @@ class Bench:
         """Medians over all sets' successful runs and what describes each policy."""
         lines = [
             "| policy | vehicle | time to pick (s) | path (m) | lateral error (cm) | "
-            "heading error (°) | inference (steps/s, 1 thread) | size (MB) |",
-            "|---|---|---|---|---|---|---|---|",
+            "heading error (°) | inference (steps/s, 1 thread) | size (MB) | driven in (min) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for cell in self.cells:
             pooled = run_metrics([r for records in cell.records.values() for r in records])
@@ -239,7 +239,8 @@ class Bench:
             lines.append(
                 f"| `{cell.policy}` | {cell.vehicle} | {fmt(pooled['time_to_pick_s'])} | "
                 f"{fmt(pooled['path_length_m'])} | {fmt(pooled['lateral_error_m'], 100)} | "
-                f"{fmt(pooled['heading_error_deg'], digits=2)} | {rate} | {size} |"
+                f"{fmt(pooled['heading_error_deg'], digits=2)} | {rate} | {size} | "
+                f"{cell.seconds / 60:.1f} |"
             )
         return "\n".join(lines)
 

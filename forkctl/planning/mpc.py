@@ -26,6 +26,7 @@ import hashlib
 import math
 import os
 import sys
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -154,6 +155,9 @@ class _Problem:
     lbg: ca.DM  # kept as DM: converting them from numpy costs 15 % of a warm solve
     ubg: ca.DM
     n_variables: int
+    # One solver object serves every MPC of the process (``_problem`` is cached), and a
+    # CasADi Function's work memory is not safe to share: threads solve one at a time.
+    lock: threading.Lock = field(default_factory=threading.Lock, compare=False)
 
 
 def cache_dir() -> Path:
@@ -396,8 +400,9 @@ class PathTrackingMPC:
             arguments.update(lam_x0=self._lam_x, lam_g0=self._lam_g)
         start = time.perf_counter()
         try:
-            result = self._problem.solver(**arguments)
-            stats = self._problem.solver.stats()
+            with self._problem.lock:
+                result = self._problem.solver(**arguments)
+                stats = self._problem.solver.stats()
         except RuntimeError as error:  # ill-posed data, evaluation errors
             self.reset()
             return MPCSolution(
