@@ -248,18 +248,16 @@ class Bench:
         document = {
             "config": self.config,
             "held_out": [vars(s) for s in HELD_OUT] if "held-out" in self.config["sets"] else [],
-            "cells": [
-                {
-                    k: v
-                    for k, v in c.to_dict(self.config, with_paths=False).items()
-                    if k != "records"
-                }
-                | {"runs": {n: [r.to_dict(False) for r in rs] for n, rs in c.records.items()}}
-                for c in self.cells
-            ],
+            "cells": [_without_paths(c.to_dict(self.config, with_paths=False)) for c in self.cells],
             "failures": self.failures,
         }
         _write_atomic(Path(path), json.dumps(document, indent=1))
+
+
+def _without_paths(cell: dict) -> dict:
+    """A cell's document for ``results.json``: its runs under ``runs``, last."""
+    cell["runs"] = cell.pop("records")
+    return cell
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -313,7 +311,8 @@ def run_bench(
         "situations": {name: [vars(s) for s in situations] for name, situations in sets.items()},
     }
     cells_dir = Path(out) / "cells" if out is not None else None
-    total = attempts * sum(len(s) for s in sets.values()) * len(policies) * len(vehicles)
+    runs = attempts * sum(len(s) for s in sets.values())  # per pair
+    total = runs * len(policies) * len(vehicles)
     bench = Bench(
         [],
         {k: v for k, v in config.items() if k != "situations"} | {"held_out_seed": HELD_OUT_SEED},
@@ -322,7 +321,6 @@ def run_bench(
         for vehicle_name in vehicles:
             for policy_name in policies:
                 key = f"{policy_name}@{vehicle_name}"
-                runs = attempts * sum(len(s) for s in sets.values())
                 saved = cells_dir / f"{key}.json" if cells_dir is not None else None
                 try:
                     factory, checkpoint = policy_factory(

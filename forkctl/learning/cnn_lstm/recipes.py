@@ -23,7 +23,7 @@ results in ``docs/results/cnn_lstm.md``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig
 
@@ -71,50 +71,36 @@ class Recipe:
         return self.model.input_side
 
 
-RECIPES = {
-    "pose-bottleneck": Recipe(
-        "pose-bottleneck",
-        epochs=30,
-        pose_weight=1.0,
-        pose_views=192,
-        view_scale=(0.5, 1.0, 20.0),
-        pose_teacher=True,
-        pose_noise=0.0,
-        pose_frames=192,
-        model=CNNLSTMConfig(
-            input_size=160,
-            fovea=(96, 48, 64),
-            pose_head=True,
-            pose_hidden=128,
-            pose_extended=True,
-            lstm_layers=0,
-            head_hidden=256,
-            head_layers=3,
-            pose_bottleneck=True,
-            use_angular=False,
-        ),
+_BOTTLENECK = Recipe(
+    "pose-bottleneck",
+    epochs=30,
+    pose_weight=1.0,
+    pose_views=192,
+    view_scale=(0.5, 1.0, 20.0),
+    pose_teacher=True,
+    pose_noise=0.0,
+    pose_frames=192,
+    model=CNNLSTMConfig(
+        input_size=160,
+        fovea=(96, 48, 64),
+        pose_head=True,
+        pose_hidden=128,
+        pose_extended=True,
+        lstm_layers=0,
+        head_hidden=256,
+        head_layers=3,
+        pose_bottleneck=True,
+        use_angular=False,
     ),
-    "pose-lstm": Recipe(
-        "pose-lstm",
-        epochs=30,
-        pose_weight=1.0,
-        pose_views=192,
-        view_scale=(0.5, 1.0, 20.0),
-        pose_teacher=True,
-        pose_noise=0.0,
-        pose_frames=192,
-        model=CNNLSTMConfig(
-            input_size=160,
-            fovea=(96, 48, 64),
-            pose_head=True,
-            pose_hidden=128,
-            pose_extended=True,
-            lstm_hidden=128,
-            lstm_layers=2,
-            head_hidden=128,
-            head_layers=2,
-            pose_bottleneck=True,
-            use_angular=False,
+)
+
+RECIPES = {
+    "pose-bottleneck": _BOTTLENECK,
+    "pose-lstm": replace(  # the same split, the paper's LSTM as the controller
+        _BOTTLENECK,
+        name="pose-lstm",
+        model=replace(
+            _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
         ),
     ),
     "bc": Recipe("bc"),
