@@ -8,25 +8,162 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
+import os
 import sys
-from collections.abc import Iterator, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
 
+from forkctl.types import UserError
 from forkctl.world.situations import DOMAIN, GRIDS, Domain, Situation
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the user-error convention: a bad option is one line, status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _number(kind: type, low: float | None = None, high: float | None = None, above=False):
+    """An argparse type: a finite ``kind`` (int or float) in [low, high] (low excluded
+    when ``above``), so that no option can silently switch off a check."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        finite = kind is int or math.isfinite(value)
+        low_ok = low is None or (value > low if above else value >= low)
+        if not (finite and low_ok and (high is None or value <= high)):
+            bound = {True: ">", False: "≥"}[above]
+            where = " and ".join(
+                part
+                for part in (
+                    low is not None and f"{bound} {low:g}",
+                    high is not None and f"≤ {high:g}",
+                )
+                if part
+            )
+            what = "an integer" if kind is int else "a finite number"
+            raise argparse.ArgumentTypeError(
+                f"must be {what} {where}, got {text}".replace("  ", " ")
+            )
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+COUNT = _number(int, 1)
+"""An option that counts something: an integer ≥ 1."""
+SEED = _number(int, 0)
+"""A seed or an index: an integer ≥ 0."""
+POSITIVE = _number(float, 0.0, above=True)
+"""A finite float > 0."""
+FRACTION = _number(float, 0.0, 1.0)
+"""A finite float in [0, 1]."""
+
+
+def _crop(text: str) -> str | tuple[float, ...]:
+    """``--crop``: 'square' or four fractions TOP,LEFT,HEIGHT,WIDTH inside the image."""
+    if text == "square":
+        return text
+    try:
+        top, left, height, width = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'square' or TOP,LEFT,HEIGHT,WIDTH, got {text!r}"
+        ) from None
+    if not (0 <= top < 1 and 0 <= left < 1 and 0 < height <= 1 - top and 0 < width <= 1 - left):
+        raise argparse.ArgumentTypeError(f"the crop must lie inside the image, got {text}")
+    return top, left, height, width
+
+
+def _writable(path: str | Path, force: bool = True, what: str = "output") -> Path:
+    """Check before the work that ``path`` can be written (its folder is created), and,
+    unless ``force``, that it does not exist yet; a ``UserError`` naming it otherwise."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise UserError(f"{path} exists; pass --force to overwrite the {what}")
+    if path.is_dir():
+        raise UserError(f"{path} is a folder; the {what} must be a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = path.parent / f".{path.name}.{os.getpid()}.probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise UserError(f"cannot write {path}: {error.strerror or error}") from None
+    return path
+
+
+def _existing(text: str) -> str:
+    """An argparse type: a path that exists."""
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(f"no such file or folder: {text}")
+    return text
+
+
 @contextlib.contextmanager
-def _executor(workers: int | None) -> Iterator[Executor | None]:
+def _executor(workers: int | None, address: str | None = None) -> Iterator[Executor | None]:
     """``--workers``: ``None`` lets the callee pick its default pool, 0 runs in this process,
-    N uses N processes; a pool made here is shut down afterwards."""
+    N uses N processes; a pool made here is shut down afterwards, at once on an error or
+    an interrupt (its workers terminated). ``--executor dask://HOST:PORT`` runs on that
+    Dask scheduler's workers instead (``distributed``'s ``Client.get_executor()``)."""
+    from forkctl.rollout import InProcessExecutor, stop_executor
+
+    if address:
+        with _dask_executor(address) as executor:
+            yield executor
+        return
     if workers is None:
         yield None
         return
-    executor = ThreadPoolExecutor(1) if workers == 0 else ProcessPoolExecutor(workers)
-    with executor:
+    executor = InProcessExecutor() if workers == 0 else ProcessPoolExecutor(workers)
+    try:
         yield executor
+    except BaseException:
+        stop_executor(executor)
+        raise
+    executor.shutdown()
+
+
+@contextlib.contextmanager
+def _dask_executor(address: str) -> Iterator[Executor]:
+    if not address.startswith("dask://"):
+        raise UserError(f"--executor takes dask://HOST:PORT, got {address!r}")
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UserError(
+            "--executor dask://… needs distributed: pip install 'forkctl[dask]'"
+        ) from None
+    try:
+        client = Client(f"tcp://{address.removeprefix('dask://')}", timeout=30)
+    except OSError as error:
+        raise UserError(f"no Dask scheduler at {address}: {error}") from None
+    try:
+        executor = client.get_executor()
+        try:
+            yield executor
+        finally:
+            executor.shutdown(wait=False)
+    finally:
+        client.close()
+
+
+@contextlib.contextmanager
+def _on_interrupt(kept: Callable[[], str]) -> Iterator[None]:
+    """On Ctrl-C or SIGTERM, say what was kept (``kept()``), then let the interrupt go on."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {kept()}", file=sys.stderr)
+        raise
 
 
 def _add_state_feedback(parser: argparse.ArgumentParser) -> None:
@@ -70,9 +207,9 @@ def _add_grid(parser: argparse.ArgumentParser, default: str, sample_seed: int) -
         default=default,
         help="a grid of the paper, or 'domain': a random sample of the whole domain",
     )
-    parser.add_argument("--samples", type=int, default=100, help="situations for --grid domain")
+    parser.add_argument("--samples", type=COUNT, default=100, help="situations for --grid domain")
     parser.add_argument(
-        "--sample-seed", type=int, default=sample_seed, help="seed of --grid domain"
+        "--sample-seed", type=SEED, default=sample_seed, help="seed of --grid domain"
     )
 
 
@@ -85,13 +222,18 @@ def _situations(args: argparse.Namespace) -> tuple[Situation, ...]:
 
 def _add_workers(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--workers", type=int, help="processes (0: in this process); default all cores"
+        "--workers", type=SEED, help="processes (0: in this process); default all cores"
+    )
+    parser.add_argument(
+        "--executor",
+        metavar="dask://HOST:PORT",
+        help="run on a Dask cluster's workers instead (datasets need a shared file system)",
     )
 
 
 def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
-    parser.add_argument("--rollouts", type=int, default=40, help="validation rollouts (0: none)")
-    parser.add_argument("--rollout-seed", type=int, default=7)
+    parser.add_argument("--rollouts", type=SEED, default=40, help="validation rollouts (0: none)")
+    parser.add_argument("--rollout-seed", type=SEED, default=7)
     parser.add_argument(
         "--rollout-domain",
         choices=("data", "full"),
@@ -99,19 +241,22 @@ def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
         help="where the validation situations lie, on a Latin hypercube: 'data', the box "
         "spanned by the training placements (default); 'full', the whole documented domain",
     )
-    parser.add_argument("--rollout-every", type=int, default=every, help="epochs between rollouts")
+    parser.add_argument(
+        "--rollout-every", type=COUNT, default=every, help="epochs between rollouts"
+    )
 
 
 def _eval(args: argparse.Namespace) -> int:
     from forkctl.bench.evaluate import evaluate
     from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
-    from forkctl.bench.registry import UnknownPolicyError, policy_factory, with_vehicle_camera
+    from forkctl.bench.registry import policy_factory, with_vehicle_camera
 
-    try:
-        factory, _ = policy_factory(args.policy, args.checkpoint)
-    except (UnknownPolicyError, ValueError, FileNotFoundError) as error:
-        print(f"forkctl eval: {error}", file=sys.stderr)
-        return 2
+    factory, checkpoint = policy_factory(args.policy, args.checkpoint)
+    if checkpoint is not None:
+        factory()  # a damaged or foreign checkpoint is refused here, before any run
+    for output in (args.json, args.figure):
+        if output:
+            _writable(output)
     situations = _situations(args)
     # Policies that never look at the image (the MPC expert) declare it: skip the camera.
     render = not args.no_render and getattr(factory, "uses_image", True)
@@ -120,7 +265,7 @@ def _eval(args: argparse.Namespace) -> int:
         return 2
     if render:
         factory = with_vehicle_camera(factory, vehicle)
-    with _executor(args.workers) as executor:
+    with _executor(args.workers, args.executor) as executor:
         result = evaluate(
             factory,
             vehicle,
@@ -153,6 +298,9 @@ def _eval(args: argparse.Namespace) -> int:
         print(
             f"paper's CNN-LSTM on {args.grid}: success {100 * paper_success_rate(args.grid):.1f} %"
         )
+    if args.json:  # the record first: a figure that fails must not lose it
+        result.to_json(args.json)
+        print(f"wrote {args.json}")
     if args.figure:
         from forkctl.bench.plots import save_command_histogram, save_trajectory_figure
 
@@ -160,10 +308,6 @@ def _eval(args: argparse.Namespace) -> int:
         histogram = Path(args.figure).with_name(Path(args.figure).stem + "_commands.png")
         save_command_histogram(result, histogram, title=f"{args.policy} on {args.grid}")
         print(f"wrote {args.figure} and {histogram}")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        result.to_json(args.json)
-        print(f"wrote {args.json}")
     return 0
 
 
@@ -177,6 +321,9 @@ def _learn_online(args: argparse.Namespace) -> int:
     )
     from forkctl.planning.expert import MPCExpert
 
+    _writable(args.out, force=args.force, what="learner")
+    if args.init and Path(args.init).resolve() == Path(args.out).resolve():
+        raise UserError(f"--init and --out are both {args.out}; write the new round elsewhere")
     factory = _vehicle(args, "learn-online")
     if factory is None:
         return 2
@@ -196,16 +343,21 @@ def _learn_online(args: argparse.Namespace) -> int:
         learner = HebbianPolicy(config, camera=camera)
     seeds = range(args.first_seed, args.first_seed + args.attempts)
     episodes = [(s, k) for s in _situations(args) for k in seeds]
-    stats = learn_online(
-        learner,
-        MPCExpert(style_seed=0, state_feedback=args.state_feedback),
-        vehicle,
-        episodes,
-        progress=not args.no_progress,
-        beta=args.beta,
-        seed=args.seed,
-    )
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        stats = learn_online(
+            learner,
+            MPCExpert(style_seed=0, state_feedback=args.state_feedback),
+            vehicle,
+            episodes,
+            progress=not args.no_progress,
+            beta=args.beta,
+            seed=args.seed,
+        )
+    except KeyboardInterrupt:  # keep what was learned, apart from the finished round
+        kept = Path(args.out).with_suffix(".interrupted.npz")
+        learner.save(kept)
+        print(f"\ninterrupted: the learner so far is in {kept}", file=sys.stderr)
+        raise
     learner.save(args.out)
     stats_path = Path(args.out).with_suffix(".json")  # what this round did, for provenance
     stats_path.write_text(json.dumps({"beta": args.beta, **stats}, indent=1) + "\n")
@@ -228,7 +380,13 @@ def _demos(args: argparse.Namespace) -> int:
     situations = _situations(args)
     episodes = [(s, k) for s in situations for k in range(args.runs_per_situation)]
     dataset = DatasetRecorder(root=args.out, storage=args.storage, image_format=args.image_format)
-    with _executor(args.workers) as executor:
+    listed = len(dataset.runs)
+    with (
+        _executor(args.workers, args.executor) as executor,
+        _on_interrupt(
+            lambda: f"kept the {len(dataset.runs) - listed} runs finished in {dataset.root}"
+        ),
+    ):
         counts = record_demonstrations(
             partial(
                 MPCExpert,
@@ -252,28 +410,18 @@ def _demos(args: argparse.Namespace) -> int:
 
 def _cache(args: argparse.Namespace) -> int:
     from forkctl.data.cache import Preprocess, open_cache
-    from forkctl.data.reader import BagError
 
-    crop = None
-    if args.crop == "square":
-        crop = "square"
-    elif args.crop:
-        crop = tuple(float(v) for v in args.crop.split(","))
-    preprocess = Preprocess(size=(args.size, args.size), crop=crop)
-    try:
-        with _executor(args.workers) as executor:
-            cache = open_cache(
-                args.dataset,
-                preprocess,
-                strict=args.strict,
-                rebuild=args.rebuild,
-                verify=args.verify,
-                executor=executor,
-                progress=not args.no_progress,
-            )
-    except (BagError, FileNotFoundError) as error:
-        print(f"forkctl cache: {error}", file=sys.stderr)
-        return 1
+    preprocess = Preprocess(size=(args.size, args.size), crop=args.crop)
+    with _executor(args.workers, args.executor) as executor:
+        cache = open_cache(
+            args.dataset,
+            preprocess,
+            strict=args.strict,
+            rebuild=args.rebuild,
+            verify=args.verify,
+            executor=executor,
+            progress=not args.no_progress,
+        )
     print(cache.describe())
     seconds = cache.index.get("build_seconds")
     if seconds:
@@ -283,7 +431,6 @@ def _cache(args: argparse.Namespace) -> int:
 
 def _import_bag(args: argparse.Namespace) -> int:
     from forkctl.data.importer import BagMapping, import_bag
-    from forkctl.data.reader import BagError
     from forkctl.data.recorder import DatasetRecorder
 
     overrides = {
@@ -300,15 +447,42 @@ def _import_bag(args: argparse.Namespace) -> int:
             mapping = BagMapping.from_file(args.mapping, **overrides)
         else:
             mapping = BagMapping(**{k: v for k, v in overrides.items() if v is not None})
-        dataset = DatasetRecorder(
-            root=args.out, storage=args.storage, image_format=args.image_format
-        )
+    except (ValueError, TypeError) as error:  # the mapping's checks, TOML/JSON syntax
+        raise UserError(f"{args.mapping or 'topic options'}: {error}") from None
+    dataset = DatasetRecorder(root=args.out, storage=args.storage, image_format=args.image_format)
+    listed = len(dataset.runs)
+    with _on_interrupt(lambda: f"kept the {len(dataset.runs) - listed} bags imported"):
         for path in args.bags:
             print(import_bag(path, dataset, mapping).summary())
-    except (BagError, ValueError, FileNotFoundError) as error:
-        print(f"forkctl import-bag: {error}", file=sys.stderr)
-        return 1
     print(f"dataset {dataset.root}: {len(dataset.runs)} runs")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from forkctl.data.export import export_lerobot, export_robomimic
+
+    try:
+        import av  # noqa: F401
+        import h5py  # noqa: F401
+        import pyarrow  # noqa: F401
+    except ImportError as error:
+        raise UserError(
+            f"forkctl export needs {error.name}: pip install 'forkctl[export]'"
+        ) from None
+    if args.format == "lerobot":
+        report = export_lerobot(
+            args.dataset,
+            args.out,
+            **({"task": args.task} if args.task else {}),
+            video=args.video,
+            force=args.force,
+            progress=not args.no_progress,
+        )
+    else:
+        report = export_robomimic(
+            args.dataset, args.out, force=args.force, progress=not args.no_progress
+        )
+    print(report.summary())
     return 0
 
 
@@ -379,10 +553,20 @@ def _train(args: argparse.Namespace) -> int:
     vehicle = _vehicle(args, "train")
     if vehicle is None:
         return 2
+    out = Path(args.out)
+    earlier = [n for n in ("best.pt", "last.pt", "log.csv") if (out / n).exists()]
+    if earlier and not (args.force or args.resume):
+        raise UserError(
+            f"{out} holds a training run ({', '.join(earlier)}); pass --resume "
+            f"{out / 'last.pt'} to go on, --force to overwrite, or another --out"
+        )
+    _writable(out / "log.csv")
     recipe = RECIPES[args.recipe]
     if args.lr is not None:
         recipe = replace(recipe, lr=args.lr)
     caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
+    if not sum(len(cache) for cache in caches):
+        raise UserError(f"{', '.join(args.datasets)}: no usable runs to train on")
     camera = _views_camera(vehicle, recipe)
     result = train(
         caches,
@@ -433,7 +617,8 @@ def _dagger(args: argparse.Namespace) -> int:
     _, payload = load_checkpoint(args.checkpoint)
     recipe = recipe_from_dict(payload["recipe"])
     recipe = replace(recipe, lr=args.lr)
-    rollout = _rollout(args, GRIDS[args.grid], vehicle)
+    situations = _situations(args)
+    rollout = _rollout(args, situations, vehicle)
     camera = _views_camera(vehicle, recipe)
 
     def retrain(datasets, init, out, epochs):
@@ -466,7 +651,7 @@ def _dagger(args: argparse.Namespace) -> int:
         args.out,
         partial(MPCExpert, style_seed=None, state_feedback=args.state_feedback),
         vehicle,
-        GRIDS[args.grid],
+        situations,
         config,
         retrain=retrain,
         seed=args.seed,
@@ -481,6 +666,9 @@ def _dagger(args: argparse.Namespace) -> int:
 def _export_onnx(args: argparse.Namespace) -> int:
     from forkctl.learning.cnn_lstm.onnx import export_onnx
 
+    if Path(args.out).resolve() == Path(args.checkpoint).resolve():
+        raise UserError(f"the ONNX file would overwrite the checkpoint {args.checkpoint}")
+    _writable(args.out, force=args.force, what="ONNX file")
     path = export_onnx(args.checkpoint, args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
@@ -509,12 +697,15 @@ def _bench(args: argparse.Namespace) -> int:
         if not path:
             print(f"forkctl bench: --checkpoint takes POLICY=FILE, got {item!r}", file=sys.stderr)
             return 2
+        if not Path(path).exists():
+            raise UserError(f"--checkpoint {item}: no such file: {path}")
         checkpoints[policy] = path
+    (Path(args.out) / "cells").mkdir(parents=True, exist_ok=True)  # fails now, not after
     command = "forkctl " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
     start = time.perf_counter()
     interrupted = False
     bench = None
-    with _executor(args.workers) as executor:
+    with _executor(args.workers, args.executor) as executor:
         try:
             bench = run_bench(
                 policies,
@@ -605,6 +796,12 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
     work.mkdir(parents=True, exist_ok=True)
     log_path = work / "rebuild.json"
     log = json.loads(log_path.read_text()) if log_path.is_file() else {}
+    unknown = sorted(set(args.only or ()) - {s.name for s in REBUILD})
+    if unknown:
+        raise UserError(
+            f"no rebuild step {', '.join(map(repr, unknown))}; the steps are "
+            + ", ".join(repr(s.name) for s in REBUILD)
+        )
     steps = [s for s in REBUILD if not args.only or s.name in args.only]
     for step in steps:
         argv = step_argv(step, work, small=args.small)
@@ -618,7 +815,8 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
         print(f"zoo rebuild: {step.name}: {line}", flush=True)
         start = time.perf_counter()
         quiet = args.no_progress and argv[0] in ("demos", "train", "learn-online")
-        rc = main([*argv, *(["--no-progress"] if quiet else [])])
+        rerun = argv[0] in ("train", "export-onnx", "learn-online")  # the work folder's own
+        rc = main([*argv, *(["--no-progress"] if quiet else []), *(["--force"] if rerun else [])])
         entry = {"argv": argv, "command": line, "rc": rc, "seconds": time.perf_counter() - start}
         # Re-read before writing: rebuilds of other steps may share the folder.
         log = json.loads(log_path.read_text()) if log_path.is_file() else {}
@@ -694,8 +892,9 @@ def build_parser() -> argparse.ArgumentParser:
     from forkctl.learning.cnn_lstm.recipes import DEFAULT_RECIPE, RECIPES
     from forkctl.learning.hebbian.policy import FEATURES
 
-    parser = argparse.ArgumentParser(
-        prog="forkctl", description="Forklift pallet pick-up: simulate, evaluate."
+    parser = _Parser(prog="forkctl", description="Forklift pallet pick-up: simulate, evaluate.")
+    parser.add_argument(
+        "--debug", action="store_true", help="show tracebacks of user errors and interrupts"
     )
     commands = parser.add_subparsers(dest="command", required=True)
     evaluate = commands.add_parser(
@@ -711,7 +910,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"registered ({', '.join(POLICIES)}) or module:factory",
     )
     _add_grid(evaluate, "known", sample_seed=0)
-    evaluate.add_argument("--attempts", type=int, default=5)
+    evaluate.add_argument("--attempts", type=COUNT, default=5)
     evaluate.add_argument("--json", metavar="FILE", help="write every run and the aggregates here")
     evaluate.add_argument(
         "--figure",
@@ -725,7 +924,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--no-render", action="store_true", help="skip camera images (blind policies)"
     )
-    evaluate.add_argument("--checkpoint", metavar="FILE", help="a learned policy's saved state")
+    evaluate.add_argument(
+        "--checkpoint", type=_existing, metavar="FILE", help="a learned policy's saved state"
+    )
     evaluate.add_argument("--no-progress", action="store_true")
     evaluate.set_defaults(run=_eval)
 
@@ -736,7 +937,7 @@ def build_parser() -> argparse.ArgumentParser:
         "each run is recorded as a ROS 2 bag into the dataset folder OUT (created or extended).",
     )
     _add_grid(demos, "known", sample_seed=1)
-    demos.add_argument("--runs-per-situation", type=int, default=5)
+    demos.add_argument("--runs-per-situation", type=COUNT, default=5)
     demos.add_argument(
         "--nominal-style",
         action="store_true",
@@ -745,13 +946,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_state_feedback(demos)
     demos.add_argument(
         "--command-noise",
-        type=float,
+        type=_number(float, 0.0, 1.0),
         default=0.0,
         help="DART: execute the expert's command plus correlated noise of this std (labels stay)",
     )
     demos.add_argument("--out", required=True, metavar="DIR")
     demos.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
-    demos.add_argument("--resolution", type=int, default=160, help="camera image side, pixels")
+    demos.add_argument(
+        "--resolution", type=_number(int, 16, 4096), default=160, help="camera image side, pixels"
+    )
     demos.add_argument(
         "--image-format",
         choices=["raw", "png", "jpeg"],
@@ -771,10 +974,14 @@ def build_parser() -> argparse.ArgumentParser:
         "images, twists and commands memory-mapped in DATASET/.cache/<key>; the key hashes the "
         "bags' contents and the settings, so a changed bag or setting rebuilds.",
     )
-    cache.add_argument("dataset", metavar="DATASET")
-    cache.add_argument("--size", type=int, default=160, help="image side after resizing")
+    cache.add_argument("dataset", type=_existing, metavar="DATASET")
     cache.add_argument(
-        "--crop", help="'square' (centred) or TOP,LEFT,HEIGHT,WIDTH fractions of the source"
+        "--size", type=_number(int, 8, 4096), default=160, help="image side after resizing"
+    )
+    cache.add_argument(
+        "--crop",
+        type=_crop,
+        help="'square' (centred) or TOP,LEFT,HEIGHT,WIDTH fractions of the source",
     )
     cache.add_argument("--strict", action="store_true", help="fail on an unreadable run")
     cache.add_argument("--rebuild", action="store_true")
@@ -789,9 +996,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Resample the mapped topics of each bag onto the command rate and write one "
         "run per bag into the dataset OUT. Topics come from --mapping (TOML/JSON) or the options.",
     )
-    importer.add_argument("bags", nargs="+", metavar="BAG")
+    importer.add_argument("bags", nargs="+", type=_existing, metavar="BAG")
     importer.add_argument("--out", required=True, metavar="DIR")
-    importer.add_argument("--mapping", metavar="FILE", help="TOML or JSON topic mapping")
+    importer.add_argument(
+        "--mapping", type=_existing, metavar="FILE", help="TOML or JSON topic mapping"
+    )
     importer.add_argument("--image", help="sensor_msgs Image or CompressedImage topic")
     importer.add_argument("--twist", help="TwistStamped, Twist or Odometry topic")
     importer.add_argument("--pose", help="PoseStamped, PoseWithCovarianceStamped or Odometry")
@@ -804,10 +1013,33 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="no command topic: derive it from the twist (inverse kinematics)",
     )
-    importer.add_argument("--rate", type=float, help="command rate, Hz (default 10)")
+    importer.add_argument(
+        "--rate", type=_number(float, 0.0, 1000.0, above=True), help="command rate, Hz (default 10)"
+    )
     importer.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     importer.add_argument("--image-format", choices=["raw", "png", "jpeg"], default="raw")
     importer.set_defaults(run=_import_bag)
+
+    exporter = commands.add_parser(
+        "export",
+        help="write a dataset as a LeRobotDataset v3.0 folder or a robomimic HDF5 file",
+        description="Export every run of DATASET (recorded or imported) for another "
+        "framework: --format lerobot (parquet + an H.264 video of the top view) or "
+        "robomimic (one HDF5 file with train/valid masks).",
+    )
+    exporter.add_argument("dataset", type=_existing, metavar="DATASET")
+    exporter.add_argument("--format", choices=["lerobot", "robomimic"], required=True)
+    exporter.add_argument("--out", required=True, metavar="DIR")
+    exporter.add_argument(
+        "--video",
+        choices=["h264", "lossless"],
+        default="h264",
+        help="lerobot: H.264 yuv420p CRF 18 (default) or bit-exact libx264rgb",
+    )
+    exporter.add_argument("--task", default=None, help="lerobot: the task description")
+    exporter.add_argument("--force", action="store_true", help="replace a non-empty --out")
+    exporter.add_argument("--no-progress", action="store_true")
+    exporter.set_defaults(run=_export)
 
     teleop = commands.add_parser(
         "teleop",
@@ -819,8 +1051,10 @@ def build_parser() -> argparse.ArgumentParser:
     teleop.add_argument("--grid", choices=sorted(GRIDS), default="known")
     teleop.add_argument("--out", metavar="DIR", help="dataset to record into (none: just drive)")
     teleop.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
-    teleop.add_argument("--resolution", type=int, default=160)
-    teleop.add_argument("--scale", type=int, default=4, help="window pixels per image pixel")
+    teleop.add_argument("--resolution", type=_number(int, 16, 4096), default=160)
+    teleop.add_argument(
+        "--scale", type=_number(int, 1, 16), default=4, help="window pixels per image pixel"
+    )
     _add_vehicle(teleop)
     teleop.set_defaults(run=_teleop)
 
@@ -832,7 +1066,7 @@ def build_parser() -> argparse.ArgumentParser:
         "on --rollouts situations spread over the training placements' box; last.pt resumes; "
         "log.csv has the curve.",
     )
-    trainer.add_argument("datasets", nargs="+", metavar="DATASET")
+    trainer.add_argument("datasets", nargs="+", type=_existing, metavar="DATASET")
     trainer.add_argument(
         "--recipe",
         choices=list(RECIPES),
@@ -840,15 +1074,15 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"default {DEFAULT_RECIPE} (needs the recorded ground truth: forkctl demos; "
         "'bc' trains on any dataset, imported bags included)",
     )
-    trainer.add_argument("--epochs", type=int, help="override the recipe's epochs")
-    trainer.add_argument("--lr", type=float, help="override the recipe's learning rate")
+    trainer.add_argument("--epochs", type=COUNT, help="override the recipe's epochs")
+    trainer.add_argument("--lr", type=POSITIVE, help="override the recipe's learning rate")
     trainer.add_argument("--out", required=True, metavar="DIR")
-    trainer.add_argument("--seed", type=int, default=0)
+    trainer.add_argument("--seed", type=SEED, default=0)
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
-    trainer.add_argument("--threads", type=int, help="torch CPU threads (default: torch's)")
+    trainer.add_argument("--threads", type=COUNT, help="torch CPU threads (default: torch's)")
     trainer.add_argument(
         "--view-pool",
-        type=int,
+        type=SEED,
         default=0,
         metavar="N",
         help="render N pose views once and sample batches from them (0: fresh views every "
@@ -861,8 +1095,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also keep every rollout epoch's weights as epoch_NNN.pt (to study selection)",
     )
-    trainer.add_argument("--resume", metavar="LAST.pt")
-    trainer.add_argument("--init", metavar="CHECKPOINT", help="start from these weights")
+    trainer.add_argument("--resume", type=_existing, metavar="LAST.pt")
+    trainer.add_argument(
+        "--init", type=_existing, metavar="CHECKPOINT", help="start from these weights"
+    )
+    trainer.add_argument(
+        "--force", action="store_true", help="overwrite a training run already in --out"
+    )
     trainer.add_argument("--no-progress", action="store_true")
     trainer.set_defaults(run=_train)
 
@@ -873,26 +1112,28 @@ def build_parser() -> argparse.ArgumentParser:
         "expert), record the expert's label of every visited state, aggregate with the "
         "demonstrations and retrain from the previous weights; repeat for ROUNDS rounds.",
     )
-    dagger.add_argument("--checkpoint", required=True, help="the behaviour-cloned start")
-    dagger.add_argument("--demos", nargs="+", required=True, metavar="DATASET")
-    dagger.add_argument("--out", required=True, metavar="DIR")
-    dagger.add_argument("--grid", choices=sorted(GRIDS), default="known")
-    dagger.add_argument("--rounds", type=int, default=3)
-    dagger.add_argument("--beta", type=float, default=0.5, help="round 1's expert share")
     dagger.add_argument(
-        "--beta-decay", type=float, default=0.0, help="β of round r: BETA · BETA_DECAY^(r−1)"
+        "--checkpoint", type=_existing, required=True, help="the behaviour-cloned start"
     )
-    dagger.add_argument("--episodes-per-round", type=int, default=114)
-    dagger.add_argument("--max-steps-per-round", type=int)
-    dagger.add_argument("--epochs-per-round", type=int, default=8)
+    dagger.add_argument("--demos", nargs="+", type=_existing, required=True, metavar="DATASET")
+    dagger.add_argument("--out", required=True, metavar="DIR")
+    _add_grid(dagger, "known", sample_seed=6)
+    dagger.add_argument("--rounds", type=COUNT, default=3)
+    dagger.add_argument("--beta", type=FRACTION, default=0.5, help="round 1's expert share")
+    dagger.add_argument(
+        "--beta-decay", type=FRACTION, default=0.0, help="β of round r: BETA · BETA_DECAY^(r−1)"
+    )
+    dagger.add_argument("--episodes-per-round", type=COUNT, default=114)
+    dagger.add_argument("--max-steps-per-round", type=COUNT)
+    dagger.add_argument("--epochs-per-round", type=COUNT, default=8)
     dagger.add_argument(
         "--lr",
-        type=float,
+        type=POSITIVE,
         default=3e-4,
         help="peak rate of each round's fine-tuning (cosine to 0; the recipe's 1e-3 is for "
         "training from scratch)",
     )
-    dagger.add_argument("--seed", type=int, default=0)
+    dagger.add_argument("--seed", type=SEED, default=0)
     _add_state_feedback(dagger)
     _add_vehicle(dagger)
     _add_rollouts(dagger, every=2)
@@ -903,8 +1144,9 @@ def build_parser() -> argparse.ArgumentParser:
         "export-onnx",
         help="export one step of a CNN-LSTM checkpoint (LSTM state as inputs/outputs) to ONNX",
     )
-    export.add_argument("checkpoint")
+    export.add_argument("checkpoint", type=_existing)
     export.add_argument("out", metavar="OUT.onnx")
+    export.add_argument("--force", action="store_true", help="overwrite an existing OUT.onnx")
     export.set_defaults(run=_export_onnx)
 
     bench = commands.add_parser(
@@ -929,10 +1171,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="A,B,…",
         help="known, unknown-position, unknown-both, held-out (default: all four)",
     )
-    bench.add_argument("--attempts", type=int, default=5)
+    bench.add_argument("--attempts", type=COUNT, default=5)
     bench.add_argument(
         "--subsample",
-        type=int,
+        type=COUNT,
         metavar="N",
         help="only N situations of each set, spread evenly over it (a quick look)",
     )
@@ -944,7 +1186,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--out", default="results/bench", metavar="DIR")
     bench.add_argument(
-        "--rate-steps", type=int, default=100, help="steps of the inference-rate measurement"
+        "--rate-steps", type=COUNT, default=100, help="steps of the inference-rate measurement"
     )
     _add_workers(bench)
     bench.add_argument("--no-progress", action="store_true")
@@ -988,52 +1230,87 @@ def build_parser() -> argparse.ArgumentParser:
     )
     online.add_argument(
         "--pose-channels",
-        type=int,
+        type=_number(int, 2, 1000),
         nargs=3,
         metavar=("ALONG", "LATERAL", "HEADING"),
         help="pallet-pose: channels per pose value",
     )
-    online.add_argument("--lateral-scale", type=float, help="pallet-pose: asinh scale, m")
+    online.add_argument("--lateral-scale", type=POSITIVE, help="pallet-pose: asinh scale, m")
     online.add_argument(
-        "--heading-scale", dest="heading_scale_deg", type=float, help="pallet-pose: deg"
+        "--heading-scale", dest="heading_scale_deg", type=POSITIVE, help="pallet-pose: deg"
     )
     _add_state_feedback(online)
     _add_vehicle(online)
     _add_grid(online, "known", sample_seed=1)
-    online.add_argument("--attempts", type=int, default=5)
+    online.add_argument("--attempts", type=COUNT, default=5)
     online.add_argument(
         "--gamma",
-        type=float,
+        type=_number(float, 0.0, 1.0, above=True),
         default=None,
         help="qHebb learning rate γ (default 0.02; 1e-5 with --features pallet-pose)",
     )
     online.add_argument(
-        "--q", type=float, default=None, help="qHebb power q (default 2; 1 with pallet-pose)"
+        "--q", type=POSITIVE, default=None, help="qHebb power q (default 2; 1 with pallet-pose)"
     )
     online.add_argument(
         "--beta",
-        type=float,
+        type=FRACTION,
         default=1.0,
         help="share of steps the expert drives (1: it demonstrates; below 1 the learner "
         "drives the rest and the expert labels the states it reaches)",
     )
-    online.add_argument("--init", metavar="FILE.npz", help="go on teaching this saved learner")
-    online.add_argument("--seed", type=int, default=0, help="seed of the β draws")
+    online.add_argument(
+        "--init", type=_existing, metavar="FILE.npz", help="go on teaching this saved learner"
+    )
+    online.add_argument("--seed", type=SEED, default=0, help="seed of the β draws")
     online.add_argument(
         "--first-seed",
-        type=int,
+        type=SEED,
         default=0,
         help="run seeds FIRST_SEED … FIRST_SEED + ATTEMPTS − 1 (start perturbation, noise)",
     )
     online.add_argument("--out", required=True, metavar="FILE.npz")
+    online.add_argument("--force", action="store_true", help="overwrite an existing --out")
     online.add_argument("--no-progress", action="store_true")
     online.set_defaults(run=_learn_online)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return args.run(args)
+    """Run one command. User errors (``UserError``, a missing or unreadable file) are one
+    line on stderr and status 2; Ctrl-C and SIGTERM stop the command (what was finished
+    is kept, as each command documents) with status 130; tracebacks only for bugs, or
+    for everything with ``--debug``."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit:  # --help, or a bad option (one line printed): a status
+        return int(exit.code or 0)
+    except KeyboardInterrupt:  # while starting up: nothing was done yet
+        print("forkctl: interrupted while starting", file=sys.stderr)
+        return 130
+    from forkctl.rollout import interruptible
+
+    prog = f"forkctl {args.command}"
+    try:
+        with interruptible():  # SIGTERM like Ctrl-C; neither swallowed by a solver
+            return args.run(args)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"{prog}: interrupted; finished work was kept", file=sys.stderr)
+        return 130
+    except (UserError, OSError) as error:
+        if args.debug:
+            raise
+        print(f"{prog}: {_one_line(error)}", file=sys.stderr)
+        return 2
+
+
+def _one_line(error: BaseException) -> str:
+    """A user error as one line: an ``OSError`` as 'what: file', others by message."""
+    if isinstance(error, OSError) and not isinstance(error, UserError) and error.filename:
+        return f"{error.strerror or error}: {error.filename}"
+    return " ".join(str(error).split()) or type(error).__name__
 
 
 if __name__ == "__main__":

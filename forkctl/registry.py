@@ -23,8 +23,10 @@ import os
 import sys
 from collections.abc import Callable, Iterator, Mapping
 
+from forkctl.types import UserError
 
-class UnknownNameError(LookupError):
+
+class UnknownNameError(UserError, LookupError):
     """The name is neither registered nor an importable ``module:factory``."""
 
 

@@ -22,12 +22,15 @@ do by hand are small parts composed around it:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pickle
+import signal
+import threading
 import zlib
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -193,9 +196,12 @@ class Episode:
         return len(self._commands)
 
     def step(self) -> StepResult:
-        """Drive one control period."""
+        """Drive one control period (raising ``KeyboardInterrupt`` first if an interrupt
+        arrived that a library swallowed, see ``interruptible``)."""
         if self.done:
             raise EpisodeEndedError("Episode.step: the run has ended; start a new Episode")
+        if _INTERRUPTED.is_set():
+            raise KeyboardInterrupt("interrupted")
         observation = self.observation
         command = self.policy.act(
             observation if self._privileged else observation.without_privileged()
@@ -370,6 +376,60 @@ def episode_rng(situation: Situation, seed: int, stream: int) -> np.random.Gener
     return np.random.default_rng([seed, stream, zlib.crc32(repr(situation).encode())])
 
 
+_INTERRUPTED = threading.Event()
+
+
+@contextlib.contextmanager
+def interruptible() -> Iterator[None]:
+    """Make Ctrl-C and SIGTERM stop the block promptly, whatever library code is running.
+
+    Inside the block, SIGINT and SIGTERM raise ``KeyboardInterrupt`` and are also
+    remembered; every episode step checks the memory. That matters because CasADi's
+    solvers catch the ``KeyboardInterrupt`` raised inside a solve and report it as a
+    failed solve, after which a plain loop would simply drive on. Only the main thread
+    can install signal handlers; elsewhere the block runs unchanged.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        _INTERRUPTED.set()
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    _INTERRUPTED.clear()
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+        _INTERRUPTED.clear()
+
+
+class InProcessExecutor(Executor):
+    """Runs every call in the calling thread (``--workers 0``): no pickling, and Ctrl-C
+    stops the work at once. ``run_batches`` runs its batches one by one on it; any other
+    caller gets each call run (to its end) inside ``submit``."""
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as error:  # KeyboardInterrupt and SystemExit propagate
+            future.set_exception(error)
+        return future
+
+
+def stop_executor(executor: Executor) -> None:
+    """Shut ``executor`` down without waiting: pending calls cancelled and, for a process
+    pool, its workers terminated, so that an interrupt stops the command promptly."""
+    executor.shutdown(wait=False, cancel_futures=True)
+    processes = getattr(executor, "_processes", None) or {}  # ProcessPoolExecutor's own
+    for process in list(processes.values()):
+        process.terminate()
+
+
 def run_batches(
     function: Callable[..., list],
     batches: Sequence[tuple],
@@ -377,37 +437,56 @@ def run_batches(
     progress: bool | tqdm = True,
     desc: str = "run",
     total: int | None = None,
+    on_result: Callable[[int, list], None] | None = None,
 ) -> list[list]:
     """``[function(*batch) for batch in batches]`` on ``executor``, in the batches' order.
 
     ``function`` returns a list per batch (one item per run); the progress bar counts
     items as batches finish (``total``: the expected count; ``progress`` may be a
-    ``tqdm`` bar of the caller's, which then counts on). ``executor=None`` makes a
-    process pool over ``min(len(batches), cores)`` workers, shut down afterwards; with a
-    process pool ``function`` and the batches must be picklable (checked up front, with
-    an error that names what is not). Any executor works: a thread pool, Dask's
-    ``client.get_executor()``.
+    ``tqdm`` bar of the caller's, which then counts on). ``on_result(i, result)`` is
+    called in this process as each batch finishes, so that a caller can keep what is
+    done before an interrupt. ``executor=None`` makes a process pool over
+    ``min(len(batches), cores)`` workers, shut down afterwards; with a process pool
+    ``function`` and the batches must be picklable (checked up front, with an error
+    that names what is not). Any executor works: ``InProcessExecutor`` (in this
+    thread), a thread pool, Dask's ``client.get_executor()``. On an interrupt or an
+    error the pending batches are cancelled before the exception propagates.
     """
     own = executor is None
     if own:
         executor = ProcessPoolExecutor(max_workers=max(1, min(len(batches), os.cpu_count() or 1)))
+    results: list[list | None] = [None] * len(batches)
+    shared = isinstance(progress, tqdm)
+    bar = progress if shared else tqdm(total=total, disable=not progress, unit="run", desc=desc)
+
+    def finished(i: int, batch: list) -> None:
+        results[i] = batch
+        bar.update(len(batch))
+        if on_result is not None:
+            on_result(i, batch)
+
+    futures: dict[Future, int] = {}
     try:
-        if isinstance(executor, ProcessPoolExecutor) and batches:
-            _check_picklable(function, batches[0])
-        futures = {executor.submit(function, *batch): i for i, batch in enumerate(batches)}
-        results: list[list | None] = [None] * len(batches)
-        shared = isinstance(progress, tqdm)
-        bar = progress if shared else tqdm(total=total, disable=not progress, unit="run", desc=desc)
-        try:
+        if isinstance(executor, InProcessExecutor):
+            for i, batch in enumerate(batches):
+                finished(i, function(*batch))
+        else:
+            if isinstance(executor, ProcessPoolExecutor) and batches:
+                _check_picklable(function, batches[0])
+            futures = {executor.submit(function, *batch): i for i, batch in enumerate(batches)}
             for future in as_completed(futures):
-                results[futures[future]] = batch = future.result()
-                bar.update(len(batch))
-        finally:
-            if not shared:
-                bar.close()
-    finally:
+                finished(futures[future], future.result())
+    except BaseException:
+        for future in futures:
+            future.cancel()
         if own:
-            executor.shutdown(cancel_futures=True)
+            stop_executor(executor)
+        raise
+    finally:
+        if not shared:
+            bar.close()
+    if own:
+        executor.shutdown(cancel_futures=True)
     return results  # type: ignore[return-value]
 
 

@@ -14,6 +14,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+class UserError(Exception):
+    """A problem with what the user asked for (a missing or damaged file, an impossible
+    number, an unknown name), not a bug: the message names the thing and the fix, and
+    ``forkctl`` prints it as one line and exits with status 2, without a traceback."""
+
+
+class CheckpointError(UserError, ValueError):
+    """A checkpoint or learner file that is damaged, of another kind, or that would run
+    code when loaded: refused before anything from it runs."""
+
+
 def _reject_non_finite(instance: object) -> None:
     """Raise ``ValueError`` naming the first non-finite field of a frozen record."""
     for name in instance.__slots__:  # type: ignore[attr-defined]

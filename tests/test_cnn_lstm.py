@@ -21,7 +21,7 @@ from forkctl.learning.cnn_lstm.batches import RunChunks  # noqa: E402
 from forkctl.learning.cnn_lstm.recipes import Recipe  # noqa: E402
 from forkctl.learning.cnn_lstm.train import train  # noqa: E402
 from forkctl.sim.camera import TopViewCamera  # noqa: E402
-from forkctl.types import Observation, Pose2D, Privileged, Twist  # noqa: E402
+from forkctl.types import CheckpointError, Observation, Pose2D, Privileged, Twist  # noqa: E402
 
 SMALL = CNNLSTMConfig(
     image_size=32,
@@ -774,12 +774,14 @@ def test_a_crafted_checkpoint_is_refused_and_runs_nothing(tmp_path, capsys):
 
     evil = tmp_path / "evil.pt"
     torch.save({"format": "forkctl-cnn-lstm-1", "payload": _RunsCode()}, evil)
-    with pytest.raises(ValueError, match="refused: not a plain forkctl checkpoint"):
+    with pytest.raises(CheckpointError, match="refused.*would run code"):
         read_payload(evil)
-    with pytest.raises(ValueError, match="refused"):
+    with pytest.raises(CheckpointError, match="refused"):
         load_checkpoint(evil)
-    with pytest.raises(ValueError, match="refused"):
-        main(["export-onnx", str(evil), str(tmp_path / "m.onnx")])
-    with pytest.raises(ValueError, match="refused"):
+    with pytest.raises(CheckpointError, match="refused"):
         CNNLSTMPolicy(str(evil))
-    assert "code from the checkpoint ran" not in capsys.readouterr().out
+    assert main(["export-onnx", str(evil), str(tmp_path / "m.onnx")]) == 2
+    captured = capsys.readouterr()
+    assert "code from the checkpoint ran" not in captured.out
+    assert "refused" in captured.err and len(captured.err.strip().splitlines()) == 1
+    assert not (tmp_path / "m.onnx").exists()

@@ -1,5 +1,6 @@
 """The parse-once cache and the torch datasets over it."""
 
+import json
 import os
 import shutil
 import warnings
@@ -10,6 +11,7 @@ import pytest
 from forkctl import KNOWN, Command, KinematicSim
 from forkctl.data import BagError, DatasetRecorder, read_run
 from forkctl.data.cache import Preprocess, open_cache, resize_area
+from forkctl.data.recorder import run_digest
 from forkctl.sim.camera import TopViewCamera
 from forkctl.types import Observation
 
@@ -86,6 +88,9 @@ def test_a_changed_bag_rebuilds_even_with_its_old_mtime(tmp_path):
     stat = bag.stat()
     shutil.copyfile(other, bag)
     os.utime(bag, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # a tool that keeps the mtime
+    index = json.loads((recorder.root / "dataset.json").read_text())
+    index["runs"][0]["sha256"] = run_digest(recorder.root / "run_0001")  # and the index
+    (recorder.root / "dataset.json").write_text(json.dumps(index))
     second = open_cache(recorder.root, Preprocess(size=(32, 32)), progress=False)
     assert second.key != first.key
     assert not np.allclose(second.commands[:12], commands_before)
@@ -162,5 +167,7 @@ def test_the_cache_command_builds_and_reports(tmp_path, capsys):
     )
     out = capsys.readouterr().out
     assert "24 frames in 2 runs, images 16×16×3" in out and "frames/s" in out
-    assert main(["cache", str(tmp_path / "nowhere"), "--no-progress"]) == 1
+    assert main(["cache", str(tmp_path / "nowhere"), "--no-progress"]) == 2
+    assert "no such file or folder" in capsys.readouterr().err
+    assert main(["cache", str(tmp_path), "--no-progress"]) == 2
     assert "not a forkctl dataset" in capsys.readouterr().err

@@ -27,7 +27,7 @@ ORDER = [
 BASE = {"types", "registry", "imaging", "interface"}
 ALLOWED = {
     "types": set(),
-    "registry": set(),
+    "registry": {"types"},  # UserError
     "imaging": set(),
     "interface": {"types", "world"},  # world only for type hints (TYPE_CHECKING)
     "kinematics": {"types"},

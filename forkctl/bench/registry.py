@@ -18,6 +18,7 @@ from pathlib import Path
 
 from forkctl.interface import NoRendererError, top_view_camera
 from forkctl.registry import Registry, UnknownNameError
+from forkctl.types import UserError
 from forkctl.zoo import SHIPPED, shipped
 
 POLICIES = Registry(
@@ -50,7 +51,7 @@ def policy_factory(
     """The factory ``spec`` names with its checkpoint bound, and that checkpoint.
 
     Without ``checkpoint``, a registered learned policy loads its shipped file and says so
-    through ``announce``. Raises ``ValueError`` (one line, saying what to pass) for a
+    through ``announce``. Raises ``UserError`` (one line, saying what to pass) for a
     policy that needs a checkpoint when none is given or shipped, ``FileNotFoundError``
     for a checkpoint that does not exist, ``UnknownNameError`` for an unknown name.
     """
@@ -58,7 +59,7 @@ def policy_factory(
     if checkpoint is None and spec in SHIPPED:
         found = shipped(spec)
         if found is None:
-            raise ValueError(
+            raise UserError(
                 f"{spec}: no shipped checkpoint in this installation "
                 f"({SHIPPED[spec].path} is missing); pass --checkpoint FILE or run "
                 "forkctl zoo rebuild"

@@ -38,7 +38,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from forkctl.data.reader import BagError, read_run
-from forkctl.data.recorder import Topics
+from forkctl.data.recorder import (
+    Topics,
+    combine_digests,
+    file_sha256,
+    read_dataset_index,
+    run_files,
+)
 from forkctl.imaging import resize_area
 
 CACHE_FORMAT = "forkctl-cache-2"  # bump when preprocessing changes its output
@@ -173,10 +179,9 @@ def _run_paths(root: Path, index: dict) -> list[Path]:
 
 
 def _dataset_index(root: Path) -> dict:
-    index = root / "dataset.json"
-    if not index.exists():
-        raise FileNotFoundError(f"{root}: not a forkctl dataset (no dataset.json)")
-    return json.loads(index.read_text())
+    if not root.is_dir():
+        raise FileNotFoundError(2, "no such dataset folder", str(root))
+    return read_dataset_index(root)
 
 
 def open_cache(
@@ -193,8 +198,12 @@ def open_cache(
 
     Args:
         strict: raise on the first unreadable run instead of leaving it out.
-        rebuild: build again even if a valid cache exists.
+        rebuild: build again even if a valid cache exists (and rehash every bag).
         verify: rehash every bag instead of trusting unchanged file stats.
+
+    A run whose contents no longer match the SHA-256 its ``dataset.json`` entry
+    recorded at write time is damaged: it is left out with a warning naming it (an
+    error with ``strict``).
         executor: parses runs in parallel (default: a process pool on all cores).
     """
     root = Path(dataset)
@@ -203,14 +212,22 @@ def open_cache(
     topics = Topics(**index.get("topics", {}))
     cache_root = root / ".cache"
     cache_root.mkdir(exist_ok=True)
-    hashes = _content_hashes(runs, cache_root / "hashes.json", verify)
+    hashes = _content_hashes(runs, cache_root / "hashes.json", verify or rebuild)
+    damaged = {
+        run.name: f"{run}: damaged: its contents differ from the SHA-256 recorded when it "
+        "was written"
+        for run, entry in zip(runs, index["runs"])
+        if entry.get("sha256") and hashes[run.name] not in ("missing", entry["sha256"])
+    }
+    if damaged and strict:
+        raise BagError(next(iter(damaged.values())))
     key = hashlib.sha256(
         json.dumps(
             {
                 "format": CACHE_FORMAT,
                 "preprocess": asdict(preprocess),
                 "topics": asdict(topics),
-                "runs": [[run.name, hashes[run.name]] for run in runs],
+                "runs": [[run.name, hashes[run.name]] for run in runs if run.name not in damaged],
             },
             sort_keys=True,
         ).encode()
@@ -223,52 +240,48 @@ def open_cache(
                 f"{root}: {cache.skipped_runs[0]['name']}: {cache.skipped_runs[0]['reason']}"
             )
         return cache
-    _build(runs, target, preprocess, topics, strict, executor, progress)
+    for reason in damaged.values():
+        warnings.warn(f"cache: left out {reason}", stacklevel=2)
+    good = [run for run in runs if run.name not in damaged]
+    skipped = [{"name": name, "reason": reason} for name, reason in damaged.items()]
+    _build(good, target, preprocess, topics, strict, executor, progress, skipped)
     return Cache(target)
 
 
 def _content_hashes(runs: Sequence[Path], store: Path, verify: bool) -> dict[str, str]:
     """SHA-256 over each run's files, reusing a stored hash while the file stats are unchanged."""
-    known = {} if verify or not store.exists() else json.loads(store.read_text())
+    known = {}
+    if store.exists() and not verify:
+        try:
+            known = json.loads(store.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            warnings.warn(f"{store}: damaged, rehashing every run", stacklevel=3)
+        if not isinstance(known, dict):
+            known = {}
     result, updated, stale = {}, {}, {}
-    listing = {
-        run: sorted(p for p in run.rglob("*") if p.is_file()) if run.is_dir() else [run]
-        for run in runs
-        if run.exists()
-    }
+    listing = {run: run_files(run) for run in runs if run.exists()}
     for files in listing.values():
         for file in files:
             stat = file.stat()
             signature = [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino]
             name = str(file.relative_to(runs[0].parent))
             entry = known.get(name)
-            if entry is None or entry[0] != signature:
+            if not (isinstance(entry, list) and len(entry) == 2 and entry[0] == signature):
                 stale[name] = (file, signature)
             else:
                 updated[name] = entry
     with ThreadPoolExecutor(os.cpu_count() or 1) as pool:  # hashlib releases the GIL
-        digests = pool.map(_sha256, [file for file, _ in stale.values()])
+        digests = pool.map(file_sha256, [file for file, _ in stale.values()])
         for (name, (_, signature)), digest in zip(stale.items(), digests):
             updated[name] = [signature, digest]
     for run in runs:
-        digest = hashlib.sha256()
-        for file in listing.get(run, []):
-            digest.update(
-                f"{file.name}\0{updated[str(file.relative_to(run.parent))][1]}\0".encode()
-            )
-        result[run.name] = digest.hexdigest() if listing.get(run) else "missing"
+        files = listing.get(run, [])
+        named = [(f.name, updated[str(f.relative_to(run.parent))][1]) for f in files]
+        result[run.name] = combine_digests(named) if files else "missing"
     partial = store.with_suffix(f".{os.getpid()}.partial")
     partial.write_text(json.dumps(updated))
     os.replace(partial, store)
     return result
-
-
-def _sha256(file: Path) -> str:
-    digest = hashlib.sha256()
-    with file.open("rb") as handle:
-        while chunk := handle.read(1 << 22):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _load(path: str, topics: Topics, preprocess: Preprocess) -> dict:
@@ -298,6 +311,7 @@ def _build(
     strict: bool,
     executor: Executor | None,
     progress: bool,
+    skipped_runs: Sequence[dict] = (),
 ) -> None:
     partial = target.with_name(f"{target.name}.{os.getpid()}-{time.monotonic_ns()}.partial")
     partial.mkdir()
@@ -313,7 +327,7 @@ def _build(
         "preprocess": asdict(preprocess),
         "image_shape": None,
         "runs": [],
-        "skipped_runs": [],
+        "skipped_runs": list(skipped_runs),
         "skipped_messages": {},
     }
     skipped: Counter[str] = Counter()

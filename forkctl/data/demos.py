@@ -12,9 +12,12 @@ executed command (``MPCExpert.executed``): measured on 4 domain situations with 
 that followed the noisy commands.
 
 Workers drive and record each run into the dataset's ``.partial/`` folder; the calling
-process then numbers and indexes them in the order of the requested episodes, so the
-dataset is the same whatever the executor and the finishing order. Unsaved runs
-(failures, unless asked for) are deleted.
+process adopts each batch's runs into the dataset as the batch finishes (a rename and an
+atomic index write per run), so an interrupt of any kind loses only the runs in
+flight. Run numbers are reserved up front in the order of the requested episodes, so
+the dataset is the same whatever the executor and the finishing order (a run that is
+not saved leaves its number unused). Unsaved runs (failures, unless asked for) are
+deleted.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ def _record_batch(
     command_noise: float = 0.0,
 ) -> list[_Recorded]:
     """Drive and record ``episodes`` in one worker; returns closed bags in ``.partial/``."""
-    dataset = DatasetRecorder(root=root, storage=storage, image_format=image_format)
+    dataset = DatasetRecorder(root=root, storage=storage, image_format=image_format, worker=True)
     teacher, vehicle = policy_factory(), vehicle_factory()
     results = []
     for situation, seed in episodes:
@@ -81,10 +84,16 @@ def record_demonstrations(
     progress: bool = True,
     command_noise: float = 0.0,
 ) -> dict:
-    """Record ``episodes`` (``(situation, seed)`` pairs) into ``dataset``; counts saved/dropped."""
-    by_situation: dict[Situation, list[tuple[Situation, int]]] = {}
-    for situation, seed in episodes:
-        by_situation.setdefault(situation, []).append((situation, seed))
+    """Record ``episodes`` (``(situation, seed)`` pairs) into ``dataset``; counts saved/dropped.
+
+    Each finished batch (the episodes of one situation) joins the dataset at once: on an
+    interrupt the finished runs stay listed in ``dataset.runs`` and nothing half-written
+    is."""
+    base = dataset.next_number()
+    by_situation: dict[Situation, list[tuple[int, Situation, int]]] = {}
+    for k, (situation, seed) in enumerate(episodes):
+        by_situation.setdefault(situation, []).append((base + k, situation, seed))
+    groups = list(by_situation.values())
     batches = [
         (
             policy_factory,
@@ -93,21 +102,29 @@ def record_demonstrations(
             dataset.storage,
             dataset.image_format,
             policy_name,
-            batch,
+            [(situation, seed) for _, situation, seed in group],
             command_noise,
         )
-        for batch in by_situation.values()
+        for group in groups
     ]
-    recorded = run_batches(_record_batch, batches, executor, progress, "demos", len(episodes))
-    saved = dropped = 0
-    for batch, runs in zip(by_situation.values(), recorded):
-        for (situation, seed), run in zip(batch, runs):
+    counts = {"saved": 0, "dropped": 0}
+
+    def adopt(i: int, runs: list[_Recorded]) -> None:
+        for (number, situation, seed), run in zip(groups[i], runs):
             if run.outcome == Outcome.SUCCESS.value or save_failures:
                 dataset.adopt(
-                    Path(run.partial), situation, seed, policy_name, run.outcome, run.steps
+                    Path(run.partial),
+                    situation,
+                    seed,
+                    policy_name,
+                    run.outcome,
+                    run.steps,
+                    number=number,
                 )
-                saved += 1
+                counts["saved"] += 1
             else:
                 shutil.rmtree(run.partial, ignore_errors=True)
-                dropped += 1
-    return {"saved": saved, "dropped": dropped, "root": str(dataset.root)}
+                counts["dropped"] += 1
+
+    run_batches(_record_batch, batches, executor, progress, "demos", len(episodes), adopt)
+    return {**counts, "root": str(dataset.root)}

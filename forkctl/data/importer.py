@@ -8,6 +8,12 @@ what it could not use: messages superseded between two ticks, ticks before every
 topic has spoken, undecodable images. The counts land in the report and in the run's
 ``dataset.json`` entry.
 
+Nothing is made up: a message is held for at most ``max_age_s`` (default 0.5 s, five
+periods at 10 Hz). Where a topic falls silent for longer, the run ends at the gap and a
+new run starts once every topic speaks again (``gaps`` in the report); the gap's ticks
+are counted, never filled. A message stamped more than ``max_span_s`` (a day) away from
+the bag's median stamp is an error naming it, not hours of invented steps.
+
 Accepted message types:
 
 - image: ``sensor_msgs/msg/Image`` (rgb8, bgr8, rgba8, bgra8, mono8, mono16),
@@ -34,6 +40,7 @@ The mapping comes from arguments or a TOML/JSON file::
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -70,6 +77,9 @@ class BagMapping:
         joy_speed_axis, joy_steer_axis: axes of a ``sensor_msgs/Joy`` command.
         command_from_twist: derive the command from the twist when none is mapped.
         rate_hz: the command rate the topics are resampled to.
+        max_age_s: the oldest a held message may be at a tick; a longer silence splits
+            the run.
+        max_span_s: how far from the bag's median stamp a message may lie.
     """
 
     image: str | None = None
@@ -81,6 +91,8 @@ class BagMapping:
     joy_steer_axis: int = 0
     command_from_twist: bool = False
     rate_hz: float = 10.0
+    max_age_s: float = 0.5
+    max_span_s: float = 86_400.0
 
     def __post_init__(self) -> None:
         if self.odometry:
@@ -92,8 +104,12 @@ class BagMapping:
             raise ValueError(
                 "BagMapping: map a command topic, or set command_from_twist to derive it"
             )
-        if not self.rate_hz > 0:
-            raise ValueError(f"BagMapping.rate_hz must be > 0, got {self.rate_hz}")
+        for name, high in (("rate_hz", 1000.0), ("max_age_s", None), ("max_span_s", None)):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"BagMapping.{name} must be a finite number > 0, got {value!r}")
+            if high is not None and value > high:
+                raise ValueError(f"BagMapping.{name} must be ≤ {high:g}, got {value!r}")
 
     @classmethod
     def from_file(cls, path: str | Path, **overrides) -> BagMapping:
@@ -126,9 +142,16 @@ class ImportReport:
     duration_s: float
     used: dict[str, int] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
+    runs: list[str] = field(default_factory=list)
+    gaps: list[tuple[str, float]] = field(default_factory=list)
+    """Silences longer than ``max_age_s``: (topic, seconds), each of which split the run."""
 
     def summary(self) -> str:
-        lines = [f"{self.bag}: {self.steps} steps over {self.duration_s:.1f} s → {self.run}"]
+        written = self.run
+        if len(self.runs) > 1:
+            written = f"{len(self.runs)} runs {', '.join(self.runs)}"
+        lines = [f"{self.bag}: {self.steps} steps over {self.duration_s:.1f} s → {written}"]
+        lines += [f"  gap of {seconds:.2f} s on {topic}: run split" for topic, seconds in self.gaps]
         lines += [f"  used {count} messages of {topic}" for topic, count in self.used.items()]
         lines += [f"  skipped {count}: {reason}" for reason, count in self.skipped.items()]
         return "\n".join(lines)
@@ -184,66 +207,116 @@ def _resample(path, reader, streams, wanted, present, dataset, mapping, params, 
     empty = [t for t, messages in streams.items() if not messages]
     if empty:
         raise ValueError(f"{path}: topic {', '.join(sorted(empty))} holds no messages")
+    _check_stamps(path, streams, mapping.max_span_s)
     start = max(messages[0][0] for messages in streams.values())  # every topic has spoken
     stop = max(messages[-1][0] for messages in streams.values())
     period = int(round(1e9 / mapping.rate_hz))
-    ticks = np.arange(start, stop + 1, period, dtype=np.int64)
+    max_age = int(mapping.max_age_s * 1e9)
     for topic, messages in streams.items():
         early = sum(1 for stamp, _ in messages if stamp < start)
         if early > 1:  # the newest early one is held into the first tick
             skipped[f"{topic}: before every mapped topic had a message"] += early - 1
     controller = ControllerLayer(params)
-    run = dataset.new_run(None, None, policy)
-    origin = int(ticks[0])
-    with run:
-        cursor = {t: -1 for t in streams}
-        last_used = {t: -1 for t in streams}
-        decoded: dict[str, object] = {}
-        for tick in ticks:
-            for topic, messages in streams.items():
-                k = cursor[topic]
-                while k + 1 < len(messages) and messages[k + 1][0] <= tick:
-                    k += 1
-                cursor[topic] = k
-            step_ok = True
-            for topic in streams:
-                k = cursor[topic]
-                if k != last_used[topic]:
-                    if last_used[topic] >= 0 and k - last_used[topic] > 1:
-                        skipped[f"{topic}: superseded within one tick"] += k - last_used[topic] - 1
-                    raw, msgtype = streams[topic][k][1]
-                    try:
-                        message = reader.deserialize(raw, msgtype)
-                        if topic == wanted.get("image"):
-                            message = decode_image(message, msgtype)
-                        decoded[topic] = message
-                        used[topic] += 1
-                    except ValueError as error:
-                        skipped[f"{topic}: undecodable ({error})"] += 1
-                        decoded.pop(topic, None)
-                    last_used[topic] = k
-                if topic not in decoded:
-                    step_ok = False
-            if not step_ok:
-                skipped["ticks without a usable message on every topic"] += 1
-                continue
-            observation, command = _step(
-                decoded, wanted, mapping, controller, params, tick - origin
-            )
-            run.record(observation, command)
-        for topic, messages in streams.items():
-            if len(messages) - 1 > cursor[topic]:
-                skipped[f"{topic}: after the last tick"] += len(messages) - 1 - cursor[topic]
-        if run.steps == 0:
-            raise ValueError(f"{path}: no step could be assembled from {sorted(wanted.values())}")
-        duration = (ticks[-1] - ticks[0]) * 1e-9
-        extra = {
-            "source": str(path),
-            "mapping": {k: v for k, v in mapping.__dict__.items() if v is not None},
-            "skipped": dict(skipped),
+    extra = {
+        "source": str(path),
+        "mapping": {k: v for k, v in mapping.__dict__.items() if v is not None},
+    }
+    saved: list[tuple[str, int, float]] = []  # (run, steps, seconds)
+    gaps: list[tuple[str, float]] = []
+    cursor = {t: -1 for t in streams}
+    last_used = {t: -1 for t in streams}
+    decoded: dict[str, object] = {}
+    tick = start
+    while tick <= stop:  # one run per stretch without a silence longer than max_age
+        run = dataset.new_run(None, None, policy)
+        origin = first = last = tick
+        with run:
+            while tick <= stop:
+                for topic, messages in streams.items():
+                    k = cursor[topic]
+                    while k + 1 < len(messages) and messages[k + 1][0] <= tick:
+                        k += 1
+                    cursor[topic] = k
+                silent = [t for t in streams if tick - streams[t][cursor[t]][0] > max_age]
+                if silent:
+                    break
+                step_ok = True
+                for topic in streams:
+                    k = cursor[topic]
+                    if k != last_used[topic]:
+                        if last_used[topic] >= 0 and k - last_used[topic] > 1:
+                            skipped[f"{topic}: superseded within one tick"] += (
+                                k - last_used[topic] - 1
+                            )
+                        raw, msgtype = streams[topic][k][1]
+                        try:
+                            message = reader.deserialize(raw, msgtype)
+                            if topic == wanted.get("image"):
+                                message = decode_image(message, msgtype)
+                            decoded[topic] = message
+                            used[topic] += 1
+                        except ValueError as error:
+                            skipped[f"{topic}: undecodable ({error})"] += 1
+                            decoded.pop(topic, None)
+                        last_used[topic] = k
+                    if topic not in decoded:
+                        step_ok = False
+                if step_ok:
+                    observation, command = _step(
+                        decoded, wanted, mapping, controller, params, tick - origin
+                    )
+                    run.record(observation, command)
+                    last = tick
+                else:
+                    skipped["ticks without a usable message on every topic"] += 1
+                tick += period
+            if run.steps:
+                target = run.save("imported", **extra, skipped=dict(skipped))
+                saved.append((target.name, run.steps, (last - first) * 1e-9))
+            else:
+                run.discard()
+        if tick > stop:
+            break
+        # A silence: resume at the first tick where every silent topic has spoken again.
+        following = {
+            t: streams[t][cursor[t] + 1][0] if cursor[t] + 1 < len(streams[t]) else None
+            for t in silent
         }
-        target = run.save("imported", **extra)
-    return ImportReport(str(path), target.name, run.steps, duration, dict(used), dict(skipped))
+        for topic, then in following.items():
+            gaps.append((topic, ((then or stop) - streams[topic][cursor[topic]][0]) * 1e-9))
+        label = f"ticks in silences longer than {mapping.max_age_s:g} s"
+        if None in following.values():  # silent to the end
+            skipped[label] += (stop - tick) // period + 1
+            break
+        jumped = -(-(max(following.values()) - tick) // period)  # whole periods: same grid
+        skipped[label] += jumped
+        tick += jumped * period
+    for topic, messages in streams.items():
+        if len(messages) - 1 > cursor[topic]:
+            skipped[f"{topic}: after the last tick"] += len(messages) - 1 - cursor[topic]
+    if not saved:
+        raise ValueError(f"{path}: no step could be assembled from {sorted(wanted.values())}")
+    steps = sum(n for _, n, _ in saved)
+    duration = sum(seconds for _, _, seconds in saved)
+    names = [name for name, _, _ in saved]
+    return ImportReport(
+        str(path), names[0], steps, duration, dict(used), dict(skipped), names, gaps
+    )
+
+
+def _check_stamps(path, streams, max_span_s: float) -> None:
+    """Refuse a bag with a message stamped absurdly far from the rest (naming it)."""
+    stamps = np.array([stamp for messages in streams.values() for stamp, _ in messages])
+    median = int(np.median(stamps))
+    limit = int(max_span_s * 1e9)
+    for topic, messages in streams.items():
+        for k, (stamp, _) in enumerate(messages):
+            if abs(stamp - median) > limit:
+                raise BagError(
+                    f"{path}: message {k} of {topic} is stamped {(stamp - median) * 1e-9:+.0f} s "
+                    f"from the bag's median stamp (more than max_span_s = {max_span_s:g} s); "
+                    "a clock error, not a recording"
+                )
 
 
 def _step(decoded, wanted, mapping, controller, params, elapsed_ns):

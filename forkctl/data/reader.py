@@ -18,11 +18,12 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from forkctl.data.recorder import TYPESTORE, Topics
+from forkctl.types import UserError
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 
 
-class BagError(ValueError):
+class BagError(UserError, ValueError):
     """A bag that cannot be read: the message names the file and what is wrong."""
 
 

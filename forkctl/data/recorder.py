@@ -6,8 +6,15 @@ A recording session (``DatasetRecorder``) creates a unique dataset folder; every
 in ``dataset.json`` with its situation, seed, policy, outcome and length.
 
 Runs are atomic: a ``RunRecorder`` writes into ``.partial/`` and the run becomes part of
-the dataset only on ``save()``; ``discard()``, an exception or Ctrl-C inside the
-``with`` block leave the dataset exactly as it was.
+the dataset only on ``save()`` (a rename and an atomic index write); ``discard()``, an
+exception or Ctrl-C inside the ``with`` block leave the dataset exactly as it was. Each
+run's index entry carries the SHA-256 of its files (``run_digest``), which the cache
+checks, so that damage inside a bag is found and named.
+
+One writer at a time: a ``DatasetRecorder`` holds an exclusive lock on the dataset
+(``.lock``) while it lives; a second one is refused at once with ``DatasetLockedError``.
+Opening a dataset removes what an interrupted writer left in ``.partial/``, and run
+numbers skip any ``run_NNNN`` folder already on disk, listed or not.
 
 Topics (``Topics``, configurable), all written once per control step with the same
 stamp, the paper's "lossless" alignment at the command rate:
@@ -24,12 +31,16 @@ stamp, the paper's "lossless" alignment at the command rate:
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import math
 import os
+import re
 import shutil
 import time
+import warnings
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import TracebackType
@@ -39,11 +50,50 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from forkctl.rollout import EpisodeStep
-from forkctl.types import Command, Observation
+from forkctl.types import Command, Observation, UserError
 from forkctl.world.situations import Situation
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 _T = TYPESTORE.types
+_RUN_FOLDER = re.compile(r"run_(\d+)$")
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no dataset lock
+    fcntl = None  # type: ignore[assignment]
+
+
+class DatasetLockedError(UserError):
+    """Another process is writing to this dataset."""
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of one file, read in 4 MiB chunks."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as handle:
+        while chunk := handle.read(1 << 22):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def run_files(run: Path) -> list[Path]:
+    """The files of a run (a bag folder, or one bag file), in a fixed order."""
+    run = Path(run)
+    return sorted(p for p in run.rglob("*") if p.is_file()) if run.is_dir() else [run]
+
+
+def combine_digests(named: Iterable[tuple[str, str]]) -> str:
+    """The digest of a run from ``(file name, file SHA-256)`` pairs in ``run_files`` order."""
+    digest = hashlib.sha256()
+    for name, file_digest in named:
+        digest.update(f"{name}\0{file_digest}\0".encode())
+    return digest.hexdigest()
+
+
+def run_digest(run: Path) -> str:
+    """The SHA-256 of a run's contents (its files' names and bytes), as ``dataset.json``
+    records it at write time and the cache checks it."""
+    return combine_digests((f.name, file_sha256(f)) for f in run_files(run))
 
 
 @dataclass(frozen=True)
@@ -248,6 +298,8 @@ class DatasetRecorder:
         image_format: ``raw`` (``sensor_msgs/Image`` rgb8, lossless, default), ``png``
             (lossless, smaller, slower) or ``jpeg`` (quality 95, lossy) as
             ``sensor_msgs/CompressedImage``.
+        worker: a worker of the recording process that holds the lock: it only writes
+            runs into ``.partial/`` for the owner to ``adopt`` (no lock, no cleanup).
     """
 
     def __init__(
@@ -257,6 +309,7 @@ class DatasetRecorder:
         storage: str = "mcap",
         topics: Topics = Topics(),
         image_format: str = "raw",
+        worker: bool = False,
     ) -> None:
         if storage not in ("mcap", "sqlite3"):
             raise ValueError(
@@ -275,9 +328,12 @@ class DatasetRecorder:
                 root = stem.with_name(f"{stem.name}-{n}")
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self._lock = None if worker else self._acquire_lock()
+        if not worker:
+            self._clean_partial()
         self.index_path = self.root / "dataset.json"
         if self.index_path.exists():
-            self.index = json.loads(self.index_path.read_text())
+            self.index = read_dataset_index(self.root)
         else:
             self.index = {
                 "format": "forkctl-dataset-1",
@@ -305,15 +361,21 @@ class DatasetRecorder:
         policy: str,
         outcome: str,
         length: int,
+        number: int | None = None,
         **extra,
     ) -> Path:
-        """Make a closed bag in ``.partial/`` the next numbered run (a rename, an index write).
+        """Make a closed bag in ``.partial/`` a numbered run (a rename, an index write).
 
-        ``situation`` and ``seed`` are ``None`` for runs not driven in our simulator
-        (imported bags); ``extra`` fields are stored in the run's index entry.
+        ``number`` is the next free one unless given (it must be free). ``situation`` and
+        ``seed`` are ``None`` for runs not driven in our simulator (imported bags);
+        ``extra`` fields are stored in the run's index entry, which also records the
+        run's SHA-256.
         """
-        number = 1 + max((r["number"] for r in self.runs), default=0)
+        number = self.next_number() if number is None else number
         target = self.root / f"run_{number:04d}"
+        if target.exists() or any(r["number"] == number for r in self.runs):
+            raise FileExistsError(17, "run number already taken", str(target))
+        digest = run_digest(partial)
         os.replace(partial, target)
         self.runs.append(
             {
@@ -324,13 +386,88 @@ class DatasetRecorder:
                 "policy": policy,
                 "outcome": outcome,
                 "length": length,
+                "sha256": digest,
                 **extra,
             }
         )
+        self.runs.sort(key=lambda r: r["number"])
         self._write_index()
         return target
+
+    def next_number(self) -> int:
+        """The next free run number: past every listed run and every ``run_NNNN`` folder."""
+        on_disk = (_RUN_FOLDER.match(p.name) for p in self.root.iterdir())
+        numbers = [int(m.group(1)) for m in on_disk if m]
+        return 1 + max([*numbers, *(r["number"] for r in self.runs)], default=0)
+
+    def close(self) -> None:
+        """Release the dataset's lock (also done when the recorder is collected)."""
+        lock, self._lock = getattr(self, "_lock", None), None
+        if lock is not None:
+            lock.close()
+
+    def __del__(self) -> None:
+        self.close()
+
+    def _acquire_lock(self):
+        if fcntl is None:
+            return None
+        handle = (self.root / ".lock").open("a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise DatasetLockedError(
+                f"{self.root}: another process is writing to this dataset; wait for it to "
+                "finish or record into another folder"
+            ) from None
+        return handle
+
+    def _clean_partial(self) -> None:
+        """Remove runs an interrupted writer left unfinished (no writer can be live now)."""
+        leftovers = self.root / ".partial"
+        if not leftovers.is_dir():
+            return
+        stale = list(leftovers.iterdir())
+        for path in stale:
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink()
+        if stale:
+            warnings.warn(
+                f"{self.root}: removed {len(stale)} unfinished run(s) an interrupted "
+                "recording left in .partial/",
+                stacklevel=3,
+            )
 
     def _write_index(self) -> None:
         partial = self.index_path.with_suffix(".json.partial")
         partial.write_text(json.dumps(self.index, indent=1))
         os.replace(partial, self.index_path)  # atomic: a crash never leaves half an index
+
+
+class DatasetError(UserError, ValueError):
+    """A dataset folder whose ``dataset.json`` is missing, damaged or lists runs outside it."""
+
+
+def read_dataset_index(root: str | Path) -> dict:
+    """The ``dataset.json`` of ``root``, checked: valid JSON of a forkctl dataset, every run
+    path a folder or file inside ``root`` (an entry pointing elsewhere is an error naming
+    it, before anything outside is read)."""
+    root = Path(root)
+    path = root / "dataset.json"
+    if not path.is_file():
+        raise DatasetError(f"{root}: not a forkctl dataset (no dataset.json)")
+    try:
+        index = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DatasetError(f"{path}: damaged, not JSON ({type(error).__name__})") from None
+    if not isinstance(index, dict) or not isinstance(index.get("runs"), list):
+        raise DatasetError(f"{path}: not a forkctl dataset index (no list of runs)")
+    inside = root.resolve()
+    for k, run in enumerate(index["runs"]):
+        name = run.get("path") if isinstance(run, dict) else None
+        if not isinstance(name, str) or not name:
+            raise DatasetError(f"{path}: run entry {k} has no path")
+        target = (root / name).resolve()
+        if Path(name).is_absolute() or not target.is_relative_to(inside) or target == inside:
+            raise DatasetError(f"{path}: run entry {k} points outside the dataset: {name!r}")
+    return index

@@ -7,8 +7,8 @@ each a small class:
 1. ``ControllerLayer``: command → set-points. ``speed × max_speed``; the swivel goes
    *against* the steer (``δ = −steer × max_swivel``), because a rear-steered truck
    turns left when its rear wheel swivels clockwise (``ω = −v·sin δ / L``). Out-of-range
-   commands are clipped and counted; non-finite ones never get here (``Command``
-   rejects them).
+   commands are clipped and counted; a non-finite component raises ``ValueError``
+   whatever object carries it (``Command`` itself rejects them on construction).
 2. ``SetpointShaper``: jerk-limited shaping of the set-points with ruckig (drive in
    ruckig's velocity interface, swivel in its position interface; one trajectory
    calculation per control period, sampled at the internal steps), or, with
@@ -20,6 +20,8 @@ each a small class:
 """
 
 from __future__ import annotations
+
+import math
 
 import control
 import numpy as np
@@ -42,9 +44,10 @@ class ControllerLayer:
 
     def setpoints(self, command: Command) -> tuple[float, float]:
         """The wheel-speed (m/s) and swivel (rad) set-points of ``command``, clipped and counted."""
+        setpoints = command_setpoints(command, self.params)  # refuses non-finite ones
         if not (-1.0 <= command.speed <= 1.0 and -1.0 <= command.steer <= 1.0):
             self.clipped_commands += 1
-        return command_setpoints(command, self.params)
+        return setpoints
 
     def command_for(self, speed: float, swivel: float) -> Command:
         """The normalized command whose set-points are ``speed`` m/s and ``swivel`` rad
@@ -56,9 +59,14 @@ def command_setpoints(command: Command, params: ForkliftParams) -> tuple[float, 
     """The one mapping of a normalized ``command`` to set-points: wheel speed
     ``speed × max_speed`` m/s and swivel ``δ = −steer × max_swivel`` rad, each component
     clipped to [−1, 1] first (a positive steer turns the truck left, which on a
-    rear-steered truck swivels the rear wheel clockwise)."""
-    speed = min(1.0, max(-1.0, command.speed))
-    steer = min(1.0, max(-1.0, command.steer))
+    rear-steered truck swivels the rear wheel clockwise). A non-finite component (from
+    any object with ``speed`` and ``steer``) raises ``ValueError``: clipping NaN would
+    give full reverse."""
+    speed, steer = float(command.speed), float(command.steer)
+    if not (math.isfinite(speed) and math.isfinite(steer)):
+        raise ValueError(f"non-finite command (speed={speed!r}, steer={steer!r}) refused")
+    speed = min(1.0, max(-1.0, speed))
+    steer = min(1.0, max(-1.0, steer))
     return speed * params.max_speed, -steer * params.max_swivel
 
 

@@ -188,44 +188,83 @@ def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
     n_variables = N_STATE * (config.horizon + 1) + N_CONTROL * config.horizon
     if not config.jit:
         return _Problem(ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables)
-    path = cache_dir() / f"{name}-{_cache_key(params, config)}.casadi"
+    path = (cache_dir() / f"{name}-{_cache_key(params, config)}.casadi").resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles, the others wait and load
-        if not path.exists():
-            # CasADi writes its C sources and objects to the working directory, and a load
-            # unpacks the embedded binaries to where they were compiled: compile in a folder
-            # of the cache that stays (a ``directory`` JIT option would be serialized too).
-            scratch = path.with_suffix(".jit")
-            scratch.mkdir(exist_ok=True)
-            with _working_directory(str(scratch)):
-                jit = {
-                    "jit": True,
-                    "compiler": "shell",
-                    "jit_serialize": "embed",
-                    "jit_options": {
-                        "flags": ["-O1"],
-                        "verbose": False,
-                    },
-                }
+    # CasADi writes its C sources and objects to the working directory, and a load unpacks
+    # the embedded binaries (and leaves empty jit_tmp*.c files) there: compile and load
+    # in a folder of the cache that stays (a ``directory`` JIT option would be serialized
+    # too). The working directory is the process's, so threads build one at a time.
+    scratch = path.with_suffix(".jit")
+    with _BUILD_LOCK, open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles or unpacks, the others wait
+        scratch.mkdir(exist_ok=True)
+        with _working_directory(str(scratch)):
+            for attempt in range(2):
+                if not _valid_solver_file(path):
+                    solver = _compile(name, config, nlp, options, path)
+                    if solver is None:  # no compiler: the virtual machine still works
+                        return _Problem(
+                            ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables
+                        )
                 try:
-                    solver = ca.nlpsol(
-                        name,
-                        config.solver,
-                        nlp,
-                        {**options, **jit, "common_options": {"final_options": dict(jit)}},
-                    )
-                except RuntimeError as error:  # no compiler: the virtual machine still works
+                    return _Problem(ca.Function.load(str(path)), lbg, ubg, n_variables)
+                except RuntimeError as error:
+                    if attempt:
+                        raise
                     warnings.warn(
-                        f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=3
+                        f"MPC: the compiled solver {path} does not load ({error}); "
+                        "compiling it again",
+                        stacklevel=3,
                     )
-                    return _Problem(
-                        ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables
-                    )
-                partial = path.with_suffix(f".{os.getpid()}.tmp")
-                solver.save(str(partial))
-                partial.replace(path)
-    return _Problem(ca.Function.load(str(path)), lbg, ubg, n_variables)
+                    path.unlink(missing_ok=True)
+    raise AssertionError("unreachable")
+
+
+_BUILD_LOCK = threading.Lock()
+
+
+def _compile(name: str, config: MPCConfig, nlp: dict, options: dict, path: Path):
+    """Compile the solver (in the working directory) and save it to ``path`` atomically,
+    with its SHA-256 beside it; ``None`` (and a warning) without a working compiler."""
+    jit = {
+        "jit": True,
+        "compiler": "shell",
+        "jit_serialize": "embed",
+        "jit_options": {"flags": ["-O1"], "verbose": False},
+    }
+    try:
+        solver = ca.nlpsol(
+            name, config.solver, nlp, {**options, **jit, "common_options": {"final_options": jit}}
+        )
+    except RuntimeError as error:
+        warnings.warn(f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=4)
+        return None
+    partial = path.with_suffix(f".{os.getpid()}.tmp")
+    solver.save(str(partial))
+    digest = path.with_suffix(".sha256")
+    digest.with_suffix(".sha256.tmp").write_text(_file_sha256(partial))
+    partial.replace(path)
+    digest.with_suffix(".sha256.tmp").replace(digest)
+    return solver
+
+
+def _valid_solver_file(path: Path) -> bool:
+    """Whether ``path`` is a complete compiled solver: its SHA-256 matches the one written
+    with it. A truncated or damaged file (which would crash the process on loading) is
+    removed with a warning and compiled again."""
+    if not path.exists():
+        return False
+    digest = path.with_suffix(".sha256")
+    if digest.exists() and digest.read_text().strip() == _file_sha256(path):
+        return True
+    why = "is incomplete or damaged" if digest.exists() else "has no checksum"
+    warnings.warn(f"MPC: the compiled solver {path} {why}; compiling it again", stacklevel=4)
+    path.unlink(missing_ok=True)
+    return False
+
+
+def _file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @contextlib.contextmanager

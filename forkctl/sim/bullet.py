@@ -169,10 +169,12 @@ class BulletSim:
         client = self._client
         if client is None:
             raise RunEndedError("BulletSim.reset: the vehicle was closed")
-        self._situation = situation
-        self.seed = seed
+        # What can fail on a bad seed comes before the world is touched.
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB011E7]))
         if start is None:
             start = self.perturbation.start_pose(seed) if self.noise else START_POSE
+        self._situation = situation
+        self.seed = seed
         client.resetSimulation()
         client.setGravity(0.0, 0.0, -9.81)
         client.setPhysicsEngineParameter(
@@ -199,7 +201,7 @@ class BulletSim:
         client.changeDynamics(self._pallet, -1, lateralFriction=0.5)
         inertial = client.getDynamicsInfo(self._truck, -1)[3:5]
         self._from_com = client.invertTransform(*inertial)
-        self._rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB011E7]))
+        self._rng = rng
         self.drive.reset()
         self._swivel_target = 0.0  # the swivel motor's last target, rad
         self.time = 0.0

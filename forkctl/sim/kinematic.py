@@ -139,8 +139,15 @@ class KinematicSim:
         max_contact_area: float = 0.02,
         resolution: int = 160,
     ) -> None:
-        if control_rate <= 0 or substeps < 1 or timeout <= 0:
-            raise ValueError("KinematicSim: control_rate, substeps and timeout must be positive")
+        for name, value in (
+            ("control_rate", control_rate),
+            ("timeout", timeout),
+            ("max_contact_area", max_contact_area),
+        ):
+            if not (math.isfinite(value) and value > 0):  # NaN would disable the check
+                raise ValueError(f"KinematicSim: {name} must be positive and finite, got {value!r}")
+        if substeps < 1:
+            raise ValueError(f"KinematicSim: substeps must be ≥ 1, got {substeps!r}")
         self.params = params
         self.pallet = pallet
         self.noise = noise
@@ -171,13 +178,18 @@ class KinematicSim:
         ``start`` overrides the truck's start pose (e.g. to begin where a learner left
         the truck); by default it is the situation's start, perturbed by the seed.
         """
-        self._situation = situation
-        self.seed = seed
-        self.pallet_pose = situation.pallet_pose
+        # Everything that can fail on a bad seed or start comes first: a failed reset
+        # leaves the vehicle as it was.
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA11CE]))
         if start is None:
             start = self.perturbation.start_pose(seed) if self.noise else START_POSE
-        self._x, self._y, self._yaw = float(start.x), float(start.y), float(start.yaw)
-        self._rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA11CE]))
+        x, y, yaw = float(start.x), float(start.y), float(start.yaw)
+        pallet_pose = situation.pallet_pose
+        self._situation = situation
+        self.seed = seed
+        self.pallet_pose = pallet_pose
+        self._x, self._y, self._yaw = x, y, yaw
+        self._rng = rng
         self.drive.reset()
         self.time = 0.0
         self.steps = 0

@@ -16,6 +16,7 @@ from functools import partial
 
 from forkctl.interface import Vehicle
 from forkctl.registry import Registry, UnknownNameError
+from forkctl.types import UserError
 
 VEHICLES = Registry(
     "vehicle",
@@ -30,7 +31,7 @@ VEHICLE_OPTIONS = {"noise": True, "render": True, "resolution": 160}
 """The options the commands pass, with the defaults a factory may lack."""
 
 
-class VehicleOptionError(ValueError):
+class VehicleOptionError(UserError, ValueError):
     """The vehicle factory cannot take an option the command asked for."""
 
 

@@ -37,6 +37,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig, Normalization
+from forkctl.types import CheckpointError
 
 State = tuple[torch.Tensor, torch.Tensor]
 
@@ -333,7 +334,7 @@ def read_payload(path: str | Path) -> dict:
 
     forkctl's checkpoints hold tensors and plain data only, so they load with
     ``weights_only=True``; a file that needs more (a pickle that would import or call
-    something) is refused with a ``ValueError`` that names it, before anything runs.
+    something) is refused with a ``CheckpointError`` that names it, before anything runs.
     """
     import pickle
 
@@ -342,14 +343,14 @@ def read_payload(path: str | Path) -> dict:
         raise FileNotFoundError(f"no checkpoint file {path}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError) as error:
-        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise ValueError(
-            f"{path}: refused: not a plain forkctl checkpoint (loading it would run code "
-            f"or it is damaged): {first}"
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as error:
+        code = "GLOBAL" in str(error) or "Unsupported global" in str(error)
+        why = "loading it would run code" if code else "damaged or not a torch file"
+        raise CheckpointError(
+            f"{path}: refused, not a plain forkctl checkpoint ({why}); nothing from it was run"
         ) from None
     if not isinstance(payload, dict):
-        raise ValueError(f"{path}: not a forkctl CNN-LSTM checkpoint")
+        raise CheckpointError(f"{path}: not a forkctl CNN-LSTM checkpoint")
     return payload
 
 
@@ -357,7 +358,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     """The model of a checkpoint (in eval mode, on ``device``) and the whole payload."""
     payload = read_payload(path)
     if payload.get("format") != "forkctl-cnn-lstm-1":
-        raise ValueError(f"{path}: not a forkctl CNN-LSTM checkpoint")
+        raise CheckpointError(f"{path}: not a forkctl CNN-LSTM checkpoint")
     model = CNNLSTM(CNNLSTMConfig(**payload["config"]), Normalization(**payload["normalization"]))
     model.load_state_dict(payload["state_dict"])
     return model.to(device).eval(), payload

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from forkctl.imaging import resize_area
-from forkctl.types import Command, Observation
+from forkctl.types import CheckpointError, Command, Observation
 
 
 def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Path:
@@ -86,10 +86,18 @@ class OnnxPolicy:
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
-        self.session = onnxruntime.InferenceSession(
-            str(path), options, providers=["CPUExecutionProvider"]
-        )
-        meta = json.loads(self.session.get_modelmeta().custom_metadata_map["forkctl"])
+        if not Path(path).is_file():
+            raise FileNotFoundError(2, "no such ONNX file", str(path))
+        try:
+            self.session = onnxruntime.InferenceSession(
+                str(path), options, providers=["CPUExecutionProvider"]
+            )
+            meta = json.loads(self.session.get_modelmeta().custom_metadata_map["forkctl"])
+        except Exception as error:  # onnxruntime's errors have no common base class
+            raise CheckpointError(
+                f"{path}: not a forkctl ONNX export ({type(error).__name__}); "
+                "write one with forkctl export-onnx"
+            ) from None
         self.image_size = meta["image_size"]
         self.state_shape = tuple(
             meta.get("state_shape", (meta["lstm_layers"], 1, meta["lstm_hidden"]))

@@ -19,6 +19,7 @@ predictions); ``qhebb`` stays fixed once taught.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -34,7 +35,7 @@ from forkctl.learning.hebbian.features import (
     PalletPoseFeatures,
 )
 from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb
-from forkctl.types import Command, Observation
+from forkctl.types import CheckpointError, Command, Observation
 
 
 def map_steer(steer: np.ndarray | float) -> np.ndarray:
@@ -224,32 +225,44 @@ class HebbianPolicy:
 
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        """Write the linkage and configuration to ``path`` (``.npz``)."""
+        """Write the linkage and configuration to ``path`` (``.npz``), atomically: a reader
+        (or an interrupt) never sees half a file."""
         state = self.learner.state_dict()
-        np.savez_compressed(
-            path,
-            linkage=state["linkage"].astype(np.float32),
-            config=json.dumps(asdict(self.config)),
-            updates=state["updates"],
-        )
+        path = Path(path)
+        partial = path.with_name(f".{path.name}.partial")
+        with partial.open("wb") as handle:
+            np.savez_compressed(
+                handle,
+                linkage=state["linkage"].astype(np.float32),
+                config=json.dumps(asdict(self.config)),
+                updates=state["updates"],
+            )
+        partial.replace(path)
 
     @classmethod
     def load(
         cls, path: str | Path, camera: TopViewRenderer | None = None, **overrides
     ) -> HebbianPolicy:
         """A policy from a file written by ``save``; ``overrides`` replace config fields;
-        ``camera`` is the vehicle's top-view camera for the ``pallet-pose`` coding."""
-        with np.load(path) as data:
-            config = HebbianConfig(**{**json.loads(str(data["config"])), **overrides})
-            policy = cls(config, camera=camera)
-            policy.learner.load_state_dict(
-                {
-                    "linkage": data["linkage"],
-                    "gamma": config.gamma,
-                    "q": config.q,
-                    "updates": int(data["updates"]),
-                }
-            )
+        ``camera`` is the vehicle's top-view camera for the ``pallet-pose`` coding.
+
+        The file is read without pickles (``allow_pickle=False``); a damaged file or one of
+        another kind raises ``CheckpointError`` naming it."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                stored = json.loads(str(data["config"]))
+                linkage, updates = np.asarray(data["linkage"]), int(data["updates"])
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+            if isinstance(error, FileNotFoundError):
+                raise
+            raise CheckpointError(
+                f"{path}: not a forkctl Hebbian learner file (written by learn-online)"
+            ) from None
+        config = HebbianConfig(**{**stored, **overrides})
+        policy = cls(config, camera=camera)
+        policy.learner.load_state_dict(
+            {"linkage": linkage, "gamma": config.gamma, "q": config.q, "updates": updates}
+        )
         return policy
 
 

@@ -1,0 +1,621 @@
+"""Bad input, interrupts and damaged files: each finding of a hostile review, pinned.
+
+The numbers in the test names follow the README's "What forkctl guarantees": code from
+checkpoints, interrupts, the solver cache, non-finite input, imported gaps, damage
+inside bags, concurrent writers, confined paths, outputs, half states; then the
+one-line user-error convention, driven through every subcommand.
+"""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from rosbags.rosbag2 import Writer
+
+from forkctl import KNOWN, Command, KinematicSim
+from forkctl.bench.baselines import StopPolicy
+from forkctl.cli import main
+from forkctl.data import BagError, DatasetRecorder, read_run
+from forkctl.data.cache import Preprocess, open_cache
+from forkctl.data.demos import record_demonstrations
+from forkctl.data.importer import BagMapping, import_bag
+from forkctl.data.reader import TYPESTORE
+from forkctl.data.recorder import DatasetError, DatasetLockedError
+from forkctl.kinematics.actuators import ControllerLayer
+from forkctl.kinematics.params import ForkliftParams
+from forkctl.rollout import InProcessExecutor
+from forkctl.types import CheckpointError
+
+ROOT = Path(__file__).resolve().parents[1]
+_T = TYPESTORE.types
+
+
+def _one_line_error(capsys, code: int, expected: str = "") -> str:
+    """Assert the user-error convention: status 2, one stderr line, no traceback."""
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert expected in err, err
+    return err
+
+
+def _small_dataset(root: Path, runs: int = 2, steps: int = 8) -> DatasetRecorder:
+    """A dataset of ``runs`` short scripted runs with 32² images."""
+    from forkctl.sim.camera import TopViewCamera
+
+    recorder = DatasetRecorder(root=root)
+    sim = KinematicSim(camera=TopViewCamera(resolution=32))
+    for r in range(runs):
+        observation = sim.reset(KNOWN[r], seed=r)
+        with recorder.new_run(KNOWN[r], r, "scripted") as run:
+            for k in range(steps):
+                command = Command(0.4, 0.1 * k)
+                run.record(observation, command)
+                observation = sim.step(command).observation
+            run.save("timeout")
+    recorder.close()
+    return recorder
+
+
+# -- 1. no code runs from a checkpoint ---------------------------------------------------------
+
+
+def test_1_a_hebbian_file_with_pickled_objects_is_refused(tmp_path, capsys):
+    evil = tmp_path / "evil.npz"
+    np.savez(evil, config=np.array([print], dtype=object), linkage=np.zeros(3), updates=0)
+    from forkctl.learning.hebbian import HebbianPolicy
+
+    with pytest.raises(CheckpointError, match="not a forkctl Hebbian learner"):
+        HebbianPolicy.load(evil)
+    code = main(["eval", "--policy", "qhebb", "--checkpoint", str(evil), "--workers", "0"])
+    _one_line_error(capsys, code, "evil.npz")
+
+
+def test_1_a_damaged_onnx_file_is_refused_with_its_name(tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(os.urandom(2000))
+    code = main(["eval", "--policy", "onnx", "--checkpoint", str(bad), "--workers", "0"])
+    _one_line_error(capsys, code, "bad.onnx: not a forkctl ONNX export")
+
+
+# -- 2. an interrupt keeps every finished run --------------------------------------------------
+
+
+class _InterruptOnReset:
+    """A vehicle that is interrupted (as by Ctrl-C) when the ``at``-th run starts."""
+
+    def __init__(self, at: int) -> None:
+        self.sim, self.at, self.resets = KinematicSim(render=False, timeout=0.5), at, 0
+
+    def __getattr__(self, name):
+        return getattr(self.sim, name)
+
+    def reset(self, situation, seed=0, start=None):
+        self.resets += 1
+        if self.resets == self.at:
+            raise KeyboardInterrupt
+        return self.sim.reset(situation, seed, start)
+
+    def step(self, command):
+        return self.sim.step(command)
+
+
+def test_2_an_interrupt_keeps_the_runs_finished_before_it(tmp_path):
+    dataset = DatasetRecorder(root=tmp_path / "ds")
+    vehicle = _InterruptOnReset(at=3)
+    episodes = [(KNOWN[k], 0) for k in range(5)]
+    with pytest.raises(KeyboardInterrupt):
+        record_demonstrations(
+            StopPolicy,
+            lambda: vehicle,
+            episodes,
+            dataset,
+            executor=InProcessExecutor(),
+            save_failures=True,
+            progress=False,
+        )
+    index = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert [run["number"] for run in index["runs"]] == [1, 2]
+    for run in index["runs"]:
+        assert len(read_run(tmp_path / "ds" / run["path"])) == run["length"] == 5
+    assert not list((tmp_path / "ds" / ".partial").iterdir())
+
+
+def _wait_for_runs(index: Path, count: int, process, limit: float = 180.0) -> None:
+    start = time.monotonic()
+    while time.monotonic() - start < limit:
+        if index.exists() and len(json.loads(index.read_text())["runs"]) >= count:
+            return
+        assert process.poll() is None, process.communicate()
+        time.sleep(0.2)
+    raise AssertionError(f"no {count} runs listed after {limit} s")
+
+
+def _forkctl(*argv: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "forkctl.cli", *argv],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+@pytest.mark.parametrize(("workers", "signum"), [("0", signal.SIGINT), ("2", signal.SIGTERM)])
+def test_2_ctrl_c_or_sigterm_stops_demos_at_once_and_keeps_the_finished_runs(
+    tmp_path, workers, signum
+):
+    out = tmp_path / "ds"
+    process = _forkctl(
+        "demos",
+        "--grid",
+        "domain",
+        "--samples",
+        "12",
+        "--runs-per-situation",
+        "1",
+        "--resolution",
+        "32",
+        "--workers",
+        workers,
+        "--no-progress",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+    )
+    _wait_for_runs(out / "dataset.json", 1, process)
+    process.send_signal(signum)
+    sent = time.monotonic()
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 130, err
+    assert time.monotonic() - sent < 20, "the command did not stop promptly"
+    assert "kept the" in err and "Traceback" not in err
+    listed = json.loads((out / "dataset.json").read_text())["runs"]
+    assert 1 <= len(listed) < 12
+    for run in listed:
+        assert len(read_run(out / run["path"])) == run["length"]
+    on_disk = sorted(p.name for p in out.glob("run_*"))
+    assert on_disk == sorted(run["path"] for run in listed)
+    with (
+        pytest.warns(UserWarning, match="unfinished")
+        if any((out / ".partial").glob("*"))
+        else _no_warning()
+    ):
+        DatasetRecorder(root=out).close()  # the next open cleans what the interrupt left
+    assert not list((out / ".partial").glob("*"))
+
+
+class _no_warning:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_2_ctrl_c_stops_an_in_process_evaluation_at_once(tmp_path):
+    process = _forkctl(
+        "eval",
+        "--policy",
+        "mpc",
+        "--attempts",
+        "5",
+        "--workers",
+        "0",
+        "--no-progress",
+        cwd=tmp_path,
+    )
+    time.sleep(20)  # started, and driving
+    assert process.poll() is None
+    process.send_signal(signal.SIGINT)
+    sent = time.monotonic()
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 130 and time.monotonic() - sent < 15, err
+    assert "interrupted" in err and "Traceback" not in err
+
+
+# -- 3. the compiled-solver cache --------------------------------------------------------------
+
+_SOLVE = """
+from forkctl import KNOWN, KinematicSim
+from forkctl.planning.expert import MPCExpert
+sim = KinematicSim(render=False, noise=False)
+observation = sim.reset(KNOWN[0], seed=0)
+expert = MPCExpert()
+expert.reset()
+print(expert.act(observation))
+"""
+
+
+def _solve(cache: Path, cwd: Path) -> subprocess.Popen:
+    env = {**os.environ, "FORKCTL_CACHE": str(cache), "PYTHONWARNINGS": "always"}
+    return subprocess.Popen(
+        [sys.executable, "-c", _SOLVE],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_3_the_solver_cache_survives_concurrent_first_use_and_a_truncated_file(tmp_path):
+    cache, cwd = tmp_path / "cache", tmp_path / "work"
+    cwd.mkdir()
+    first = [_solve(cache, cwd) for _ in range(2)]  # both find no compiled solver
+    for process in first:
+        out, err = process.communicate(timeout=600)
+        assert process.returncode == 0 and "Command(" in out, err
+    assert not list(cwd.iterdir()), "compiler temporaries landed in the working directory"
+    (solver,) = cache.glob("*.casadi")
+    solver.write_bytes(solver.read_bytes()[: solver.stat().st_size // 2])  # truncated
+    process = _solve(cache, cwd)
+    out, err = process.communicate(timeout=600)
+    assert process.returncode == 0 and "Command(" in out, err  # was a segfault (rc 139)
+    assert "incomplete or damaged; compiling it again" in err
+    assert not list(cwd.iterdir())
+
+
+# -- 4. non-finite input stops at the boundary -------------------------------------------------
+
+
+@dataclass
+class _LooseCommand:  # any object with speed and steer, as a user's framework might send
+    speed: float
+    steer: float
+
+
+def test_4_a_nan_command_of_any_type_is_refused_not_driven_in_reverse():
+    with pytest.raises(ValueError, match="non-finite command"):
+        ControllerLayer(ForkliftParams()).setpoints(_LooseCommand(math.nan, 0.0))
+    sim = KinematicSim(render=False)
+    sim.reset(KNOWN[0], seed=0)
+    with pytest.raises(ValueError, match="non-finite command"):
+        sim.step(_LooseCommand(math.nan, 0.0))
+    with pytest.raises(ValueError, match="non-finite command"):
+        sim.step(_LooseCommand(0.5, math.inf))
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True))
+def test_4_any_command_is_refused_or_driven_within_the_limits(speed, steer):
+    params = ForkliftParams()
+    layer = ControllerLayer(params)
+    if math.isfinite(speed) and math.isfinite(steer):
+        wheel, swivel = layer.setpoints(_LooseCommand(speed, steer))
+        assert abs(wheel) <= params.max_speed and abs(swivel) <= params.max_swivel
+        assert math.copysign(1, wheel) == math.copysign(1, speed) or wheel == 0
+    else:
+        with pytest.raises(ValueError, match="non-finite"):
+            layer.setpoints(_LooseCommand(speed, steer))
+
+
+@pytest.mark.parametrize(
+    "option", [{"max_contact_area": math.nan}, {"timeout": math.inf}, {"control_rate": 0.0}]
+)
+def test_4_an_argument_that_would_switch_off_a_check_is_refused(option):
+    with pytest.raises(ValueError, match="positive and finite"):
+        KinematicSim(render=False, **option)
+
+
+# -- 5. import-bag makes nothing up ------------------------------------------------------------
+
+
+def _odometry_bag(path: Path, stamps_s) -> Path:
+    """A bag with one nav_msgs/Odometry topic at the given receive stamps (s)."""
+    with Writer(path, version=9) as writer:
+        connection = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=TYPESTORE)
+        for k, stamp in enumerate(stamps_s):
+            ns = int(round(stamp * 1e9))
+            header = _T["std_msgs/msg/Header"](
+                stamp=_T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                frame_id="odom",
+            )
+            vector = _T["geometry_msgs/msg/Vector3"]
+            message = _T["nav_msgs/msg/Odometry"](
+                header=header,
+                child_frame_id="base_link",
+                pose=_T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=_T["geometry_msgs/msg/Pose"](
+                        position=_T["geometry_msgs/msg/Point"](x=0.01 * k, y=0.0, z=0.0),
+                        orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                    ),
+                    covariance=np.zeros(36),
+                ),
+                twist=_T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=_T["geometry_msgs/msg/Twist"](
+                        linear=vector(x=0.5, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=0.0)
+                    ),
+                    covariance=np.zeros(36),
+                ),
+            )
+            raw = TYPESTORE.serialize_cdr(message, "nav_msgs/msg/Odometry")
+            writer.write(connection, ns, raw)
+    return path
+
+
+def test_5_a_long_silence_splits_the_run_instead_of_inventing_steps(tmp_path):
+    start = 1_700_000_000.0
+    stamps = [start + 0.02 * k for k in range(100)]  # 2 s at 50 Hz
+    stamps += [start + 1000.0 + 0.02 * k for k in range(100)]  # 1000 s later, 2 s more
+    bag = _odometry_bag(tmp_path / "gap", stamps)
+    dataset = DatasetRecorder(root=tmp_path / "ds")
+    report = import_bag(bag, dataset, BagMapping(odometry="/odom", command_from_twist=True))
+    # Two runs of 2 s at 10 Hz, each held at most max_age (0.5 s) past its last message.
+    assert len(report.runs) == 2 and report.steps <= 2 * (20 + 5)
+    assert report.gaps and report.gaps[0][0] == "/odom" and report.gaps[0][1] > 990
+    assert "gap of" in report.summary()
+    assert sum(len(read_run(tmp_path / "ds" / name)) for name in report.runs) == report.steps
+
+
+def test_5_a_message_stamped_decades_late_is_an_error_naming_it(tmp_path):
+    start = 100_000_000.0  # 1973: thirty years later still fits the header's int32 seconds
+    stamps = [start + 0.1 * k for k in range(20)] + [start + 30 * 365.25 * 86400]
+    bag = _odometry_bag(tmp_path / "late", stamps)
+    dataset = DatasetRecorder(root=tmp_path / "ds")
+    with pytest.raises(BagError, match="message 20 of /odom is stamped"):
+        import_bag(bag, dataset, BagMapping(odometry="/odom", command_from_twist=True))
+
+
+# -- 6. damage inside a bag is found and named -------------------------------------------------
+
+
+def test_6_bytes_overwritten_inside_a_bag_are_detected_by_the_recorded_checksum(tmp_path):
+    _small_dataset(tmp_path / "ds", runs=2)
+    (bag,) = (tmp_path / "ds" / "run_0001").glob("*.mcap")
+    data = bytearray(bag.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(64)  # same size, framing intact around it
+    bag.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="run_0001: damaged"):
+        cache = open_cache(tmp_path / "ds", Preprocess(size=(16, 16)), progress=False)
+    assert [run.name for run in cache.runs] == ["run_0002"]
+    assert cache.skipped_runs[0]["name"] == "run_0001"
+    with pytest.raises(BagError, match="run_0001: damaged"):
+        open_cache(tmp_path / "ds", Preprocess(size=(16, 16)), strict=True, progress=False)
+
+
+# -- 7. stray folders and second writers -------------------------------------------------------
+
+
+def test_7_an_unlisted_run_folder_is_skipped_by_the_numbering(tmp_path):
+    (tmp_path / "ds" / "run_0001").mkdir(parents=True)
+    recorder = _small_dataset(tmp_path / "ds", runs=1)
+    assert [run["path"] for run in recorder.runs] == ["run_0002"]
+
+
+def test_7_a_second_writer_is_refused_at_start(tmp_path, capsys):
+    first = DatasetRecorder(root=tmp_path / "ds")
+    with pytest.raises(DatasetLockedError, match="another process is writing"):
+        DatasetRecorder(root=tmp_path / "ds")
+    code = main(["demos", "--out", str(tmp_path / "ds"), "--workers", "0", "--no-progress"])
+    _one_line_error(capsys, code, "another process is writing")
+    first.close()
+    DatasetRecorder(root=tmp_path / "ds").close()  # free again
+
+
+# -- 8. run paths stay inside the dataset ------------------------------------------------------
+
+
+def test_8_a_run_path_outside_the_dataset_is_an_error_naming_the_entry(tmp_path, capsys):
+    _small_dataset(tmp_path / "ds", runs=1)
+    index_path = tmp_path / "ds" / "dataset.json"
+    index = json.loads(index_path.read_text())
+    index["runs"][0]["path"] = "../../../../etc"
+    index_path.write_text(json.dumps(index))
+    with pytest.raises(DatasetError, match="run entry 0 points outside the dataset"):
+        open_cache(tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds" / ".cache").exists()  # nothing hashed
+    _one_line_error(capsys, main(["cache", str(tmp_path / "ds")]), "points outside")
+
+
+# -- 9. results are neither lost nor overwritten -----------------------------------------------
+
+
+def test_9_export_onnx_onto_its_checkpoint_is_refused(tmp_path, capsys):
+    checkpoint = ROOT / "forkctl" / "zoo" / "cnn_lstm.pt"
+    copy = tmp_path / "model.pt"
+    copy.write_bytes(checkpoint.read_bytes())
+    _one_line_error(capsys, main(["export-onnx", str(copy), str(copy)]), "overwrite")
+    assert copy.read_bytes() == checkpoint.read_bytes()
+    existing = tmp_path / "model.onnx"
+    existing.write_text("mine")
+    _one_line_error(capsys, main(["export-onnx", str(copy), str(existing)]), "--force")
+    assert existing.read_text() == "mine"
+
+
+@pytest.mark.parametrize("option", ["--json", "--figure"])
+def test_9_an_unwritable_output_fails_before_the_work(tmp_path, capsys, option):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    start = time.monotonic()
+    code = main(["eval", "--policy", "stop", option, str(blocker / "out"), "--workers", "0"])
+    _one_line_error(capsys, code, "cannot write")
+    assert time.monotonic() - start < 5  # no run was driven
+
+
+def test_9_the_json_is_written_before_a_figure_that_fails(tmp_path, capsys, monkeypatch):
+    import forkctl.bench.plots as plots
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device", "figure.png")
+
+    monkeypatch.setattr(plots, "save_trajectory_figure", broken)
+    out = tmp_path / "r.json"
+    argv = ["eval", "--policy", "stop", "--grid", "domain", "--samples", "1", "--attempts", "1"]
+    figure = str(tmp_path / "f.png")
+    code = main([*argv, "--workers", "0", "--no-progress", "--json", str(out), "--figure", figure])
+    _one_line_error(capsys, code, "No space left")
+    assert json.loads(out.read_text())["runs"]
+
+
+def test_9_learn_online_and_train_refuse_to_overwrite_or_write_nowhere(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    argv = ["learn-online", "--grid", "domain", "--samples", "1", "--attempts", "1"]
+    _one_line_error(capsys, main([*argv, "--out", str(blocker / "l.npz")]), "cannot write")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best.pt").write_bytes(b"earlier")
+    _small_dataset(tmp_path / "ds", runs=1)
+    code = main(["train", str(tmp_path / "ds"), "--out", str(run), "--no-progress"])
+    _one_line_error(capsys, code, "--force")
+    assert (run / "best.pt").read_bytes() == b"earlier"
+
+
+# -- 10. no half states ------------------------------------------------------------------------
+
+
+def test_10_a_reset_that_fails_leaves_the_vehicle_as_it_was():
+    sim = KinematicSim(render=False)
+    sim.reset(KNOWN[0], seed=3)
+    sim.step(Command(0.5, 0.2))
+    before = (sim.pallet_pose, sim._x, sim._y, sim._yaw, sim.steps, sim.seed)
+    with pytest.raises(ValueError):
+        sim.reset(KNOWN[40], seed=-1)
+    assert (sim.pallet_pose, sim._x, sim._y, sim._yaw, sim.steps, sim.seed) == before
+
+
+def test_10_a_damaged_hash_store_is_repaired(tmp_path, capsys):
+    _small_dataset(tmp_path / "ds", runs=1)
+    first = open_cache(tmp_path / "ds", Preprocess(size=(16, 16)), progress=False)
+    store = tmp_path / "ds" / ".cache" / "hashes.json"
+    store.write_bytes(b"\xff\x00 not json")
+    with pytest.warns(UserWarning, match="damaged, rehashing"):
+        again = open_cache(tmp_path / "ds", Preprocess(size=(16, 16)), progress=False)
+    assert again.key == first.key
+    store.write_bytes(b'{"run_0001/x": 3}')  # valid JSON, wrong shape
+    code = main(["cache", str(tmp_path / "ds"), "--size", "16", "--rebuild", "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    assert isinstance(json.loads(store.read_text()), dict)
+
+
+def test_10_an_empty_dataset_is_one_clear_line_for_train(tmp_path, capsys):
+    DatasetRecorder(root=tmp_path / "empty").close()
+    code = main(["train", str(tmp_path / "empty"), "--out", str(tmp_path / "t"), "--no-progress"])
+    _one_line_error(capsys, code, "no usable runs")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["eval", "--grid", "domain", "--samples", "0"],
+        ["train", ".", "--out", "x", "--epochs", "0"],
+        ["import-bag", ".", "--out", "x", "--rate", "1e10"],
+        ["dagger", "--checkpoint", ".", "--demos", ".", "--out", "x", "--beta", "nan"],
+        ["demos", "--out", "x", "--command-noise", "-1"],
+    ],
+)
+def test_10_an_impossible_number_is_one_line_naming_the_option(argv, capsys):
+    err = _one_line_error(capsys, main(argv))
+    assert err.startswith(f"forkctl {argv[0]}: argument --")
+
+
+# -- the convention, through every subcommand --------------------------------------------------
+
+
+@pytest.fixture
+def garbage(tmp_path):
+    """A missing path, a file of random bytes and a dataset folder with a garbage index."""
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(os.urandom(4000))
+    folder = tmp_path / "junkset"
+    folder.mkdir()
+    (folder / "dataset.json").write_bytes(os.urandom(300))
+    return {"missing": str(tmp_path / "nowhere"), "file": str(junk), "dataset": str(folder)}
+
+
+_EVERY_COMMAND = {
+    "eval": [
+        ["eval", "--policy", "cnn-lstm", "--checkpoint", "{missing}"],
+        ["eval", "--policy", "cnn-lstm", "--checkpoint", "{file}", "--workers", "0"],
+        ["eval", "--attempts", "-3"],
+    ],
+    "demos": [
+        ["demos", "--out", "{file}/inside", "--workers", "0"],
+        ["demos", "--out", "{dataset}", "--workers", "0"],
+        ["demos", "--out", "x", "--runs-per-situation", "0"],
+    ],
+    "cache": [
+        ["cache", "{missing}"],
+        ["cache", "{dataset}"],
+        ["cache", "{dataset}", "--size", "0"],
+    ],
+    "import-bag": [
+        ["import-bag", "{missing}", "--out", "x"],
+        ["import-bag", "{file}", "--out", "{dataset}/../imported", "--odometry", "/odom"],
+        ["import-bag", "{file}", "--out", "x", "--rate", "0"],
+    ],
+    "teleop": [
+        ["teleop", "--out", "{file}/x"],
+        ["teleop", "--out", "{dataset}"],
+        ["teleop", "--scale", "0"],
+    ],
+    "train": [
+        ["train", "{missing}", "--out", "x"],
+        ["train", "{dataset}", "--out", "{missing}"],
+        ["train", "{dataset}", "--out", "x", "--lr", "-1"],
+    ],
+    "dagger": [
+        ["dagger", "--checkpoint", "{missing}", "--demos", "{dataset}", "--out", "x"],
+        ["dagger", "--checkpoint", "{file}", "--demos", "{dataset}", "--out", "{missing}"],
+        ["dagger", "--checkpoint", "{file}", "--demos", "{dataset}", "--out", "x", "--rounds", "0"],
+    ],
+    "export-onnx": [
+        ["export-onnx", "{missing}", "{missing}.onnx"],
+        ["export-onnx", "{file}", "{missing}.onnx"],
+        ["export-onnx", "{file}", "{file}"],
+    ],
+    "bench": [
+        ["bench", "--policy", "cnn-lstm", "--checkpoint", "cnn-lstm={missing}"],
+        ["bench", "--policy", "stop", "--out", "{file}"],
+        ["bench", "--attempts", "0"],
+    ],
+    "zoo": [
+        ["zoo", "show", "nowhere"],
+        ["zoo", "rebuild", "--work", "{file}"],
+        ["zoo", "rebuild", "--only", "no-such-step"],
+    ],
+    "learn-online": [
+        ["learn-online", "--init", "{missing}", "--out", "x.npz"],
+        ["learn-online", "--init", "{file}", "--out", "{missing}.npz", "--samples", "1"],
+        ["learn-online", "--out", "x.npz", "--gamma", "inf"],
+    ],
+}
+
+
+@pytest.mark.parametrize("command", sorted(_EVERY_COMMAND))
+def test_every_command_answers_a_missing_file_garbage_and_a_bad_number_in_one_line(
+    command, garbage, capsys, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)
+    for argv in _EVERY_COMMAND[command]:
+        filled = [part.format(**garbage) for part in argv]
+        code = main(filled)
+        err = capsys.readouterr().err.strip()
+        assert code == 2, (filled, err)
+        assert len(err.splitlines()) == 1 and "Traceback" not in err, (filled, err)
+        assert err.startswith(f"forkctl {command}"), (filled, err)
+
+
+def test_debug_shows_the_traceback_of_a_user_error(tmp_path, capsys):
+    with pytest.raises(CheckpointError):
+        main(["--debug", "export-onnx", str(ROOT / "README.md"), str(tmp_path / "m.onnx")])
+
+
+def test_process_pool_user_errors_arrive_as_one_line(tmp_path, capsys):
+    """A user error raised inside a pool worker keeps its type through the pool."""
+    code = main(
+        ["eval", "--policy", "qhebb", "--checkpoint", str(ROOT / "README.md"), "--workers", "1"]
+    )
+    _one_line_error(capsys, code, "not a forkctl Hebbian learner")
