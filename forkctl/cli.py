@@ -84,20 +84,21 @@ def _crop(text: str) -> str | tuple[float, ...]:
 
 
 def _writable(path: str | Path, force: bool = True, what: str = "output") -> Path:
-    """Check before the work that ``path`` can be written (its folder is created), and,
-    unless ``force``, that it does not exist yet; a ``UserError`` naming it otherwise."""
+    """Check before the work that ``path`` can be written (its nearest existing folder is
+    writable; nothing is created) and, unless ``force``, that it does not exist yet; a
+    ``UserError`` naming it otherwise."""
     path = Path(path)
     if path.exists() and not force:
         raise UserError(f"{path} exists; pass --force to overwrite the {what}")
     if path.is_dir():
         raise UserError(f"{path} is a folder; the {what} must be a file")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        probe = path.parent / f".{path.name}.{os.getpid()}.probe"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as error:
-        raise UserError(f"cannot write {path}: {error.strerror or error}") from None
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise UserError(f"cannot write {path}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UserError(f"cannot write {path}: {folder} is not writable")
     return path
 
 
@@ -299,11 +300,13 @@ def _eval(args: argparse.Namespace) -> int:
             f"paper's CNN-LSTM on {args.grid}: success {100 * paper_success_rate(args.grid):.1f} %"
         )
     if args.json:  # the record first: a figure that fails must not lose it
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         result.to_json(args.json)
         print(f"wrote {args.json}")
     if args.figure:
         from forkctl.bench.plots import save_command_histogram, save_trajectory_figure
 
+        Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
         save_trajectory_figure(result, args.figure, title=f"{args.policy} on {args.grid}")
         histogram = Path(args.figure).with_name(Path(args.figure).stem + "_commands.png")
         save_command_histogram(result, histogram, title=f"{args.policy} on {args.grid}")
@@ -358,6 +361,7 @@ def _learn_online(args: argparse.Namespace) -> int:
         learner.save(kept)
         print(f"\ninterrupted: the learner so far is in {kept}", file=sys.stderr)
         raise
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     learner.save(args.out)
     stats_path = Path(args.out).with_suffix(".json")  # what this round did, for provenance
     stats_path.write_text(json.dumps({"beta": args.beta, **stats}, indent=1) + "\n")
@@ -548,8 +552,10 @@ def _train(args: argparse.Namespace) -> int:
 
     from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
     from forkctl.learning.cnn_lstm.recipes import RECIPES
-    from forkctl.learning.cnn_lstm.train import train
+    from forkctl.learning.cnn_lstm.train import distributed_rank, train
 
+    if args.nproc > 1:
+        return _torchrun(args.nproc, args.argv)
     vehicle = _vehicle(args, "train")
     if vehicle is None:
         return 2
@@ -561,10 +567,18 @@ def _train(args: argparse.Namespace) -> int:
             f"{out / 'last.pt'} to go on, --force to overwrite, or another --out"
         )
     _writable(out / "log.csv")
+    rank, world = distributed_rank()
     recipe = RECIPES[args.recipe]
     if args.lr is not None:
         recipe = replace(recipe, lr=args.lr)
-    caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
+    if rank == 0:  # one process builds a missing cache, the others then open it
+        caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
+    if world > 1:
+        import torch.distributed
+
+        torch.distributed.barrier()
+        if rank > 0:
+            caches = _open_caches(args.datasets, recipe.image_size, False)
     if not sum(len(cache) for cache in caches):
         raise UserError(f"{', '.join(args.datasets)}: no usable runs to train on")
     camera = _views_camera(vehicle, recipe)
@@ -585,6 +599,8 @@ def _train(args: argparse.Namespace) -> int:
         view_pool=args.view_pool,
         progress=not args.no_progress,
     )
+    if rank > 0:
+        return 0
     save_learning_curve(
         Path(args.out) / "log.csv",
         Path(args.out) / "learning_curve.png",
@@ -600,6 +616,22 @@ def _train(args: argparse.Namespace) -> int:
         f"{Path(args.out) / 'best.pt'}; log {Path(args.out) / 'log.csv'}"
     )
     return 0
+
+
+def _torchrun(nproc: int, argv: list[str]) -> int:
+    """``forkctl train --nproc N``: the same command under ``torchrun`` with N processes."""
+    import subprocess
+
+    for k, part in enumerate(argv):  # drop --nproc N / --nproc=N
+        if part == "--nproc":
+            argv = argv[:k] + argv[k + 2 :]
+            break
+        if part.startswith("--nproc="):
+            argv = argv[:k] + argv[k + 1 :]
+            break
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+    command += [f"--nproc-per-node={nproc}", "-m", "forkctl", *argv]
+    return subprocess.call(command)
 
 
 def _dagger(args: argparse.Namespace) -> int:
@@ -645,18 +677,21 @@ def _dagger(args: argparse.Namespace) -> int:
         max_steps_per_round=args.max_steps_per_round,
         epochs_per_round=args.epochs_per_round,
     )
-    history = dagger(
-        args.checkpoint,
-        args.demos,
-        args.out,
-        partial(MPCExpert, style_seed=None, state_feedback=args.state_feedback),
-        vehicle,
-        situations,
-        config,
-        retrain=retrain,
-        seed=args.seed,
-        progress=not args.no_progress,
-    )
+    parallel = args.workers is not None or args.executor  # else in this process, one β stream
+    with _executor(args.workers, args.executor) as executor:
+        history = dagger(
+            args.checkpoint,
+            args.demos,
+            args.out,
+            partial(MPCExpert, style_seed=None, state_feedback=args.state_feedback),
+            vehicle,
+            situations,
+            config,
+            retrain=retrain,
+            seed=args.seed,
+            progress=not args.no_progress,
+            executor=executor if parallel else None,
+        )
     for stats in history:
         print(stats.summary())
     print(f"final checkpoint: {Path(args.out) / f'round_{config.rounds}' / 'train' / 'best.pt'}")
@@ -669,6 +704,7 @@ def _export_onnx(args: argparse.Namespace) -> int:
     if Path(args.out).resolve() == Path(args.checkpoint).resolve():
         raise UserError(f"the ONNX file would overwrite the checkpoint {args.checkpoint}")
     _writable(args.out, force=args.force, what="ONNX file")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     path = export_onnx(args.checkpoint, args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
@@ -1079,6 +1115,13 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--out", required=True, metavar="DIR")
     trainer.add_argument("--seed", type=SEED, default=0)
     trainer.add_argument("--device", help="cpu or cuda (default: cuda when present)")
+    trainer.add_argument(
+        "--nproc",
+        type=COUNT,
+        default=1,
+        help="train with N processes (torchrun, gloo on CPU, NCCL on CUDA); the global batch "
+        "is the recipe's",
+    )
     trainer.add_argument("--threads", type=COUNT, help="torch CPU threads (default: torch's)")
     trainer.add_argument(
         "--view-pool",
@@ -1137,6 +1180,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_state_feedback(dagger)
     _add_vehicle(dagger)
     _add_rollouts(dagger, every=2)
+    _add_workers(dagger)
     dagger.add_argument("--no-progress", action="store_true")
     dagger.set_defaults(run=_dagger)
 
@@ -1291,6 +1335,7 @@ def main(argv: list[str] | None = None) -> int:
     from forkctl.rollout import interruptible
 
     prog = f"forkctl {args.command}"
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         with interruptible():  # SIGTERM like Ctrl-C; neither swallowed by a solver
             return args.run(args)

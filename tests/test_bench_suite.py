@@ -87,11 +87,13 @@ def test_an_interrupted_bench_keeps_the_finished_pairs(tmp_path):
 def test_a_pair_that_cannot_run_is_reported_and_the_others_go_on(tmp_path, capsys):
     out = tmp_path / "bench"
     argv = ["bench", "--policy", "stop,cnn-lstm", *TINY, "--out", str(out), "--workers", "0"]
-    argv += ["--checkpoint", f"cnn-lstm={tmp_path / 'none.pt'}", "--no-progress"]
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes(b"not a checkpoint")
+    argv += ["--checkpoint", f"cnn-lstm={damaged}", "--no-progress"]
     assert main(argv) == 1
     document = json.loads((out / "results.json").read_text())
     assert [c["policy"] for c in document["cells"]] == ["stop"]
-    assert "no checkpoint file" in document["failures"]["cnn-lstm@kinematic"]
+    assert "not a plain forkctl checkpoint" in document["failures"]["cnn-lstm@kinematic"]
     assert "## Failed pairs" in (out / "report.md").read_text()
     assert "Traceback" not in capsys.readouterr().err
 

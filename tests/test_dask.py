@@ -51,3 +51,37 @@ def test_a_scheduler_that_is_not_there_is_one_line(capsys):
     code = main(["eval", "--policy", "stop", "--executor", "dask://127.0.0.1:9", *_GRID])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "no Dask scheduler" in err
+
+
+def test_dagger_rollouts_on_dask_equal_those_run_here(scheduler, tmp_path):
+    from functools import partial
+    from pathlib import Path
+
+    from forkctl import KNOWN, KinematicSim
+    from forkctl.data import DatasetRecorder
+    from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
+    from forkctl.learning.dagger import collect_round_parallel
+    from forkctl.planning.expert import MPCExpert
+    from forkctl.rollout import InProcessExecutor
+
+    checkpoint = Path(__file__).resolve().parents[1] / "forkctl" / "zoo" / "cnn_lstm.pt"
+    learner = partial(CNNLSTMPolicy, str(checkpoint), device="cpu")
+    vehicle = partial(KinematicSim, timeout=6.0)
+    episodes = [(KNOWN[9], 1000), (KNOWN[30], 1000), (KNOWN[9], 1001)]
+    client = distributed.Client(scheduler.replace("dask://", "tcp://"))
+    try:
+        executors = {"here": InProcessExecutor(), "dask": client.get_executor()}
+        stats = {}
+        for name, executor in executors.items():
+            data = DatasetRecorder(root=tmp_path / name)
+            stats[name] = collect_round_parallel(
+                learner, MPCExpert, vehicle, episodes, 0.3, data, executor, 1, 0, False, 2
+            )
+            data.close()
+    finally:
+        client.close()
+    assert stats["here"].steps == stats["dask"].steps > 0
+    assert stats["here"].learner_steps == stats["dask"].learner_steps
+    for number in (1, 2, 3):
+        a, b = (read_run(tmp_path / name / f"run_{number:04d}") for name in ("here", "dask"))
+        assert np.array_equal(a.commands, b.commands) and np.array_equal(a.poses, b.poses)

@@ -166,7 +166,7 @@ def test_every_driving_command_takes_a_vehicle_and_names_a_bad_one(command, tmp_
 
     required = {
         "train": [str(tmp_path), "--out", str(tmp_path / "run")],
-        "dagger": ["--checkpoint", "x.pt", "--demos", str(tmp_path), "--out", str(tmp_path)],
+        "dagger": ["--checkpoint", str(tmp_path), "--demos", str(tmp_path), "--out", str(tmp_path)],
         "demos": ["--out", str(tmp_path / "ds")],
         "learn-online": ["--out", str(tmp_path / "l.npz")],
         "eval": [],

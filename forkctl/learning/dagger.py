@@ -19,6 +19,12 @@ contain any such step.
 
 ``learning`` never imports ``planning``: the expert arrives as a ``Policy`` factory. It
 may offer ``executed(command)`` (the MPC expert does) to follow the command that ran.
+
+With an ``executor`` (a process pool, Dask's ``client.get_executor()``) the rollouts of a
+round run in parallel, a few episodes per task, each episode with its own β-draw stream
+``[seed, round, episode]``; every finished run joins the round's dataset at once, under
+the number its episode reserved, so the dataset does not depend on the executor.
+Without one they run here, one after the other, on one β stream.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +40,7 @@ from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle
-from forkctl.rollout import MixedPolicy, run_episode
+from forkctl.rollout import MixedPolicy, run_batches, run_episode
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 
@@ -137,6 +144,105 @@ def collect_round(
     return stats
 
 
+@dataclass(frozen=True)
+class _Collected:
+    partial: str
+    steps: int
+    outcome: str
+    stops: int
+    fallbacks: int
+    learner_steps: int
+    learner_commands: list
+
+
+def _collect_batch(
+    learner_factory, expert_factory, vehicle_factory, root, round_index, seed, beta, episodes
+) -> list[_Collected]:
+    """A worker's share of a round: episodes ``(k, situation, seed)`` into ``.partial/``."""
+    learner, expert, vehicle = learner_factory(), expert_factory(), vehicle_factory()
+    dataset = DatasetRecorder(root=root, worker=True)
+    expert_stats = getattr(expert, "stats", None)
+    results = []
+    for k, situation, episode_seed in episodes:
+        rng = np.random.default_rng([seed, round_index, k])
+        mixed = MixedPolicy(expert, learner, beta, rng, ask_learner_always=True)
+        before = _expert_counts(expert_stats)
+        run = dataset.new_run(situation, episode_seed, f"dagger-{round_index}")
+        try:
+            record = run_episode(mixed, vehicle, situation, episode_seed, on_step=[run.record_step])
+        except BaseException:
+            run.discard()
+            raise
+        after = _expert_counts(expert_stats)
+        results.append(
+            _Collected(
+                str(run.close()),
+                run.steps,
+                record.outcome.value,
+                after[0] - before[0],
+                after[1] - before[1],
+                mixed.learner_steps,
+                np.round(mixed.learner_commands, 4).tolist(),
+            )
+        )
+    return results
+
+
+def collect_round_parallel(
+    learner_factory: Callable[[], Policy],
+    expert_factory: Callable[[], Policy],
+    vehicle_factory: Callable[[], Vehicle],
+    episodes: Sequence[tuple[Situation, int]],
+    beta: float,
+    dataset: DatasetRecorder,
+    executor,
+    round_index: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+    per_task: int = 4,
+) -> RoundStats:
+    """``collect_round`` on ``executor`` (factories picklable for a process pool)."""
+    base = dataset.next_number()
+    numbered = [(k, situation, s) for k, (situation, s) in enumerate(episodes)]
+    groups = [numbered[i : i + per_task] for i in range(0, len(numbered), per_task)]
+    stats = RoundStats(round_index, beta, outcomes={})
+    root = str(dataset.root)
+    batches = [
+        (learner_factory, expert_factory, vehicle_factory, root, round_index, seed, beta, g)
+        for g in groups
+    ]
+
+    def adopt(i: int, collected: list[_Collected]) -> None:
+        for (k, situation, episode_seed), run in zip(groups[i], collected):
+            dataset.adopt(
+                Path(run.partial),
+                situation,
+                episode_seed,
+                f"dagger-{round_index}",
+                run.outcome,
+                run.steps,
+                number=base + k,
+                beta=beta,
+                expert_stop_steps=run.stops,
+                expert_fallback_steps=run.fallbacks,
+                learner_commands=run.learner_commands,
+            )
+            stats.episodes += 1
+            stats.steps += run.steps
+            stats.learner_steps += run.learner_steps
+            stats.successes += run.outcome == Outcome.SUCCESS.value
+            stats.outcomes[run.outcome] = stats.outcomes.get(run.outcome, 0) + 1
+            stats.expert_stop_steps += run.stops
+            stats.expert_fallback_steps += run.fallbacks
+            stats.unrecoverable_episodes += run.stops > 0
+
+    desc = f"dagger round {round_index}"
+    run_batches(_collect_batch, batches, executor, progress, desc, len(episodes), adopt)
+    stats.outcomes = dict(sorted(stats.outcomes.items()))
+    stats.dataset = root
+    return stats
+
+
 def _expert_counts(stats) -> tuple[int, int]:
     if stats is None:
         return 0, 0
@@ -155,6 +261,7 @@ def dagger(
     learner_factory: Callable[[Path], Policy] | None = None,
     seed: int = 0,
     progress: bool = True,
+    executor=None,
 ) -> list[RoundStats]:
     """Run ``config.rounds`` DAgger rounds from ``initial_checkpoint``.
 
@@ -164,7 +271,10 @@ def dagger(
         out: ``out/round_k/`` holds round k's dataset (``data/``) and training (``train/``).
         retrain: ``(dataset folders, init checkpoint, out folder, epochs) → best
             checkpoint``; the CLI passes ``forkctl.learning.cnn_lstm.train.train`` on caches.
-        learner_factory: checkpoint → ``Policy`` (default: ``CNNLSTMPolicy``).
+        learner_factory: checkpoint → ``Policy`` (default: ``CNNLSTMPolicy``); with an
+            executor it must be picklable (a class or a ``functools.partial``).
+        executor: run each round's rollouts on it (see the module docstring); the
+            factories must then be picklable, and ``max_steps_per_round`` is not applied.
     """
     import torch
 
@@ -172,10 +282,12 @@ def dagger(
 
     threads = torch.get_num_threads()
     out = Path(out)
-    learner_factory = learner_factory or (lambda path: CNNLSTMPolicy(path, device="cpu"))
+    learner_factory = learner_factory or partial(CNNLSTMPolicy, device="cpu")
     checkpoint = Path(initial_checkpoint)
     datasets = [Path(d) for d in demonstrations]
-    expert, vehicle = expert_factory(), vehicle_factory()
+    expert, vehicle = (
+        (None, None) if executor is not None else (expert_factory(), vehicle_factory())
+    )
     history = []
     for r in range(1, config.rounds + 1):
         # New seeds every round: the learner meets fresh start perturbations and noise.
@@ -185,18 +297,32 @@ def dagger(
             for k in range(config.episodes_per_round)
         ]
         data = DatasetRecorder(root=out / f"round_{r}" / "data")
-        stats = collect_round(
-            learner_factory(checkpoint),
-            expert,
-            vehicle,
-            episodes,
-            config.beta_of(r),
-            data,
-            r,
-            seed,
-            config.max_steps_per_round,
-            progress,
-        )
+        if executor is not None:
+            stats = collect_round_parallel(
+                partial(learner_factory, str(checkpoint)),
+                expert_factory,
+                vehicle_factory,
+                episodes,
+                config.beta_of(r),
+                data,
+                executor,
+                r,
+                seed,
+                progress,
+            )
+        else:
+            stats = collect_round(
+                learner_factory(checkpoint),
+                expert,
+                vehicle,
+                episodes,
+                config.beta_of(r),
+                data,
+                r,
+                seed,
+                config.max_steps_per_round,
+                progress,
+            )
         # The learner pins torch to one thread for its single-step inference (as deployed);
         # the retraining gets every thread back (on one it ran at 275 frames/s, not 400).
         torch.set_num_threads(threads)

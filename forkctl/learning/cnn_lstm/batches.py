@@ -44,11 +44,19 @@ class RunChunks:
     def frames(self) -> int:
         return sum(len(cache.runs[k]) for cache, k in self.items)
 
-    def epoch(self, rng: np.random.Generator) -> Iterator[tuple]:
+    def epoch(self, rng: np.random.Generator, shard: tuple[int, int] = (0, 1)) -> Iterator[tuple]:
+        """The epoch's chunks; with ``shard = (rank, world)`` this rank's lanes of every
+        global batch (every rank draws the same order and steps through the same chunk
+        count, so distributed ranks stay in step; a last batch smaller than ``world`` is
+        left out on every rank)."""
+        rank, world = shard
         order = rng.permutation(len(self.items))
         for b in range(0, len(order), self.batch_size):
             batch = [self.items[i] for i in order[b : b + self.batch_size]]
+            if len(batch) < world:
+                continue
             longest = max(len(cache.runs[k]) for cache, k in batch)
+            batch = batch[rank::world]
             for start in range(0, longest, self.length):
                 chunk = (*self._chunk(batch, start), start == 0)
                 yield (*chunk, *self._poses(batch, start)) if self.targets else chunk
@@ -104,11 +112,15 @@ def _windows(items: Sequence[tuple[Cache, int]], length: int) -> list[tuple[Sequ
     return [SequenceDataset(caches[c], length, length, runs) for c, runs in by_cache.items()]
 
 
-def _window_batches(datasets, batch_size, rng) -> Iterator[tuple]:
+def _window_batches(datasets, batch_size, rng, shard=(0, 1)) -> Iterator[tuple]:
+    rank, world = shard
     index = [(d, w) for d, dataset in enumerate(datasets) for w in range(len(dataset))]
     order = rng.permutation(len(index))
     for b in range(0, len(order), batch_size):
-        items = [datasets[index[i][0]][index[i][1]] for i in order[b : b + batch_size]]
+        chosen = order[b : b + batch_size]
+        if len(chosen) < world:
+            continue
+        items = [datasets[index[i][0]][index[i][1]] for i in chosen[rank::world]]
         yield (
             torch.stack([it["image"] for it in items]),
             torch.stack([it["twist"] for it in items]),
@@ -118,13 +130,16 @@ def _window_batches(datasets, batch_size, rng) -> Iterator[tuple]:
         )
 
 
-def epoch_batches(recipe: Recipe, items, rng):
+def epoch_batches(recipe: Recipe, items, rng, shard: tuple[int, int] = (0, 1)):
+    """One epoch's training batches; ``shard = (rank, world)``: this rank's part of each
+    global batch of ``recipe.batch_size`` (distributed training)."""
     if recipe.stateful:
         poses = recipe.pose_weight > 0
         extended = recipe.model.pose_extended
         chunks = RunChunks(items, recipe.sequence_length, recipe.batch_size, poses, extended)
-        return chunks.epoch(rng)
-    return _window_batches(_windows(items, recipe.sequence_length), recipe.batch_size, rng)
+        return chunks.epoch(rng, shard)
+    windows = _windows(items, recipe.sequence_length)
+    return _window_batches(windows, recipe.batch_size, rng, shard)
 
 
 def frames_per_epoch(recipe: Recipe, items) -> int:

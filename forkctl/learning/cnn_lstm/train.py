@@ -10,6 +10,16 @@ validation situations (robomimic found loss-selected checkpoints 50–100 % wors
 success and then the validation loss breaking ties (``selection_key``); ``last.pt`` can
 be resumed. Every epoch appends a row to ``log.csv`` (losses, rollout success,
 seconds). Training is seeded.
+
+Distributed training: launched by ``torchrun`` (``WORLD_SIZE`` > 1; or ``forkctl train
+--nproc N``), every rank draws the same global batches and trains on its own lanes of
+each (``epoch_batches(..., shard=(rank, world))``); after each backward pass the
+gradients are averaged over the ranks weighted by their frames, in one flat all-reduce
+(gloo on CPU, NCCL on CUDA), so a step equals the single-process step on the global
+batch. That is DistributedDataParallel's arithmetic; its wrapper is not used because
+it synchronizes only computations that pass through the module's ``forward``, and the
+pose recipes call the model's parts (``read``, ``control``). Rank 0 alone validates,
+rolls out, logs and writes checkpoints.
 """
 
 from __future__ import annotations
@@ -17,9 +27,11 @@ from __future__ import annotations
 import copy
 import csv
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -105,9 +117,15 @@ def train(
             fresh views every batch); for slow renderers (``PoseViews``).
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    rank, world = distributed_rank()
+    lead = rank == 0
+    progress = progress and lead
+    if lead:
+        out.mkdir(parents=True, exist_ok=True)
     epochs = recipe.epochs if epochs is None else epochs
     device = torch.device(device) if device is not None else default_device()
+    if world > 1 and device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
     if threads is not None:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -145,6 +163,9 @@ def train(
                 f"init from {init}: {len(skipped)} tensors left fresh ({', '.join(skipped)})"
             )
     model.to(device)
+    if world > 1:  # the same start everywhere, whatever each rank's initialization did
+        for tensor in model.state_dict().values():
+            torch.distributed.broadcast(tensor, 0)
     optimizer = _optimizer(recipe, model)
     epoch_frames = frames_per_epoch(recipe, train_items)
     views = None
@@ -191,7 +212,7 @@ def train(
         model.train()
         losses: dict[str, list[float]] = {}
         frames = 0
-        batches = epoch_batches(recipe, train_items, rng)
+        batches = epoch_batches(recipe, train_items, rng, shard=(rank, world))
         bar = tqdm(
             total=epoch_frames,
             disable=not progress,
@@ -214,16 +235,20 @@ def train(
                 state = tuple(s.detach() for s in state)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            done = int(mask.sum().item()) if mask is not None else images.shape[0] * images.shape[1]
+            if world > 1:
+                done = _average_gradients(model, done)
             if recipe.grad_clip:
                 nn.utils.clip_grad_norm_(model.parameters(), recipe.grad_clip)
             optimizer.step()
             for name, value in parts.items():
                 losses.setdefault(name, []).append(value)
-            done = int(mask.sum().item()) if mask is not None else images.shape[0] * images.shape[1]
             frames += done
             bar.update(done)
             bar.set_postfix(loss=f"{np.mean(losses['command'][-20:]):.4f}")
         bar.close()
+        if not lead:  # rank 0 validates, rolls out, logs and saves
+            continue
         row = {
             "epoch": epoch + 1,
             "train_loss": float(np.mean(losses["command"])),
@@ -277,7 +302,43 @@ def train(
         )
         if progress:
             tqdm.write(_format_row(row))
+    if world > 1:
+        torch.distributed.barrier()
     return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
+
+
+def distributed_rank() -> tuple[int, int]:
+    """``(rank, world size)``: ``(0, 1)`` unless launched by ``torchrun`` with several
+    processes, in which case the process group is set up here (NCCL with CUDA, else
+    gloo) on first use."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend, timeout=timedelta(hours=2))  # rank 0 rolls out
+    return dist.get_rank(), dist.get_world_size()
+
+
+def _average_gradients(model: nn.Module, frames: int) -> int:
+    """Replace every rank's gradients by the frame-weighted mean over the ranks (one flat
+    all-reduce); returns the frames of the global batch."""
+    import torch.distributed as dist
+
+    parameters = [p for p in model.parameters() if p.requires_grad]
+    grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in parameters]
+    flat = torch.cat([g.reshape(-1) * frames for g in grads])
+    flat = torch.cat([flat, torch.tensor([float(frames)], device=flat.device, dtype=flat.dtype)])
+    dist.all_reduce(flat)
+    total = flat[-1]
+    offset = 0
+    for parameter, grad in zip(parameters, grads):
+        n = grad.numel()
+        parameter.grad = (flat[offset : offset + n] / total).view_as(parameter).clone()
+        offset += n
+    return int(round(total.item()))
 
 
 def load_matching(model: nn.Module, state_dict: dict) -> list[str]:
