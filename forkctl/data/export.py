@@ -164,6 +164,34 @@ class _Moments:
         }
 
 
+def _histograms(images: np.ndarray) -> np.ndarray:
+    """Per-channel counts of the 256 levels of ``(N, H, W, 3) uint8`` images."""
+    return np.stack([np.bincount(images[..., c].ravel(), minlength=256) for c in range(3)])
+
+
+def _histogram_stats(counts: np.ndarray) -> dict[str, list]:
+    """LeRobot's image statistics (per channel, shape (3, 1, 1), pixels in [0, 1]) from
+    level histograms: exact, and far faster than reducing the pixels themselves."""
+    levels = np.arange(256) / 255.0
+    total = counts.sum(1)
+    mean = (counts * levels).sum(1) / total
+    variance = np.maximum((counts * levels**2).sum(1) / total - mean**2, 0.0)
+    present = counts > 0
+    low = levels[present.argmax(1)]
+    high = levels[255 - present[:, ::-1].argmax(1)]
+
+    def shaped(values):
+        return np.asarray(values, float).reshape(3, 1, 1).tolist()
+
+    return {
+        "min": shaped(low),
+        "max": shaped(high),
+        "mean": shaped(mean),
+        "std": shaped(np.sqrt(variance)),
+        "count": [int(total[0])],
+    }
+
+
 class _VideoFiles:
     """Episodes appended to mp4 files that roll over at ``VIDEO_FILE_MB``."""
 
@@ -285,7 +313,8 @@ def export_lerobot(
             f"{paths[0]}: H.264 needs even image sides, got {first.images.shape[1:3]}"
         )
     videos = _VideoFiles(out, fps, video) if has_images else None
-    moments = {"observation.state": _Moments(), "action": _Moments(), IMAGE_KEY: _Moments()}
+    moments = {"observation.state": _Moments(), "action": _Moments()}
+    image_counts = np.zeros((3, 256), np.int64)
     rows: list[pa.Table] = []
     episodes: list[dict] = []
     data_chunk = data_file = 0
@@ -351,13 +380,10 @@ def export_lerobot(
                 if run.images is None or run.images.shape[1:] != first.images.shape[1:]:
                     raise ExportError(f"{path}: its images differ from the first run's")
                 row.update(videos.append(run.images))
-                pixels = run.images.reshape(-1, 3) / 255.0
-                moments[IMAGE_KEY].add(pixels)
-                for stat, value in _numeric_stats(pixels).items():
-                    shaped = (
-                        np.asarray(value).reshape(3, 1, 1).tolist() if stat != "count" else value
-                    )
-                    row[f"stats/{IMAGE_KEY}/{stat}"] = shaped
+                counts = _histograms(run.images)
+                image_counts += counts
+                for stat, value in _histogram_stats(counts).items():
+                    row[f"stats/{IMAGE_KEY}/{stat}"] = value
             episodes.append(row)
             index += n
             bar.update()
@@ -421,7 +447,7 @@ def export_lerobot(
     (meta / "info.json").write_text(json.dumps(info, indent=4))
     stats = {key: moments[key].stats() for key in ("observation.state", "action")}
     if has_images:
-        stats[IMAGE_KEY] = moments[IMAGE_KEY].stats((3, 1, 1))
+        stats[IMAGE_KEY] = _histogram_stats(image_counts)
     for key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
         column = np.concatenate([t.column(key).to_numpy() for t in _read_data(out, data_paths)])
         stats[key] = _numeric_stats(column[:, None])
