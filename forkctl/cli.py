@@ -144,7 +144,7 @@ def _dask_executor(address: str) -> Iterator[Executor]:
             "--executor dask://… needs distributed: pip install 'forkctl[dask]'"
         ) from None
     try:
-        client = Client(f"tcp://{address.removeprefix('dask://')}", timeout=30)
+        client = Client(f"tcp://{address.removeprefix('dask://')}", timeout=10)
     except OSError as error:
         raise UserError(f"no Dask scheduler at {address}: {error}") from None
     try:

@@ -23,6 +23,7 @@ ORDER = [
     "bench",
     "testing",
     "cli",
+    "__main__",
 ]
 BASE = {"types", "registry", "imaging", "interface"}
 ALLOWED = {
@@ -41,7 +42,8 @@ ALLOWED = {
     "zoo": set(),  # the shipped files and the rebuild's plan: plain data
     "bench": BASE | {"kinematics", "world", "rollout", "sim", "zoo"},  # policies by name only
     "testing": BASE | {"kinematics", "world", "rollout", "sim"},
-    "cli": set(ORDER),
+    "cli": set(ORDER) - {"__main__"},
+    "__main__": {"cli"},  # python -m forkctl
 }
 
 
