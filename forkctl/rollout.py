@@ -386,8 +386,10 @@ def interruptible() -> Iterator[None]:
     Inside the block, SIGINT and SIGTERM raise ``KeyboardInterrupt`` and are also
     remembered; every episode step checks the memory. That matters because CasADi's
     solvers catch the ``KeyboardInterrupt`` raised inside a solve and report it as a
-    failed solve, after which a plain loop would simply drive on. Only the main thread
-    can install signal handlers; elsewhere the block runs unchanged.
+    failed solve, after which a plain loop would simply drive on; an interrupt that lands
+    inside a C call may instead surface as another exception (``SystemError``), which
+    is turned back into ``KeyboardInterrupt``. Only the main thread can install signal
+    handlers; elsewhere the block runs unchanged.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -401,6 +403,10 @@ def interruptible() -> Iterator[None]:
     _INTERRUPTED.clear()
     try:
         yield
+    except Exception as error:  # e.g. SystemError: raised inside a C call of CasADi's
+        if _INTERRUPTED.is_set():
+            raise KeyboardInterrupt("interrupted") from error
+        raise
     finally:
         for signum, old in previous.items():
             signal.signal(signum, old)
