@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -318,7 +317,9 @@ def export_lerobot(
     rows: list[pa.Table] = []
     episodes: list[dict] = []
     data_chunk = data_file = 0
-    data_paths: list[Path] = []
+    index_columns: dict[str, list[np.ndarray]] = {
+        key: [] for key in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+    }
     file_bytes = index = 0
 
     def flush_data() -> None:
@@ -327,7 +328,6 @@ def export_lerobot(
             path = out / DATA_PATH.format(chunk_index=data_chunk, file_index=data_file)
             path.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(pa.concat_tables(rows), path)
-            data_paths.append(path)
         rows, file_bytes = [], 0
 
     bar = tqdm(total=len(paths), disable=not progress, unit="episode", desc="lerobot")
@@ -371,6 +371,8 @@ def export_lerobot(
                 "forkctl/outcome": entry.get("outcome", ""),
             }
             rows.append(table)
+            for key, parts in index_columns.items():
+                parts.append(table.column(key).to_numpy())
             file_bytes += table.nbytes
             for key, values in (("observation.state", state), ("action", action)):
                 moments[key].add(values)
@@ -448,9 +450,8 @@ def export_lerobot(
     stats = {key: moments[key].stats() for key in ("observation.state", "action")}
     if has_images:
         stats[IMAGE_KEY] = _histogram_stats(image_counts)
-    for key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
-        column = np.concatenate([t.column(key).to_numpy() for t in _read_data(out, data_paths)])
-        stats[key] = _numeric_stats(column[:, None])
+    for key, parts in index_columns.items():  # kept while writing, not read back
+        stats[key] = _numeric_stats(np.concatenate(parts)[:, None])
     (meta / "stats.json").write_text(json.dumps(stats, indent=4))
     pq.write_table(_tasks_table(task), meta / "tasks.parquet")
     episodes_path = out / EPISODES_PATH.format(chunk_index=0, file_index=0)
@@ -461,17 +462,6 @@ def export_lerobot(
     return ExportReport(
         "lerobot", out, len(episodes), index, size, time.perf_counter() - started, files
     )
-
-
-def _read_data(out: Path, paths: Sequence[Path]):
-    import pyarrow.parquet as pq
-
-    return [
-        pq.read_table(
-            p, columns=["timestamp", "frame_index", "episode_index", "index", "task_index"]
-        )
-        for p in paths
-    ]
 
 
 def export_robomimic(
