@@ -63,13 +63,9 @@ def _record_batch(
         if command_noise > 0:
             rng = episode_rng(situation, seed, _NOISE_STREAM)
             policy = NoisyPolicy(teacher, command_noise, rng)
-        run = dataset.new_run(situation, seed, policy_name)
-        try:
+        with dataset.new_run(situation, seed, policy_name) as run:  # discarded on any error
             record = run_episode(policy, vehicle, situation, seed, on_step=[run.record_step])
             results.append(_Recorded(str(run.close()), run.steps, record.outcome.value))
-        except BaseException:
-            run.discard()
-            raise
     return results
 
 

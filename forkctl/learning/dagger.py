@@ -167,16 +167,13 @@ def _collect_batch(
         rng = np.random.default_rng([seed, round_index, k])
         mixed = MixedPolicy(expert, learner, beta, rng, ask_learner_always=True)
         before = _expert_counts(expert_stats)
-        run = dataset.new_run(situation, episode_seed, f"dagger-{round_index}")
-        try:
+        with dataset.new_run(situation, episode_seed, f"dagger-{round_index}") as run:
             record = run_episode(mixed, vehicle, situation, episode_seed, on_step=[run.record_step])
-        except BaseException:
-            run.discard()
-            raise
+            partial = run.close()  # discarded instead if the episode raised
         after = _expert_counts(expert_stats)
         results.append(
             _Collected(
-                str(run.close()),
+                str(partial),
                 run.steps,
                 record.outcome.value,
                 after[0] - before[0],
