@@ -336,14 +336,12 @@ def read_payload(path: str | Path) -> dict:
     ``weights_only=True``; a file that needs more (a pickle that would import or call
     something) is refused with a ``CheckpointError`` that names it, before anything runs.
     """
-    import pickle
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint file {path}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as error:
+    except Exception as error:  # garbage makes the unpickler raise anything (IndexError, …)
         code = "GLOBAL" in str(error) or "Unsupported global" in str(error)
         why = "loading it would run code" if code else "damaged or not a torch file"
         raise CheckpointError(
