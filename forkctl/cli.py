@@ -1317,7 +1317,122 @@ def build_parser() -> argparse.ArgumentParser:
     online.add_argument("--force", action="store_true", help="overwrite an existing --out")
     online.add_argument("--no-progress", action="store_true")
     online.set_defaults(run=_learn_online)
+
+    aisle = commands.add_parser(
+        "aisle",
+        help="SOLAR's experiment in a warehouse: aisle following learnt online from a "
+        "minute of demonstration, feedback, turn priors",
+        description="One continuous drive per learner through the protocol's phases "
+        "(demonstration by a pure-pursuit teacher, autonomous driving under a supervisor "
+        "that takes over, feedback or self-feedback, or turn commands at crossings); writes "
+        "OUT/LEARNER/{run.json,log.npz,fig7.png,paths.png} and OUT/report.md.",
+    )
+    aisle.add_argument(
+        "--learner",
+        default="solar",
+        help="comma-separated learners: solar, qhebb, cnn-lstm (default solar)",
+    )
+    aisle.add_argument(
+        "--experiment", choices=["feedback", "self-feedback", "turns"], default="feedback"
+    )
+    aisle.add_argument(
+        "--phases",
+        type=_phases,
+        help="override the experiment's phases: NAME:SECONDS,… "
+        "(e.g. demonstration:60,autonomous:120)",
+    )
+    aisle.add_argument(
+        "--vehicle",
+        default="kinematic",
+        help="the truck: kinematic or pybullet (default kinematic)",
+    )
+    aisle.add_argument(
+        "--teacher-speed",
+        type=_number(float, 0.0, 1.0, above=True),
+        default=0.35,
+        help="the teacher's set speed, normalized (default 0.35: 0.56 m/s)",
+    )
+    aisle.add_argument("--seed", type=SEED, default=0)
+    aisle.add_argument("--out", required=True, metavar="DIR")
+    aisle.add_argument("--no-progress", action="store_true")
+    aisle.set_defaults(run=_aisle)
     return parser
+
+
+def _phases(text: str) -> tuple[tuple[str, float], ...]:
+    """An argparse type: ``NAME:SECONDS,…`` phases of the aisle protocol."""
+    from forkctl.bench.aisle import PHASES
+
+    phases = []
+    for part in text.split(","):
+        name, _, seconds = part.partition(":")
+        try:
+            duration = float(seconds)
+        except ValueError:
+            duration = math.nan
+        if name not in PHASES or not (math.isfinite(duration) and duration > 0):
+            raise argparse.ArgumentTypeError(
+                f"{part!r}: a phase is NAME:SECONDS with NAME one of {', '.join(PHASES)}"
+            )
+        phases.append((name, duration))
+    return tuple(phases)
+
+
+def _aisle(args: argparse.Namespace) -> int:
+    from forkctl.bench.aisle import format_table, plot_paths, plot_run, run_aisle, turn_summary
+    from forkctl.bench.registry import AISLE_LEARNERS
+    from forkctl.sim.registry import VEHICLES
+
+    learners = [name.strip() for name in args.learner.split(",") if name.strip()]
+    for name in learners:
+        if name not in AISLE_LEARNERS:
+            raise UserError(
+                f"unknown learner {name!r}; the aisle learners are {', '.join(AISLE_LEARNERS)}"
+            )
+    VEHICLES.resolve(args.vehicle)  # an unknown vehicle fails before the work
+    out = Path(args.out)
+    _writable(out / "report.md", what="report")
+    sections = [
+        f"# Aisle protocol: {args.experiment}",
+        "",
+        f"Command: `forkctl {' '.join(args.argv)}`",
+        "",
+    ]
+    for name in learners:
+        run = run_aisle(
+            name,
+            args.experiment,
+            phases=args.phases,
+            vehicle=args.vehicle,
+            teacher_speed=args.teacher_speed,
+            seed=args.seed,
+            progress=not args.no_progress,
+        )
+        folder = run.save(out / name)
+        plot_run(run, folder / "fig7.png")
+        plot_paths(run, folder / "paths.png")
+        table = format_table(run)
+        print(f"{name} ({args.experiment}, {args.vehicle}); rack contacts: {run.departures}")
+        print(table)
+        sections += [f"## {name}", "", table, "", f"Rack contacts: {run.departures}", ""]
+        turns = turn_summary(run)
+        if turns is not None:
+            line = (
+                f"Crossings taken as commanded without an intervention: {turns['as_commanded']} "
+                f"of {turns['crossings']} ({100 * turns['share']:.1f} %)"
+            )
+            if "control" in turns:
+                line += (
+                    f"; control (opposite prior off the crossings): "
+                    f"{turns['control']['interventions']} interventions, max deviation "
+                    f"{turns['control']['max_deviation']:.2f} m"
+                )
+            print(line)
+            sections += [line, ""]
+        sections += [f"![{name}]({name}/fig7.png)", "", f"![{name} paths]({name}/paths.png)", ""]
+        (out / "report.md").write_text("\n".join(sections))
+    print(f"report: {out / 'report.md'}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

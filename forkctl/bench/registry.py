@@ -36,6 +36,20 @@ POLICIES = Registry(
 )
 """Registered policy names → ``module:factory``."""
 
+AISLE_LEARNERS = Registry(
+    "aisle learner",
+    {
+        "solar": "forkctl.learning.hebbian.policy:solar_aisle_policy",
+        "qhebb": "forkctl.learning.hebbian.policy:qhebb_aisle_policy",
+        "cnn-lstm": "forkctl.learning.cnn_lstm.offline:aisle_cnn_learner",
+    },
+)
+"""Learners of the aisle protocol (``forkctl aisle``): fresh, untrained; they learn while
+the protocol runs."""
+
+AISLE_TEACHERS = Registry("aisle teacher", {"pursuit": "forkctl.planning.pursuit:PurePursuit"})
+"""Teachers of the aisle protocol: ``factory(navigator, speed=…)`` → a ``Policy``."""
+
 UnknownPolicyError = UnknownNameError
 """The policy name is neither registered nor an importable ``module:factory``."""
 

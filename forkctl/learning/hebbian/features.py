@@ -176,12 +176,40 @@ class ChannelEncodedFeatures:
         """Length of ``x``'s leading part that codes the image (SOLAR's self-feedback)."""
         return self.extractor.size * self.channels
 
+    def calibrated(self, images, quantiles: tuple[float, float] = (0.02, 0.98)):
+        """A copy whose per-feature value ranges (SOLAR II-A's ``α``, ``β``, "determined
+        beforehand") are the ``quantiles`` of each feature over ``images`` (unlabelled
+        views, e.g. rendered at random poses), instead of [0, 1] for all. Features whose
+        range is under 1 % of the median range (they never change, e.g. the sky) are
+        left out of the input: they would vote for the commands' marginal on every frame.
+        """
+        values = np.stack([self.extractor(image) for image in images])
+        low, high = np.quantile(values, quantiles, axis=0)
+        span = high - low
+        keep = span > 0.01 * np.median(span)
+        calibrated = ChannelEncodedFeatures(
+            self.extractor,
+            self.channels,
+            self.twist_channels,
+            self.speed_range,
+            self.yaw_rate_range,
+            self.twist_weight,
+        )
+        object.__setattr__(calibrated, "_range", (low, np.where(keep, span, 1.0), keep))
+        return calibrated
+
     def encode(self, image: np.ndarray, twist: Twist) -> tuple[np.ndarray, np.ndarray]:
         """``(indices, values)`` of the non-zero entries of ``x`` (sorted)."""
         values = self.extractor(image)
+        calibration = self.__dict__.get("_range")
+        if calibration is not None:
+            low, span, keep = calibration
+            values = np.clip((values - low) / span, 0.0, 1.0)
         basis = ChannelBasis(self.channels, 0.0, 1.0)
         idx, w = basis.encode_sparse(values)
         idx = idx + self.channels * np.arange(len(values))[:, None]
+        if calibration is not None:
+            idx, w = idx[keep], w[keep]
         offset = self.extractor.size * self.channels
         parts_i, parts_w = [idx.ravel()], [w.ravel()]
         for k, (value, (low, high)) in enumerate(

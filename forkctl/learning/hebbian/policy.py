@@ -34,7 +34,7 @@ from forkctl.learning.hebbian.features import (
     JointChannelFeatures,
     PalletPoseFeatures,
 )
-from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb
+from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb, absolute_prior
 from forkctl.types import CheckpointError, Command, Observation
 
 
@@ -67,6 +67,17 @@ class CommandChannels:
         values = np.outer(s_w, t_w).ravel()
         keep = values > 0
         return indices[keep], values[keep]
+
+    def turn_prior(self, turn: str) -> np.ndarray:
+        """SOLAR's turn priors over the steer channels (IV): ``y_left(s) = ½(1 + s)``,
+        ``y_right(s) = ½(1 − s)`` at each channel's steer value ``s`` (positive steer turns
+        left), and ``y_straight(s) = 1 − |s|``."""
+        centres = self.steer.from_xi(np.arange(1, self.steer.n_channels + 1))
+        s = np.clip(unmap_steer(centres), -1.0, 1.0)
+        priors = {"left": 0.5 * (1 + s), "right": 0.5 * (1 - s), "straight": 1 - np.abs(s)}
+        if turn not in priors:
+            raise ValueError(f"turn prior must be one of {sorted(priors)}, got {turn!r}")
+        return priors[turn]
 
     def decode(self, y: np.ndarray) -> tuple[Command | None, float]:
         """The strongest joint mode and its strength (the 3 × 3 block sum); ``None`` if none.
@@ -128,6 +139,13 @@ class HebbianConfig:
         self_feedback: SOLAR predictive-coding self-feedback while driving.
         feedback_gain: strength of the self-feedback per unit of similarity offset.
         feedback_threshold: similarity offsets smaller than this give no feedback.
+        prior_weight: the mixture weight ``w`` of a turn prior (eq. 3; the conjugate prior
+            is uniform): 0 switches priors off, towards 1 they dominate.
+        punish_strength: ``λ`` of negative external feedback per unit of punishment
+            (``C ← C ⊙ (1 − λ·ŷ xᵀ)``, III-B).
+        steer_range: the largest steer the 8 steer channels cover (1: full lock); a task
+            that never steers harder gives its channels the finer spacing (the aisle
+            protocol: 0.5), so that straight and turning are separate modes.
     """
 
     variant: str = "solar"
@@ -141,6 +159,9 @@ class HebbianConfig:
     self_feedback: bool = False
     feedback_gain: float = 20.0
     feedback_threshold: float = 0.01
+    prior_weight: float = 0.5
+    punish_strength: float = 0.5
+    steer_range: float = 1.0
 
     def __post_init__(self) -> None:
         if self.variant not in ("qhebb", "solar"):
@@ -172,11 +193,17 @@ class HebbianPolicy:
     ) -> None:
         self.config = config
         self.features = features or FEATURES[config.features](config, camera)
-        self.outputs = CommandChannels()
+        self.outputs = CommandChannels(
+            steer=ChannelBasis(8, -(config.steer_range**0.5), config.steer_range**0.5)
+        )
         self.learner = QHebb(self.outputs.size, self.features.size, config.gamma, config.q)
         self.coding = PredictiveCoding()
         self.no_mode_steps = 0
         self.feedback_steps = 0
+        self.turn_prior: str | None = None
+        """A turn command (``left``, ``straight``, ``right``) applied as SOLAR's absolute
+        prior on the steer (eq. 3) while set; ``None``: no prior."""
+        self._last: tuple[tuple[np.ndarray, np.ndarray], Command] | None = None
 
     @property
     def linkage(self) -> np.ndarray:
@@ -192,10 +219,15 @@ class HebbianPolicy:
         if self.config.variant == "solar" and self.config.speed_bias:
             grid = y.reshape(self.outputs.speed.n_channels, -1)
             y = self.outputs.speed.shift(grid.T, self.config.speed_bias).T.ravel()
+        if self.turn_prior is not None and self.config.prior_weight > 0:
+            prior = np.tile(self.outputs.turn_prior(self.turn_prior), self.outputs.speed.n_channels)
+            y = absolute_prior(y, prior, self.config.prior_weight)
         command, _ = self.outputs.decode(y)
         if command is None:  # nothing learned for this view: stand still
             self.no_mode_steps += 1
+            self._last = None
             return Command.stop()
+        self._last = (x, command)
         if self.config.variant == "solar" and self.config.self_feedback:
             self._self_feedback(x, command)
         return command
@@ -205,6 +237,32 @@ class HebbianPolicy:
         """Learning from demonstration: associate this frame with the teacher's ``command``."""
         x = self.features.encode(observation.image, observation.twist)
         self.learner.learn(x, self.outputs.encode(command))
+
+    def calibrate(self, images) -> None:
+        """Set the input coding's per-feature ranges from unlabelled ``images``
+        (``ChannelEncodedFeatures.calibrated``); only for the GIST coding."""
+        if not isinstance(self.features, ChannelEncodedFeatures):
+            raise TypeError("calibrate: only the GIST coding has per-feature ranges")
+        self.features = self.features.calibrated(images)
+
+    def feedback(self, reward: float) -> None:
+        """External performance feedback on the last prediction (SOLAR III-B).
+
+        ``reward > 0`` reinforces the decoded mode (re-learnt as a demonstration, weight
+        ``reward``; with ``speed_bias`` the mode already carries the relative prior, which
+        moves the mapping towards it); ``reward < 0`` weakens the connections that
+        produced it, ``λ = punish_strength · |reward|``. qHebb has no feedback (the paper's
+        control): for it this does nothing.
+        """
+        if self.config.variant != "solar" or self._last is None or reward == 0:
+            return
+        x, command = self._last
+        mode = self.outputs.encode(command)
+        self.feedback_steps += 1
+        if reward > 0:
+            self.learner.learn(x, mode, weight=min(float(reward), 1.0 / self.config.gamma))
+        else:
+            self.learner.inhibit(x, mode, min(self.config.punish_strength * -reward, 2.25))
 
     def _self_feedback(self, x: tuple[np.ndarray, np.ndarray], command: Command) -> None:
         """SOLAR III-B/C: reinforce (or inhibit) the decoded mode by the predictability offset."""
@@ -294,3 +352,25 @@ def solar_policy(
     if checkpoint is None:
         raise ValueError(_NEEDS_CHECKPOINT.format("solar"))
     return HebbianPolicy.load(checkpoint, camera=camera, variant="solar", **overrides)
+
+
+def aisle_policy(variant: str = "solar", **overrides) -> HebbianPolicy:
+    """A fresh learner in the paper's configuration for road (aisle) following: the GIST
+    of the camera image alone as input (2048 values × 7 channels; no twist), speed and
+    steer out. Defaults for a lap of about 1,000 frames: ``γ = 0.002`` (a lap is not
+    forgotten before it comes round again), ``q = 8`` (near the maximum: the rare turning
+    frames are not outvoted by the many straight ones), steer channels up to 0.5.
+    ``overrides`` set ``HebbianConfig`` fields."""
+    settings = {"gamma": 0.002, "q": 8.0, "steer_range": 0.5, **overrides}
+    config = HebbianConfig(variant=variant, features="gist", **settings)
+    return HebbianPolicy(config, features=ChannelEncodedFeatures(GistFeatures(), twist_weight=0.0))
+
+
+def solar_aisle_policy(**overrides) -> HebbianPolicy:
+    """``forkctl aisle --learner solar``: ``aisle_policy("solar")``."""
+    return aisle_policy("solar", **overrides)
+
+
+def qhebb_aisle_policy(**overrides) -> HebbianPolicy:
+    """``forkctl aisle --learner qhebb``: ``aisle_policy("qhebb")``."""
+    return aisle_policy("qhebb", **overrides)

@@ -1,0 +1,133 @@
+"""``OfflineCNNLearner``: the CNN baseline of an online-learning protocol, trained in batch.
+
+The paper's CNN baseline (SOLAR IV-B) was trained offline by MSE on the demonstration
+frames and then asked to drive. This learner plays that part in forkctl's aisle protocol:
+``learn`` only stores the demonstrated frames (image, twist, command); ``end_demonstration``
+trains the CNN-LSTM (``CNNLSTM``, the pallet task's architecture, angular-rate input off)
+on them by MSE, on random windows of the frame sequence (truncated back-propagation
+through time); then it drives as a ``Policy``. Frames learnt later (during a supervisor's
+takeover) are stored but not trained on: a batch learner has no online update.
+
+Adam instead of the first paper's Adagrad: on a few hundred frames it converges in a
+fraction of the steps; the choice is the baseline's, not the protocol's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from forkctl.imaging import resize_area
+from forkctl.learning.cnn_lstm.config import CNNLSTMConfig, Normalization
+from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device
+from forkctl.types import Command, Observation
+
+
+class OfflineCNNLearner:
+    """Stores demonstrations, trains a CNN-LSTM on them in batch, then drives.
+
+    Args:
+        config: the network (default: the paper's CNN + two-layer LSTM at 80² input).
+        steps: optimizer steps of the batch training.
+        window, batch: training sequences of ``window`` frames, ``batch`` per step.
+        learning_rate: Adam's.
+        seed: initialization and window draws.
+        device: default CUDA when present, else CPU.
+        progress: show a progress bar while training.
+    """
+
+    uses_privileged = False
+
+    def __init__(
+        self,
+        config: CNNLSTMConfig = CNNLSTMConfig(use_angular=False),
+        steps: int = 600,
+        window: int = 16,
+        batch: int = 16,
+        learning_rate: float = 1e-3,
+        seed: int = 0,
+        device: str | torch.device | None = None,
+        progress: bool = True,
+    ) -> None:
+        self.config, self.steps, self.window, self.batch = config, steps, window, batch
+        self.learning_rate, self.seed, self.progress = learning_rate, seed, progress
+        self.device = torch.device(device) if device is not None else default_device()
+        self._images: list[np.ndarray] = []
+        self._twists: list[tuple[float, float]] = []
+        self._commands: list[tuple[float, float]] = []
+        self.model: CNNLSTM | None = None
+        self.losses: list[float] = []
+        self.state = None
+
+    @property
+    def frames(self) -> int:
+        return len(self._images)
+
+    def learn(self, observation: Observation, command: Command) -> None:
+        """Store a demonstrated frame (trained on at ``end_demonstration``)."""
+        size = self.config.input_side
+        image = observation.image
+        if image.shape[:2] != (size, size):
+            image = resize_area(image[None], (size, size))[0]
+        self._images.append(image)
+        self._twists.append((observation.twist.linear, observation.twist.angular))
+        self._commands.append((command.speed, command.steer))
+
+    def end_demonstration(self) -> None:
+        """Train on the stored frames (MSE on speed and steer); a second call does nothing."""
+        if self.model is not None:
+            return
+        if len(self._images) < self.window + 1:
+            raise ValueError(
+                f"OfflineCNNLearner: {len(self._images)} frames are too few to train on"
+            )
+        torch.manual_seed(self.seed)
+        rng = np.random.default_rng(self.seed)
+        images = np.stack(self._images)
+        twists = np.asarray(self._twists, np.float32)
+        commands = np.asarray(self._commands, np.float32)
+        model = CNNLSTM(self.config, Normalization.from_arrays(images, twists)).to(self.device)
+        optimizer = torch.optim.Adam(model.parameters(), lr=self.learning_rate)
+        images_t = torch.from_numpy(images).permute(0, 3, 1, 2).contiguous()
+        twists_t, commands_t = torch.from_numpy(twists), torch.from_numpy(commands)
+        offsets = torch.arange(self.window)
+        model.train()
+        for _ in tqdm(range(self.steps), desc="train CNN", disable=not self.progress):
+            starts = torch.from_numpy(rng.integers(0, len(images) - self.window, self.batch))
+            rows = starts[:, None] + offsets[None, :]
+            predicted, _ = model(images_t[rows].to(self.device), twists_t[rows].to(self.device))
+            loss = torch.mean((predicted - commands_t[rows].to(self.device)) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            self.losses.append(loss.item())
+        self.model = model.eval()
+        self.reset()
+
+    # -- Policy protocol ---------------------------------------------------------------------
+    def reset(self) -> None:
+        if self.model is not None:
+            self.state = self.model.initial_state(1, self.device)
+
+    @torch.inference_mode()
+    def act(self, observation: Observation) -> Command:
+        if self.model is None:
+            raise ValueError("OfflineCNNLearner: call end_demonstration() before it drives")
+        size = self.config.input_side
+        image = observation.image
+        if image.shape[:2] != (size, size):
+            image = resize_area(image[None], (size, size))[0]
+        image_t = torch.from_numpy(np.ascontiguousarray(image)).to(self.device)
+        twist = torch.tensor(
+            [[observation.twist.linear, observation.twist.angular]], device=self.device
+        )
+        command, h, c = self.model.step(image_t.permute(2, 0, 1)[None], twist, *self.state)
+        self.state = (h, c)
+        speed, steer = command[0].tolist()
+        return Command(speed, steer)
+
+
+def aisle_cnn_learner(**overrides) -> OfflineCNNLearner:
+    """The aisle protocol's CNN baseline (``forkctl aisle --learner cnn-lstm``)."""
+    return OfflineCNNLearner(**overrides)

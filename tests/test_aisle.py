@@ -1,0 +1,296 @@
+"""The aisle scenario: ideal line and deviation, crossings, the supervisor's takeover and
+feedback, turn priors, and the protocol command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from forkctl.bench.aisle import AisleLog, SupervisedDrive, Supervisor, phase_table, run_aisle
+from forkctl.cli import main
+from forkctl.learning.hebbian.policy import CommandChannels, aisle_policy
+from forkctl.planning.pursuit import PurePursuit
+from forkctl.rollout import Episode
+from forkctl.sim.aisle import AisleSim
+from forkctl.types import Command, Pose2D
+from forkctl.world.aisles import (
+    CycleRoute,
+    Navigator,
+    RandomRoute,
+    ScriptedRoute,
+    default_warehouse,
+)
+
+LAP = ("SW", "A", "SE", "NE", "B", "NW")
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return default_warehouse()
+
+
+def test_pieces_have_the_ideal_lines_length_and_meet_tangentially(layout):
+    straight = layout.piece("SW", "A", "SE")
+    turn = layout.piece("SW", "A", "B")
+    assert straight.turn == "straight" and turn.turn == "left"
+    assert straight.length == pytest.approx(10.0, abs=1e-9)
+    # 2.5 m straight, a quarter circle of 2.5 m, 2.5 m straight
+    assert turn.length == pytest.approx(5.0 + math.pi / 2 * 2.5, abs=0.03)
+    assert np.allclose(turn.points[-1], [0.0, 0.0]) and math.isclose(
+        turn.headings[-1], math.pi / 2, abs_tol=1e-9
+    )
+    following = layout.piece("A", "B", "NW")
+    assert np.allclose(turn.points[-1], following.points[0])
+    # the arc keeps its radius about its centre (−2.5, −2.5)
+    arc = turn.points[(turn.points[:, 0] > -2.5) & (turn.points[:, 1] < -2.5)]
+    assert np.allclose(np.hypot(arc[:, 0] + 2.5, arc[:, 1] + 2.5), 2.5, atol=1e-6)
+
+
+def test_the_deviation_is_the_signed_distance_from_the_ideal_line(layout):
+    nav = Navigator(layout, CycleRoute(layout, LAP), ("SW", "A"))
+    assert nav.update(Pose2D(-5.0, -4.7, 0.0)).signed_deviation == pytest.approx(0.3)
+    assert nav.update(Pose2D(-4.9, -5.2, 0.1)).signed_deviation == pytest.approx(-0.2)
+    state = nav.update(Pose2D(-4.8, -5.0, 0.1))
+    assert state.deviation == pytest.approx(0.0, abs=1e-9)
+    assert state.heading_error == pytest.approx(0.1)
+    assert state.progress == pytest.approx(0.2, abs=0.06)
+
+
+def test_crossings_turns_and_branches(layout):
+    assert layout.crossings == ("A", "B")
+    assert set(layout.continuations("SW", "A")) == {"SE", "B"}
+    assert layout.branch("SW", "A", "left") == "B"
+    assert layout.branch("SE", "A", "right") == "B"
+    assert layout.branch("B", "A", "right") == "SW"
+    assert layout.branch("SW", "A", "right") is None
+
+
+def _drive_along(nav, piece):
+    states = [
+        nav.update(Pose2D(float(x), float(y), float(h)))
+        for (x, y), h in zip(piece.points[::3], piece.headings[::3])
+    ]
+    states.append(nav.update(Pose2D(*piece.points[-1], float(piece.headings[-1]))))
+    return states
+
+
+def test_a_wrong_branch_is_seen_at_the_crossing_and_the_route_goes_on_from_it(layout):
+    nav = Navigator(layout, CycleRoute(layout, LAP), ("SW", "A"))  # commands straight at A
+    states = _drive_along(nav, layout.piece("SW", "A", "B"))  # the truck turns left
+    assert max(s.deviation for s in states) < 0.01  # the left branch is an ideal line too
+    passage = nav.passages[-1]
+    assert (passage.node, passage.commanded, passage.taken) == ("A", "SE", "B")
+    assert passage.commanded_turn == "straight" and passage.taken_turn == "left"
+    assert not passage.as_commanded
+    assert nav.state.piece.nodes[:2] == ("A", "B")  # off the cycle: on from where it is
+
+
+def test_the_turn_command_applies_near_crossings_only(layout):
+    nav = Navigator(layout, ScriptedRoute(layout, ["left"]), ("SW", "A"))
+    assert nav.update(Pose2D(-4.0, -5.0, 0.0)).turn_command == "left"
+    states = _drive_along(nav, layout.piece("SW", "A", "B"))
+    assert nav.passages[-1].as_commanded
+    corner = Navigator(layout, CycleRoute(layout, LAP), ("A", "SE"))
+    assert corner.update(Pose2D(6.0, -5.0, 0.0)).turn_command is None  # SE is a corner
+    assert states[-1].passage is not None
+
+
+def test_a_balanced_random_route_takes_every_branch(layout):
+    route = RandomRoute(layout, seed=3, balanced=True)
+    for _ in range(6):
+        route("SW", "A")
+    assert route.taken[("SW", "A", "SE")] == route.taken[("SW", "A", "B")] == 3
+
+
+def test_the_teacher_follows_a_lap_within_a_few_centimetres(layout):
+    route = CycleRoute(layout, LAP)
+    nav = Navigator(layout, route, route.start)
+    sim = AisleSim(layout=layout, render=False, noise=False, duration=130.0)
+    teacher = PurePursuit(nav, speed=0.35)
+    observation = sim.reset(nav.start_pose)
+    deviations = []
+    for _ in range(1200):
+        deviations.append(nav.update(observation.privileged.truck).deviation)
+        observation = sim.step(teacher.act(observation)).observation
+    assert nav.progress / route.lap_length > 1.0
+    assert np.median(deviations) < 0.08 and max(deviations) < 0.25
+    assert sim.departures == 0
+    assert [p.as_commanded for p in nav.passages] == [True] * len(nav.passages)
+
+
+def test_driving_into_the_racks_is_counted_and_the_camera_sees_the_aisle(layout):
+    sim = AisleSim(layout=layout, noise=False, duration=30.0)
+    observation = sim.reset(Pose2D(-5.0, -5.0, 0.0))
+    assert observation.image.shape == (160, 160, 3)
+    view = observation.image.astype(int)
+    # the aisle floor ahead, between racks on either side
+    assert abs(view[-1, 80] - np.array(sim.camera.colours.floor)).max() < 3
+    rack = np.abs(view - np.array(sim.camera.colours.rack)).max(axis=-1) < 3
+    assert (
+        rack[:, :50].sum() > 100
+        and rack[:, -50:].sum() > 100
+        and rack[:, 70:90].sum() < rack.sum() / 5
+    )
+    for _ in range(80):
+        sim.step(Command(0.4, 0.6))  # a hard left into the rack block
+    assert sim.departures >= 1 and not sim.on_aisle
+    with pytest.raises(TypeError, match="start pose"):
+        sim.reset(object())
+
+
+class _VeersLeft:
+    """A learner that always steers left and counts what it is taught."""
+
+    def __init__(self):
+        self.taught = 0
+
+    def reset(self):
+        pass
+
+    def act(self, observation):
+        return Command(0.35, 0.4)
+
+    def learn(self, observation, command):
+        self.taught += 1
+
+
+def test_the_supervisor_takes_over_and_hands_back(layout):
+    route = CycleRoute(layout, LAP)
+    nav = Navigator(layout, route, route.start)
+    sim = AisleSim(layout=layout, render=False, noise=False, duration=40.0)
+    learner = _VeersLeft()
+    drive = SupervisedDrive(
+        learner,
+        PurePursuit(nav),
+        nav,
+        [("demonstration", 5.0), ("autonomous", 35.0)],
+        Supervisor(takeover=0.4, release=0.15, hold=1.0),
+        sim.inner.control_period,
+    )
+    episode = Episode(drive, sim, nav.start_pose, 0)
+    while not episode.done:
+        episode.step()
+    log = drive.log.arrays()
+    auto = log["phase"] == 1
+    assert log["intervention"][auto].sum() >= 2  # it veers off, is saved, veers off again
+    assert not log["intervention"][~auto].any() and log["teacher_drives"][~auto].all()
+    assert log["teacher_drives"][auto].any() and not log["teacher_drives"][auto].all()
+    # every takeover ends with the truck handed back on the line
+    handbacks = np.flatnonzero(np.diff(log["teacher_drives"][auto].astype(int)) == -1)
+    assert len(handbacks) >= 1
+    assert np.all(log["deviation"][auto][handbacks] < 0.15)
+    # the learner was taught every frame the teacher drove
+    assert learner.taught == int(log["teacher_drives"].sum())
+
+
+def test_feedback_rewards_the_line_and_punishes_leaving_it():
+    supervisor = Supervisor(good=0.12, warn=0.3)
+    assert supervisor.feedback(0.05, 0.06) > 0
+    assert supervisor.feedback(0.35, 0.3) < 0
+    assert supervisor.feedback(0.35, 0.4) == 0  # coming back: no punishment
+    assert supervisor.feedback(0.2, 0.1) == 0
+
+
+def _bimodal_learner(variant="solar"):
+    """A learner taught the same view with a left and a right turn, equally often."""
+    policy = aisle_policy(variant, gamma=0.05)
+    image = np.full((160, 160, 3), 120, np.uint8)
+    image[40:, 60:100] = 200
+    from forkctl.types import Observation, Twist
+
+    observation = Observation(image, Twist(0.5, 0.0), 0.0, None)
+    for _ in range(20):
+        policy.learn(observation, Command(0.35, 0.3))
+        policy.learn(observation, Command(0.35, -0.3))
+    return policy, observation
+
+
+def test_a_turn_prior_selects_the_mode_that_regression_would_average():
+    policy, observation = _bimodal_learner()
+    policy.turn_prior = "left"
+    assert policy.act(observation).steer == pytest.approx(0.3, abs=0.03)
+    policy.turn_prior = "right"
+    assert policy.act(observation).steer == pytest.approx(-0.3, abs=0.03)
+    priors = CommandChannels().turn_prior
+    assert np.all(np.diff(priors("left")) > 0) and np.all(np.diff(priors("right")) < 0)
+    with pytest.raises(ValueError):
+        priors("back")
+
+
+def test_solar_feedback_moves_the_mapping_and_qhebb_ignores_it():
+    policy, observation = _bimodal_learner()
+    policy.turn_prior = "left"
+    policy.act(observation)
+    before = policy.linkage.copy()
+    for _ in range(30):  # punish the left turn
+        policy.act(observation)
+        policy.feedback(-1.0)
+    policy.turn_prior = None
+    assert policy.act(observation).steer == pytest.approx(-0.3, abs=0.03)
+    assert not np.allclose(before, policy.linkage)
+    qhebb, observation = _bimodal_learner("qhebb")
+    qhebb.act(observation)
+    frozen = qhebb.linkage.copy()
+    qhebb.feedback(-1.0)
+    assert np.array_equal(frozen, qhebb.linkage)
+
+
+def test_calibration_drops_features_that_never_change():
+    policy = aisle_policy("solar")
+    rng = np.random.default_rng(0)
+    images = []
+    for _ in range(20):
+        image = np.full((160, 160, 3), 128, np.uint8)
+        image[80:] = rng.integers(0, 255, (80, 160, 3), dtype=np.uint8)  # only the bottom varies
+        images.append(image)
+    full = len(policy.features.encode(images[0], _twist())[0])
+    policy.calibrate(images)
+    calibrated = len(policy.features.encode(images[0], _twist())[0])
+    assert calibrated < full
+
+
+def _twist():
+    from forkctl.types import Twist
+
+    return Twist(0.0, 0.0)
+
+
+def test_the_protocol_logs_every_step_and_tables_its_phases():
+    run = run_aisle(
+        "qhebb",
+        phases=[("demonstration", 4.0), ("autonomous", 3.0)],
+        calibration_views=20,
+        progress=False,
+    )
+    assert len(run.log["time"]) == 70
+    table = phase_table(run)
+    assert [row["phase"] for row in table] == ["demonstration", "autonomous"]
+    assert table[0]["median_speed"] > 0.3 and table[0]["teacher_share"] == 1.0
+    assert set(run.log) == set(AisleLog().arrays())
+
+
+def test_the_aisle_command_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "aisle"
+    code = main(
+        [
+            "aisle",
+            "--learner",
+            "solar",
+            "--phases",
+            "demonstration:3,feedback:2",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert code == 0
+    summary = json.loads((out / "solar" / "run.json").read_text())
+    assert [row["phase"] for row in summary["table"]] == ["demonstration", "feedback"]
+    assert (out / "solar" / "fig7.png").stat().st_size > 10_000
+    assert (out / "solar" / "log.npz").exists()
+    assert "| demonstration |" in (out / "report.md").read_text()
+    assert main(["aisle", "--learner", "nope", "--out", str(out)]) == 2
+    assert "unknown learner 'nope'" in capsys.readouterr().err
