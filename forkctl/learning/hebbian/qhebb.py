@@ -184,6 +184,15 @@ def _qhebb_blend(old: np.ndarray, new: np.ndarray, kappa: float, q: float) -> np
         new_cube *= kappa
         cube += new_cube
         return np.cbrt(cube, out=cube)
+    if q in (4.0, 8.0):  # repeated squaring and square roots: exact and 5× a float power
+        for _ in range(2 if q == 4.0 else 3):
+            old *= old
+            new *= new
+        new *= kappa
+        old += new
+        for _ in range(2 if q == 4.0 else 3):
+            np.sqrt(old, out=old)
+        return old
     return (old**q + kappa * new**q) ** (1.0 / q)
 
 
