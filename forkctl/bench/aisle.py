@@ -184,7 +184,7 @@ class SupervisedDrive:
         if state.passage is not None:
             self.passages.append(
                 {
-                    "phase": self._phase_name_at(time),
+                    "phase": name,
                     "time": time,
                     **asdict(state.passage),
                     "intervened": self._piece_intervened,
@@ -244,12 +244,6 @@ class SupervisedDrive:
         log.x.append(truck.x)
         log.y.append(truck.y)
         return command
-
-    def _phase_name_at(self, time: float) -> str:
-        phase = min(
-            int(np.searchsorted(self.ends, time + 1e-9, side="right")), len(self.phases) - 1
-        )
-        return self.phases[phase][0]
 
     def _prior(self, phase: str, state) -> str | None:
         if phase == "turns":

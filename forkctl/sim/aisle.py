@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from scipy.ndimage import binary_dilation
 
 from forkctl.kinematics.footprint import TruckFootprint, transform_points
@@ -255,8 +256,6 @@ class AisleSim:
     def step(self, command: Command) -> StepResult:
         result = self.inner.step(command)
         truck = result.observation.privileged.truck
-        import shapely
-
         on_aisle = all(
             self.layout.on_aisle(shapely.Polygon(transform_points(part, truck)))
             for part in self._parts

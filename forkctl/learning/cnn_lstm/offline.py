@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 from forkctl.imaging import resize_area
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig, Normalization
 from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device
+from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 from forkctl.types import Command, Observation
 
 
@@ -58,7 +59,7 @@ class OfflineCNNLearner:
         self._commands: list[tuple[float, float]] = []
         self.model: CNNLSTM | None = None
         self.losses: list[float] = []
-        self.state = None
+        self._driver: CNNLSTMPolicy | None = None
 
     @property
     def frames(self) -> int:
@@ -103,29 +104,17 @@ class OfflineCNNLearner:
             optimizer.step()
             self.losses.append(loss.item())
         self.model = model.eval()
-        self.reset()
+        self._driver = CNNLSTMPolicy(model=self.model, device=self.device, threads=None)
 
-    # -- Policy protocol ---------------------------------------------------------------------
+    # -- Policy protocol: the trained model drives as a ``CNNLSTMPolicy`` ------------------------
     def reset(self) -> None:
-        if self.model is not None:
-            self.state = self.model.initial_state(1, self.device)
+        if self._driver is not None:
+            self._driver.reset()
 
-    @torch.inference_mode()
     def act(self, observation: Observation) -> Command:
-        if self.model is None:
+        if self._driver is None:
             raise ValueError("OfflineCNNLearner: call end_demonstration() before it drives")
-        size = self.config.input_side
-        image = observation.image
-        if image.shape[:2] != (size, size):
-            image = resize_area(image[None], (size, size))[0]
-        image_t = torch.from_numpy(np.ascontiguousarray(image)).to(self.device)
-        twist = torch.tensor(
-            [[observation.twist.linear, observation.twist.angular]], device=self.device
-        )
-        command, h, c = self.model.step(image_t.permute(2, 0, 1)[None], twist, *self.state)
-        self.state = (h, c)
-        speed, steer = command[0].tolist()
-        return Command(speed, steer)
+        return self._driver.act(observation)
 
 
 def aisle_cnn_learner(**overrides) -> OfflineCNNLearner:
