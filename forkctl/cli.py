@@ -12,7 +12,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from functools import partial
 from pathlib import Path
 
@@ -115,7 +115,7 @@ def _executor(workers: int | None, address: str | None = None) -> Iterator[Execu
     N uses N processes; a pool made here is shut down afterwards, at once on an error or
     an interrupt (its workers terminated). ``--executor dask://HOST:PORT`` runs on that
     Dask scheduler's workers instead (``distributed``'s ``Client.get_executor()``)."""
-    from forkctl.rollout import InProcessExecutor, stop_executor
+    from forkctl.rollout import InProcessExecutor, process_pool, stop_executor
 
     if address:
         with _dask_executor(address) as executor:
@@ -124,7 +124,7 @@ def _executor(workers: int | None, address: str | None = None) -> Iterator[Execu
     if workers is None:
         yield None
         return
-    executor = InProcessExecutor() if workers == 0 else ProcessPoolExecutor(workers)
+    executor = InProcessExecutor() if workers == 0 else process_pool(workers)
     try:
         yield executor
     except BaseException:

@@ -27,6 +27,7 @@ import math
 import os
 import pickle
 import signal
+import sys
 import threading
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -427,6 +428,29 @@ class InProcessExecutor(Executor):
         return future
 
 
+def process_pool(workers: int | None = None) -> ProcessPoolExecutor:
+    """A process pool of ``workers`` (default: one per core) that compute on one thread
+    each (``one_thread_per_process``): otherwise every worker's BLAS and torch start a
+    thread per core, and N workers on N cores run N² threads that slow each other
+    down (measured: a SOLAR bench 4× slower on 2 cores)."""
+    return ProcessPoolExecutor(
+        max_workers=max(1, workers or os.cpu_count() or 1), initializer=one_thread_per_process
+    )
+
+
+def one_thread_per_process() -> None:
+    """Limit this process's numerical libraries to one thread: BLAS and OpenMP through
+    threadpoolctl, torch if loaded, and the environment for libraries loaded later."""
+    from threadpoolctl import threadpool_limits
+
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
+    threadpool_limits(1)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def stop_executor(executor: Executor) -> None:
     """Shut ``executor`` down without waiting: pending calls cancelled and, for a process
     pool, its workers terminated, so that an interrupt stops the command promptly."""
@@ -460,7 +484,7 @@ def run_batches(
     """
     own = executor is None
     if own:
-        executor = ProcessPoolExecutor(max_workers=max(1, min(len(batches), os.cpu_count() or 1)))
+        executor = process_pool(min(len(batches), os.cpu_count() or 1))
     results: list[list | None] = [None] * len(batches)
     shared = isinstance(progress, tqdm)
     bar = progress if shared else tqdm(total=total, disable=not progress, unit="run", desc=desc)

@@ -168,3 +168,19 @@ def test_zoo_rebuild_runs_end_to_end_at_a_small_scale(tmp_path):
     for item in checkpoints:
         argv += ["--checkpoint", item]
     assert main([*argv, "--workers", "0", "--no-progress"]) == 0
+
+
+def _thread_counts(_=None) -> tuple[int, int]:
+    import torch
+    from threadpoolctl import threadpool_info
+
+    blas = max((pool["num_threads"] for pool in threadpool_info()), default=1)
+    return blas, torch.get_num_threads()
+
+
+def test_pool_workers_compute_on_one_thread_each():
+    """N workers on N cores must not each start a BLAS and a torch thread per core."""
+    from forkctl.rollout import process_pool
+
+    with process_pool(2) as pool:
+        assert list(pool.map(_thread_counts, range(2))) == [(1, 1), (1, 1)]

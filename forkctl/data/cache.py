@@ -30,7 +30,7 @@ import time
 import warnings
 from collections import Counter
 from collections.abc import Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -46,6 +46,7 @@ from forkctl.data.recorder import (
     run_files,
 )
 from forkctl.imaging import resize_area
+from forkctl.rollout import process_pool
 
 CACHE_FORMAT = "forkctl-cache-2"  # bump when preprocessing changes its output
 _ARRAYS = {"twists": ("f32", 2), "commands": ("f32", 2), "poses": ("f32", 3), "times": ("f64", 0)}
@@ -317,7 +318,7 @@ def _build(
     partial.mkdir()
     own = executor is None
     if own:
-        executor = ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, max(1, len(runs))))
+        executor = process_pool(min(os.cpu_count() or 1, max(1, len(runs))))
     files = {
         name: (partial / f"{name}.{kind}").open("wb")
         for name, (kind, _) in {"images": ("u8", 0), **_ARRAYS}.items()
