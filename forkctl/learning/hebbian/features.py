@@ -307,19 +307,23 @@ class PalletPoseFeatures:
                 f"PalletPoseFeatures expects {self._empty.shape} images, got {image.shape}"
             )
         pixels = image.astype(np.int16)
-        change = np.abs(pixels - self._empty).sum(axis=-1)
+        difference = np.abs(pixels - self._empty)
+        change = difference[..., 0] + difference[..., 1] + difference[..., 2]  # 10× .sum(-1)
         weight = np.clip(change / 90.0, 0.0, 1.0)
         red = pixels[..., 0] - pixels[..., 1]
         mark = np.clip((red - 40) / 70.0, 0.0, 1.0) * (change > 20)
         centre, entry = self._centroid(weight), self._centroid(mark)
         if centre is None or entry is None:
             return None
-        # The long (x) axis from the second moments, its sign from the entry mark.
-        dx = self._x_of_row[:, None] - centre[0]
-        dy = self._y_of_col[None, :] - centre[1]
+        # The long (x) axis from the second moments, its sign from the entry mark. A
+        # pixel's x depends on its row only and its y on its column only, so the moments
+        # are sums over the row and column sums (and one bilinear form for xy).
+        dx = self._x_of_row - centre[0]
+        dy = self._y_of_col - centre[1]
         total = float(weight.sum())
-        xx, yy = (weight * dx**2).sum() / total, (weight * dy**2).sum() / total
-        xy = (weight * dx * dy).sum() / total
+        xx = float(weight.sum(axis=1) @ dx**2) / total
+        yy = float(weight.sum(axis=0) @ dy**2) / total
+        xy = float(dx @ weight @ dy) / total
         yaw = 0.5 * math.atan2(2.0 * xy, xx - yy)
         c, s = math.cos(yaw), math.sin(yaw)
         if (centre[0] - entry[0]) * c + (centre[1] - entry[1]) * s < 0:  # face the mark away
