@@ -178,6 +178,32 @@ def test_positive_feedback_relearns_only_the_decoded_mode():
     assert after[BASIS.encode(-0.6) > 0][:1].sum() < prediction[BASIS.encode(-0.6) > 0][:1].sum()
 
 
+def test_sparse_predictive_coding_matches_the_dense_moving_average():
+    """Sparse frames give the offsets of the plain dense average, also across the rescale
+    of the kept prediction (after about 620 frames at rate 0.2)."""
+    rng = np.random.default_rng(3)
+    size, rate, mean_rate = 500, 0.2, 0.05
+    sparse, dense = PredictiveCoding(rate, mean_rate), PredictiveCoding(rate, mean_rate)
+    prediction, mean = None, None
+    for frame in range(900):
+        indices = np.sort(rng.choice(size, 12 + frame % 5, replace=False))
+        values = rng.random(len(indices)) + 0.1
+        features = np.zeros(size)
+        features[indices] = values
+        if prediction is None:
+            prediction, expected = features.copy(), 0.0
+        else:  # the definition: cosine similarity against the average, minus its mean
+            similarity = (
+                prediction @ features / np.linalg.norm(prediction) / np.linalg.norm(features)
+            )
+            mean = similarity if mean is None else mean
+            expected, mean = similarity - mean, mean + mean_rate * (similarity - mean)
+            prediction += rate * (features - prediction)
+        assert sparse.observe((indices, values), size=size) == pytest.approx(expected, abs=1e-9)
+        assert dense.observe(features) == pytest.approx(expected, abs=1e-9)
+    np.testing.assert_allclose(sparse.prediction, prediction, rtol=1e-9, atol=1e-12)
+
+
 def test_predictive_coding_rewards_predictable_frames_and_punishes_surprises():
     coding = PredictiveCoding()
     rng = np.random.default_rng(6)

@@ -16,6 +16,7 @@ from forkctl.learning import (
     HebbianPolicy,
     learn_online,
     map_steer,
+    qhebb_policy,
     solar_policy,
     unmap_steer,
 )
@@ -136,6 +137,21 @@ def test_policy_save_and_load_round_trip(tmp_path):
     again, before = loaded.act(observation), policy.act(observation)
     assert again.speed == pytest.approx(before.speed, abs=1e-6)
     assert again.steer == pytest.approx(before.steer, abs=1e-6)
+
+
+def test_policies_loaded_from_one_file_learn_apart_and_a_rewritten_file_is_read_again(tmp_path):
+    observation = KinematicSim(noise=False).reset(Situation(0, -10, 10))
+    teacher = HebbianPolicy(HebbianConfig(variant="qhebb"))
+    teacher.learn(observation, Command(0.6, 0.2))
+    path = tmp_path / "learner.npz"
+    teacher.save(path)
+    first, second = qhebb_policy(str(path)), qhebb_policy(str(path))
+    first.learn(observation, Command(0.2, -0.4))  # changes first's linkage only
+    assert not np.array_equal(first.linkage, second.linkage)
+    assert np.array_equal(second.linkage, teacher.linkage)
+    assert np.array_equal(qhebb_policy(str(path)).linkage, teacher.linkage)
+    first.save(path)  # a new file under the same name
+    assert np.array_equal(qhebb_policy(str(path)).linkage, first.linkage)
 
 
 def test_learn_online_learns_every_frame_the_teacher_drives():
@@ -268,4 +284,4 @@ def test_solar_self_feedback_runs_on_the_joint_pose_coding():
         command = policy.act(observation)
         observation = vehicle.step(command).observation
     assert command.speed == pytest.approx(0.6, abs=0.05)
-    assert policy.coding._prediction.shape == (policy.features.visual_size,)
+    assert policy.coding.prediction.shape == (policy.features.visual_size,)

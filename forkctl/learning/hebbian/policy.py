@@ -34,7 +34,7 @@ from forkctl.learning.hebbian.features import (
     JointChannelFeatures,
     PalletPoseFeatures,
 )
-from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb, absolute_prior
+from forkctl.learning.hebbian.qhebb import PredictiveCoding, QHebb, absolute_prior, flush_subnormal
 from forkctl.types import CheckpointError, Command, Observation
 
 
@@ -267,10 +267,8 @@ class HebbianPolicy:
     def _self_feedback(self, x: tuple[np.ndarray, np.ndarray], command: Command) -> None:
         """SOLAR III-B/C: reinforce (or inhibit) the decoded mode by the predictability offset."""
         n_image = self.features.visual_size
-        dense = np.zeros(n_image)
         image_part = x[0] < n_image
-        dense[x[0][image_part]] = x[1][image_part]
-        offset = self.coding.observe(dense)
+        offset = self.coding.observe((x[0][image_part], x[1][image_part]), size=n_image)
         if abs(offset) < self.config.feedback_threshold:
             return
         self.feedback_steps += 1
@@ -305,23 +303,52 @@ class HebbianPolicy:
         ``camera`` is the vehicle's top-view camera for the ``pallet-pose`` coding.
 
         The file is read without pickles (``allow_pickle=False``); a damaged file or one of
-        another kind raises ``CheckpointError`` naming it."""
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                stored = json.loads(str(data["config"]))
-                linkage, updates = np.asarray(data["linkage"]), int(data["updates"])
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
-            if isinstance(error, FileNotFoundError):
-                raise
-            raise CheckpointError(
-                f"{path}: not a forkctl Hebbian learner file (written by learn-online)"
-            ) from None
+        another kind raises ``CheckpointError`` naming it. A process keeps the last files
+        it read (while they are unchanged on disk), so that an evaluation that builds a
+        policy per situation decompresses the linkage once; each policy gets its own copy.
+        """
+        stored, linkage, updates = _read_learner_file(Path(path))
         config = HebbianConfig(**{**stored, **overrides})
         policy = cls(config, camera=camera)
         policy.learner.load_state_dict(
-            {"linkage": linkage, "gamma": config.gamma, "q": config.q, "updates": updates}
+            {"linkage": linkage, "gamma": config.gamma, "q": config.q, "updates": updates},
+            flush=False,  # flushed when read
         )
         return policy
+
+
+def _read_learner_file(path: Path) -> tuple[dict, np.ndarray, int]:
+    """``(config, linkage, updates)`` of a learner file, from the per-process cache when the
+    file is unchanged (same size and modification time)."""
+    try:
+        status = path.stat()
+        key = (str(path.resolve()), status.st_size, status.st_mtime_ns)
+    except OSError:  # reading it below says what is wrong
+        key = None
+    if key is not None and key in _LEARNER_FILES:
+        return _LEARNER_FILES[key]
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            stored = json.loads(str(data["config"]))
+            linkage, updates = np.asarray(data["linkage"]), int(data["updates"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        if isinstance(error, FileNotFoundError):
+            raise
+        raise CheckpointError(
+            f"{path}: not a forkctl Hebbian learner file (written by learn-online)"
+        ) from None
+    linkage = linkage.astype(np.float32, copy=True)
+    flush_subnormal(linkage)
+    linkage.flags.writeable = False  # shared by every policy built from it: they copy
+    if key is not None:
+        while len(_LEARNER_FILES) >= _LEARNER_FILES_KEPT:
+            _LEARNER_FILES.pop(next(iter(_LEARNER_FILES)))
+        _LEARNER_FILES[key] = (stored, linkage, updates)
+    return stored, linkage, updates
+
+
+_LEARNER_FILES: dict[tuple, tuple[dict, np.ndarray, int]] = {}
+_LEARNER_FILES_KEPT = 2  # a linkage is tens of MB
 
 
 _NEEDS_CHECKPOINT = (

@@ -26,6 +26,7 @@ SOLAR adds (section III):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,7 +93,7 @@ class QHebb:
         if value.shape != self._matrix.shape:
             raise ValueError(f"linkage must have shape {self._matrix.shape}, got {value.shape}")
         self._matrix, self._scale = value.copy(), 1.0
-        _flush_subnormal(self._matrix)
+        flush_subnormal(self._matrix)
 
     def predict(self, x: np.ndarray | SparseVector) -> np.ndarray:
         """``y = C x``, ``(n_outputs,)``."""
@@ -132,7 +133,7 @@ class QHebb:
         if self._scale < 1e-12:  # renormalize long before D/s overflows float32
             self._matrix *= self._scale
             self._scale = 1.0
-            _flush_subnormal(self._matrix)
+            flush_subnormal(self._matrix)
         self.updates += 1
 
     def inhibit(
@@ -149,10 +150,20 @@ class QHebb:
     def state_dict(self) -> dict:
         return {"linkage": self.linkage, "gamma": self.gamma, "q": self.q, "updates": self.updates}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, flush: bool = True) -> None:
+        """Take a ``state_dict``'s values (the linkage copied); ``flush=False`` skips
+        zeroing the subnormal entries, for a linkage already flushed."""
         self.gamma, self.q = float(state["gamma"]), float(state["q"])
         self._decay = (1.0 - self.gamma) ** (1.0 / self.q)
-        self.linkage = state["linkage"]
+        if flush:
+            self.linkage = state["linkage"]
+        else:
+            linkage = np.asarray(state["linkage"])
+            if linkage.shape != self._matrix.shape:
+                raise ValueError(
+                    f"linkage must have shape {self._matrix.shape}, got {linkage.shape}"
+                )
+            self._matrix, self._scale = linkage.astype(self._matrix.dtype, copy=True), 1.0
         self.updates = int(state["updates"])
 
 
@@ -161,7 +172,7 @@ FLUSH_BELOW = 1e-30
 otherwise decay into subnormal floats, on which a matrix-vector product runs 100× slower."""
 
 
-def _flush_subnormal(matrix: np.ndarray) -> None:
+def flush_subnormal(matrix: np.ndarray) -> None:
     matrix[np.abs(matrix) < FLUSH_BELOW] = 0.0
 
 
@@ -214,28 +225,75 @@ class PredictiveCoding:
     past ones (the paper's Fig. 4b). ``observe`` returns the feedback for the new frame:
     the cosine similarity of prediction and observation minus its own running mean —
     positive when the frame is more predictable than usual (reward), negative when less.
+
+    A frame may be given sparse, as ``(indices, values)`` with ``size``: then a step costs
+    the frame's non-zero entries, not the vector's length (the prediction is kept as
+    ``scale · P``, so the average's decay is one multiplication, and ``‖P‖²`` is updated
+    on the touched entries).
+
+    >>> coding = PredictiveCoding()
+    >>> coding.observe(np.array([1.0, 0.0]))  # the first frame only starts the prediction
+    0.0
+    >>> round(coding.observe((np.array([1]), np.array([1.0])), size=2), 3)  # orthogonal
+    0.0
+    >>> round(coding.observe(np.array([1.0, 0.0])), 3)  # more predictable than the last
+    0.97
     """
 
     feature_rate: float = 0.2
     similarity_rate: float = 0.05
 
+    RESCALE_BELOW = 1e-60
+    """The prediction's scale is folded back into ``P`` below this (``P``'s entries grow as
+    ``1 / scale``; their squares stay far from float64's range)."""
+
     def __post_init__(self) -> None:
         self.reset()
 
     def reset(self) -> None:
-        self._prediction: np.ndarray | None = None
+        self._matrix: np.ndarray | None = None  # prediction = scale · matrix
+        self._scale = 1.0
+        self._norm2 = 0.0  # ‖matrix‖²
         self._mean_similarity: float | None = None
 
-    def observe(self, features: np.ndarray) -> float:
-        features = np.asarray(features, dtype=float)
-        if self._prediction is None:
-            self._prediction = features.copy()
+    @property
+    def prediction(self) -> np.ndarray | None:
+        """The predicted next feature vector (a copy), ``None`` before the first frame."""
+        return None if self._matrix is None else self._scale * self._matrix
+
+    def observe(self, features: np.ndarray | SparseVector, size: int | None = None) -> float:
+        """The feedback for a new frame, dense or sparse ``(indices, values)`` of ``size``."""
+        if isinstance(features, tuple):
+            if size is None:
+                raise ValueError("PredictiveCoding.observe: a sparse frame needs its size")
+            indices, values = as_sparse(features)
+        else:
+            dense = np.asarray(features, dtype=np.float64).ravel()
+            size, indices = dense.size, np.flatnonzero(dense)
+            values = dense[indices]
+        if self._matrix is None:
+            self._matrix = np.zeros(size)
+            self._matrix[indices] = values
+            self._scale, self._norm2 = 1.0, float(values @ values)
             return 0.0
-        norm = np.linalg.norm(self._prediction) * np.linalg.norm(features)
-        similarity = float(self._prediction @ features / norm) if norm > 0 else 0.0
+        if size != self._matrix.size:
+            raise ValueError(
+                f"PredictiveCoding.observe: a frame of {size} values after {self._matrix.size}"
+            )
+        old = self._matrix[indices]
+        norm = self._scale * math.sqrt(self._norm2) * math.sqrt(float(values @ values))
+        similarity = float(self._scale * (old @ values) / norm) if norm > 0 else 0.0
         if self._mean_similarity is None:
             self._mean_similarity = similarity
         offset = similarity - self._mean_similarity
         self._mean_similarity += self.similarity_rate * (similarity - self._mean_similarity)
-        self._prediction += self.feature_rate * (features - self._prediction)
+        # prediction += rate · (features − prediction), as scale' = (1 − rate)·scale and
+        # P[indices] += rate · values / scale'.
+        self._scale *= 1.0 - self.feature_rate
+        new = old + (self.feature_rate / self._scale) * values
+        self._matrix[indices] = new
+        self._norm2 += float(new @ new - old @ old)
+        if self._scale < self.RESCALE_BELOW:
+            self._matrix *= self._scale
+            self._scale, self._norm2 = 1.0, float(self._matrix @ self._matrix)
         return offset
