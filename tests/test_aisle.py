@@ -272,6 +272,22 @@ def test_the_protocol_logs_every_step_and_tables_its_phases():
     assert set(run.log) == set(AisleLog().arrays())
 
 
+def test_teacher_options_reach_the_teacher():
+    def drive(**options):
+        return run_aisle(
+            "qhebb",
+            phases=[("demonstration", 25.0)],  # into the first corner
+            calibration_views=10,
+            progress=False,
+            teacher_options=options,
+        )
+
+    default, short = drive(), drive(lookahead=0.3)
+    assert short.settings["teacher_options"] == {"lookahead": 0.3}
+    gap = np.hypot(default.log["x"] - short.log["x"], default.log["y"] - short.log["y"])
+    assert gap.max() > 0.02  # another look-ahead, another line through the corner
+
+
 def test_the_aisle_command_writes_its_report(tmp_path, capsys):
     out = tmp_path / "aisle"
     code = main(

@@ -318,9 +318,12 @@ def run_aisle(
     learner_options: dict | None = None,
     calibration_views: int = 300,
     progress: bool = True,
+    teacher_options: dict | None = None,
 ) -> AisleRun:
     """Run one protocol (``EXPERIMENTS[experiment]`` unless ``phases`` are given) with a
-    fresh ``learner`` (an ``AISLE_LEARNERS`` name) on ``vehicle``."""
+    fresh ``learner`` (an ``AISLE_LEARNERS`` name) on ``vehicle``. ``learner_options``
+    and ``teacher_options`` go to their factories (e.g. ``{"gamma": 0.001}``,
+    ``{"lookahead": 0.8}``)."""
     phases = tuple(phases or EXPERIMENTS[experiment])
     for name, duration in phases:
         if name not in PHASES:
@@ -345,7 +348,9 @@ def run_aisle(
     student = factory(**options)
     if hasattr(student, "calibrate"):  # the input coding's ranges, from unlabelled views
         student.calibrate(sim.random_views(calibration_views, seed=seed))
-    guide = AISLE_TEACHERS.resolve(teacher)(navigator, speed=teacher_speed)
+    guide = AISLE_TEACHERS.resolve(teacher)(
+        navigator, speed=teacher_speed, **dict(teacher_options or {})
+    )
     drive = SupervisedDrive(student, guide, navigator, phases, supervisor, sim.inner.control_period)
     episode = Episode(drive, sim, navigator.start_pose, seed)
     steps = int(round(total / sim.inner.control_period))
@@ -362,6 +367,7 @@ def run_aisle(
         "vehicle": vehicle,
         "teacher": teacher,
         "teacher_speed": teacher_speed,
+        "teacher_options": dict(teacher_options or {}),
         "supervisor": asdict(supervisor),
         "seed": seed,
         "learner_options": {k: v for k, v in options.items() if k != "progress"},
