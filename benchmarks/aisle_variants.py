@@ -23,9 +23,11 @@ from tqdm.auto import tqdm  # noqa: E402
 from forkctl.bench.aisle import phase_table, run_aisle  # noqa: E402
 
 VARIANTS: dict[str, dict] = {
-    "the defaults (γ 0.002, q 8, steer ±0.5)": {},
+    "the defaults (γ 0.002, q 8, steer ±0.8)": {},
     "steer range ±0.35": {"learner": {"steer_range": 0.35}},
-    "steer range ±0.8": {"learner": {"steer_range": 0.8}},
+    "steer range ±0.5": {"learner": {"steer_range": 0.5}},
+    "steer range ±0.65": {"learner": {"steer_range": 0.65}},
+    "steer range ±1 (full lock)": {"learner": {"steer_range": 1.0}},
     "γ = 0.001": {"learner": {"gamma": 0.001}},
     "γ = 0.005": {"learner": {"gamma": 0.005}},
     "q = 4": {"learner": {"q": 4.0}},

@@ -145,7 +145,7 @@ class HebbianConfig:
             (``C ← C ⊙ (1 − λ·ŷ xᵀ)``, III-B).
         steer_range: the largest steer the 8 steer channels cover (1: full lock); a task
             that never steers harder gives its channels the finer spacing (the aisle
-            protocol: 0.5), so that straight and turning are separate modes.
+            protocol: 0.8), so that straight and turning are separate modes.
     """
 
     variant: str = "solar"
@@ -386,9 +386,11 @@ def aisle_policy(variant: str = "solar", **overrides) -> HebbianPolicy:
     of the camera image alone as input (2048 values × 7 channels; no twist), speed and
     steer out. Defaults for a lap of about 1,000 frames: ``γ = 0.002`` (a lap is not
     forgotten before it comes round again), ``q = 8`` (near the maximum: the rare turning
-    frames are not outvoted by the many straight ones), steer channels up to 0.5.
+    frames are not outvoted by the many straight ones), steer channels up to 0.8 (the
+    teacher steers up to 0.38; with ±0.5, which puts that near the last channel, the
+    learner needed twice the interventions, ``benchmarks/aisle_variants.py``).
     ``overrides`` set ``HebbianConfig`` fields."""
-    settings = {"gamma": 0.002, "q": 8.0, "steer_range": 0.5, **overrides}
+    settings = {"gamma": 0.002, "q": 8.0, "steer_range": 0.8, **overrides}
     config = HebbianConfig(variant=variant, features="gist", **settings)
     return HebbianPolicy(config, features=ChannelEncodedFeatures(GistFeatures(), twist_weight=0.0))
 
