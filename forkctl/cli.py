@@ -159,12 +159,21 @@ def _dask_executor(address: str) -> Iterator[Executor]:
 
 @contextlib.contextmanager
 def _on_interrupt(kept: Callable[[], str]) -> Iterator[None]:
-    """On Ctrl-C or SIGTERM, say what was kept (``kept()``), then let the interrupt go on."""
+    """On Ctrl-C or SIGTERM, say what was kept (``kept()``), then let the interrupt go on.
+    An interrupt that lands inside a C call can surface as another exception (see
+    ``forkctl.rollout.interruptible``); that counts as the interrupt too."""
+    from forkctl.rollout import interrupted
+
     try:
         yield
     except KeyboardInterrupt:
         print(f"\ninterrupted: {kept()}", file=sys.stderr)
         raise
+    except Exception as error:
+        if not interrupted():
+            raise
+        print(f"\ninterrupted: {kept()}", file=sys.stderr)
+        raise KeyboardInterrupt("interrupted") from error
 
 
 def _add_state_feedback(parser: argparse.ArgumentParser) -> None:

@@ -380,6 +380,11 @@ def episode_rng(situation: Situation, seed: int, stream: int) -> np.random.Gener
 _INTERRUPTED = threading.Event()
 
 
+def interrupted() -> bool:
+    """Whether Ctrl-C or SIGTERM arrived inside the current ``interruptible`` block."""
+    return _INTERRUPTED.is_set()
+
+
 @contextlib.contextmanager
 def interruptible() -> Iterator[None]:
     """Make Ctrl-C and SIGTERM stop the block promptly, whatever library code is running.

@@ -204,6 +204,22 @@ class _no_warning:
         return False
 
 
+def test_2_an_interrupt_that_surfaces_as_another_error_still_says_what_was_kept(capsys):
+    """A signal that lands inside a C call may come out as, e.g., ``SystemError``."""
+    from forkctl import rollout
+    from forkctl.cli import _on_interrupt
+
+    with pytest.raises(ValueError):  # no interrupt: an error stays the error
+        with _on_interrupt(lambda: "kept the 3 runs"):
+            raise ValueError("a bug")
+    assert "kept" not in capsys.readouterr().err
+    with pytest.raises(KeyboardInterrupt), rollout.interruptible():
+        rollout._INTERRUPTED.set()  # what the signal handler does first
+        with _on_interrupt(lambda: "kept the 3 runs"):
+            raise SystemError("error return without exception set")
+    assert "interrupted: kept the 3 runs" in capsys.readouterr().err
+
+
 def test_2_ctrl_c_stops_an_in_process_evaluation_at_once(tmp_path):
     process = _forkctl(
         "eval",
