@@ -281,7 +281,7 @@ class PredictiveCoding:
                 f"PredictiveCoding.observe: a frame of {size} values after {self._matrix.size}"
             )
         old = self._matrix[indices]
-        norm = self._scale * math.sqrt(self._norm2) * math.sqrt(float(values @ values))
+        norm = self._scale * math.sqrt(max(self._norm2, 0.0)) * math.sqrt(float(values @ values))
         similarity = float(self._scale * (old @ values) / norm) if norm > 0 else 0.0
         if self._mean_similarity is None:
             self._mean_similarity = similarity
