@@ -73,9 +73,7 @@ class PurePursuit:
             overshoot = (target - len(piece.points) + 1) * SAMPLE_SPACING
             heading = piece.headings[-1]
             point = piece.points[-1] + overshoot * np.array([math.cos(heading), math.sin(heading)])
-        dx, dy = point[0] - truck.x, point[1] - truck.y
-        c, s = math.cos(truck.yaw), math.sin(truck.yaw)
-        ahead, left = c * dx + s * dy, -s * dx + c * dy
+        ahead, left = truck.to_local(point[0], point[1])
         curvature = 2.0 * left / max(ahead * ahead + left * left, 1e-6)
         swivel = -math.atan(curvature * self.params.wheelbase)
         return setpoint_command(self.speed * self.params.max_speed, swivel, self.params)

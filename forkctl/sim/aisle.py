@@ -36,11 +36,10 @@ from scipy.ndimage import binary_dilation
 
 from forkctl.kinematics.footprint import TruckFootprint, transform_points
 from forkctl.kinematics.params import ForkliftParams
+from forkctl.sim.camera import RGB
 from forkctl.types import Command, Observation, Outcome, Pose2D, Privileged, StepResult
 from forkctl.world.aisles import AisleLayout, default_warehouse
 from forkctl.world.situations import Situation
-
-RGB = tuple[int, int, int]
 
 _FAR_AWAY = Situation(1000.0, 1000.0, 0.0)
 """Where the inner vehicle's pallet is put: out of the way."""
@@ -178,12 +177,11 @@ class FloorCamera:
         """The ``(resolution, resolution, 3) uint8`` view from the truck at ``truck``."""
         image = self._background.copy()
         flat = image.reshape(-1, 3)
-        c, s = math.cos(truck.yaw), math.sin(truck.yaw)
         for level, pixels, ground in self._groups:
             cell = self.texel * 2**level
             nx, ny = self._shapes[level]
-            wx = truck.x + c * ground[:, 0] - s * ground[:, 1] - self._origin[0]
-            wy = truck.y + s * ground[:, 0] + c * ground[:, 1] - self._origin[1]
+            wx, wy = truck.to_world(ground[:, 0], ground[:, 1])
+            wx, wy = wx - self._origin[0], wy - self._origin[1]
             ix = np.clip((wx / cell).astype(np.intp), 0, nx - 1)
             iy = np.clip((wy / cell).astype(np.intp), 0, ny - 1)
             flat[pixels] = self._textures[level][ix * ny + iy]
@@ -266,8 +264,7 @@ class AisleSim:
         observation = self._observe(result.observation)
         if result.outcome is Outcome.RUNNING:
             return StepResult(observation, Outcome.RUNNING)
-        outcome = Outcome.TIMEOUT if result.outcome is Outcome.TIMEOUT else result.outcome
-        return StepResult(observation, outcome, {"departures": self.departures}, None, None)
+        return StepResult(observation, result.outcome, {"departures": self.departures}, None, None)
 
     @property
     def truck_pose(self) -> Pose2D:

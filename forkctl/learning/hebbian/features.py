@@ -18,7 +18,7 @@ forward speed (an outer-product channel vector, 81 non-zero entries).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -187,14 +187,7 @@ class ChannelEncodedFeatures:
         low, high = np.quantile(values, quantiles, axis=0)
         span = high - low
         keep = span > 0.01 * np.median(span)
-        calibrated = ChannelEncodedFeatures(
-            self.extractor,
-            self.channels,
-            self.twist_channels,
-            self.speed_range,
-            self.yaw_rate_range,
-            self.twist_weight,
-        )
+        calibrated = replace(self)  # the same fields, without an earlier calibration
         object.__setattr__(calibrated, "_range", (low, np.where(keep, span, 1.0), keep))
         return calibrated
 
