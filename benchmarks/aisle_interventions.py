@@ -15,7 +15,7 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from forkctl.bench.aisle import run_aisle  # noqa: E402
+from forkctl.bench.aisle import run_aisle, window_summary  # noqa: E402
 
 
 def main() -> None:
@@ -45,12 +45,10 @@ def main() -> None:
             learner_options=options,
             progress=False,
         )
-        time, progress = run.log["time"], run.log["progress"]
         cells = []
         for start in starts:
-            rows = (time >= start) & (time < start + args.window)
-            laps = (progress[rows][-1] - progress[rows][0]) / run.lap_length
-            cells.append(f"{int(run.log['intervention'][rows].sum())} / {laps:.2f}")
+            window = window_summary(run, start, start + args.window)
+            cells.append(f"{window['interventions']} / {window['laps']:.2f}")
         print(f"| {seed} | " + " | ".join(cells) + f" | {run.departures} |", flush=True)
 
 

@@ -388,7 +388,9 @@ def run_aisle(
 
 
 # -- results --------------------------------------------------------------------------------
-def _window(run: AisleRun, start: float, end: float) -> dict:
+def window_summary(run: AisleRun, start: float, end: float) -> dict:
+    """Over ``start ≤ t < end`` (s): median speed and deviation, laps, interventions (and
+    per lap) and the teacher's share of the driving."""
     log = run.log
     t = log["time"]
     rows = (t >= start) & (t < end)
@@ -413,9 +415,10 @@ def phase_table(run: AisleRun, tail: float = 60.0) -> list[dict]:
     rows, start = [], 0.0
     for name, duration in run.phases:
         end = start + duration
-        rows.append({"phase": name, **_window(run, start, end)})
+        rows.append({"phase": name, **window_summary(run, start, end)})
         if name != "demonstration" and duration > tail:
-            rows.append({"phase": f"{name}, last {tail:g} s", **_window(run, end - tail, end)})
+            last = window_summary(run, end - tail, end)
+            rows.append({"phase": f"{name}, last {tail:g} s", **last})
         start = end
     return rows
 
@@ -444,7 +447,7 @@ def turn_summary(run: AisleRun) -> dict | None:
     start = 0.0
     for name, duration in run.phases:
         if name == "control":
-            window = _window(run, start, start + duration)
+            window = window_summary(run, start, start + duration)
             log = run.log
             rows = (log["time"] >= start) & (log["time"] < start + duration)
             summary["control"] = {
