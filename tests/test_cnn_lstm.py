@@ -704,6 +704,42 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
         Recipe("bad", pose_weight=1.0, pose_teacher=True, model=SMALL_POSE)
 
 
+def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path, tiny_cache):
+    from forkctl.learning.cnn_lstm.train import estimator_readings
+
+    first = tiny_recipe(
+        "bottleneck-test", epochs=30, pose_weight=1.0, pose_teacher=True, model=SMALL_BOTTLENECK
+    )
+    train([tiny_cache], first, tmp_path / "a", validation=0.0, progress=False)
+    estimator, _ = load_checkpoint(tmp_path / "a" / "last.pt")
+    second = replace(first, name="controller-test", epochs=300, controller_poses="estimated")
+    with pytest.raises(ValueError, match="--init"):
+        train([tiny_cache], second, tmp_path / "b", validation=0.0, progress=False)
+    result = train(
+        [tiny_cache], second, tmp_path / "b", validation=0.0, progress=False,
+        init=tmp_path / "a" / "last.pt",
+    )  # fmt: skip
+    losses = [row["train_loss"] for row in result.history]
+    assert losses[-1] < losses[0] / 30
+    model, _ = load_checkpoint(tmp_path / "b" / "last.pt")
+    for name, tensor in estimator.state_dict().items():  # the estimator is left as it was
+        if name.split(".")[0] not in ("velocity", "lstm", "head"):
+            assert torch.equal(model.state_dict()[name], tensor), name
+    # The controller fits the commands from what the estimator reads in the frames.
+    readings = torch.from_numpy(estimator_readings(model, tiny_cache, "cpu", progress=False))
+    run = tiny_cache.runs[1]
+    twists = torch.from_numpy(np.array(tiny_cache.twists[run.start : run.stop]))
+    with torch.no_grad():
+        commands, _ = model.control(readings[run.start : run.stop][None], twists[None])
+        images = torch.from_numpy(np.array(tiny_cache.images[run.start : run.stop]))
+        driven, _ = model(images.permute(0, 3, 1, 2)[None], twists[None])
+    recorded = torch.from_numpy(np.array(tiny_cache.commands[run.start : run.stop]))
+    assert ((commands[0] - recorded) ** 2).mean() < 0.01
+    assert torch.allclose(driven, commands, atol=1e-5)  # what the policy will drive on
+    with pytest.raises(ValueError, match="pose_bottleneck"):
+        Recipe("bad", controller_poses="estimated", model=SMALL_POSE)
+
+
 def test_a_teacher_forced_command_loss_never_reaches_the_cnn(tiny_cache):
     from forkctl.learning.cnn_lstm.batches import RunChunks
 

@@ -23,7 +23,10 @@ class RunChunks:
     is 0 past a run's end. With ``poses=True`` each chunk also carries the pose head's
     targets (``pose_target`` of ``pallet_frame_poses``) and their mask (0 where a frame
     has no ground truth): ``(images, twists, commands, mask, first, poses, pose_mask)``;
-    ``extended`` adds ``pose_target``'s extended columns.
+    ``extended`` adds ``pose_target``'s extended columns. ``targets`` gives the pose
+    column of some caches instead (``id(cache)`` → ``(N, P)``, e.g. an estimator's
+    readings of the frames); ``images=False`` yields ``None`` for the images (a
+    controller that learns from poses alone does not read them).
     """
 
     def __init__(
@@ -33,9 +36,12 @@ class RunChunks:
         batch_size: int,
         poses: bool = False,
         extended: bool = False,
+        targets: dict[int, np.ndarray] | None = None,
+        images: bool = True,
     ) -> None:
         self.items, self.length, self.batch_size = list(items), length, batch_size
-        self.targets: dict[int, np.ndarray] = {}
+        self.images = images
+        self.targets: dict[int, np.ndarray] = dict(targets or {})
         if poses:
             for cache, _ in self.items:
                 if id(cache) not in self.targets:
@@ -80,8 +86,9 @@ class RunChunks:
     def _chunk(self, batch, start):
         cache0 = batch[0][0]
         n, t = len(batch), self.length
-        shape = cache0.images.shape[1:]
-        images = np.zeros((n, t, *shape), np.uint8)
+        images = None
+        if self.images:
+            images = np.zeros((n, t, *cache0.images.shape[1:]), np.uint8)
         twists = np.zeros((n, t, 2), np.float32)
         commands = np.zeros((n, t, 2), np.float32)
         mask = np.zeros((n, t), np.float32)
@@ -91,12 +98,13 @@ class RunChunks:
             b = min(run.stop, a + t)
             if b <= a:
                 continue
-            images[i, : b - a] = cache.images[a:b]
+            if images is not None:
+                images[i, : b - a] = cache.images[a:b]
             twists[i, : b - a] = cache.twists[a:b]
             commands[i, : b - a] = cache.commands[a:b]
             mask[i, : b - a] = 1.0
         return (
-            torch.from_numpy(images).permute(0, 1, 4, 2, 3),
+            None if images is None else torch.from_numpy(images).permute(0, 1, 4, 2, 3),
             torch.from_numpy(twists),
             torch.from_numpy(commands),
             torch.from_numpy(mask),
@@ -130,13 +138,29 @@ def _window_batches(datasets, batch_size, rng, shard=(0, 1)) -> Iterator[tuple]:
         )
 
 
-def epoch_batches(recipe: Recipe, items, rng, shard: tuple[int, int] = (0, 1)):
+def epoch_batches(
+    recipe: Recipe,
+    items,
+    rng,
+    shard: tuple[int, int] = (0, 1),
+    estimates: dict[int, np.ndarray] | None = None,
+):
     """One epoch's training batches; ``shard = (rank, world)``: this rank's part of each
-    global batch of ``recipe.batch_size`` (distributed training)."""
+    global batch of ``recipe.batch_size`` (distributed training). ``estimates``: the
+    frozen estimator's readings per cache (``Recipe.controller_poses == "estimated"``),
+    given as the poses, without the images."""
     if recipe.stateful:
-        poses = recipe.pose_weight > 0
+        poses = recipe.pose_weight > 0 or estimates is not None
         extended = recipe.model.pose_extended
-        chunks = RunChunks(items, recipe.sequence_length, recipe.batch_size, poses, extended)
+        chunks = RunChunks(
+            items,
+            recipe.sequence_length,
+            recipe.batch_size,
+            poses,
+            extended,
+            targets=estimates,
+            images=estimates is None,
+        )
         return chunks.epoch(rng, shard)
     windows = _windows(items, recipe.sequence_length)
     return _window_batches(windows, recipe.batch_size, rng, shard)

@@ -6,6 +6,8 @@
 - ``PoseBottleneck``: the two halves of a ``pose_bottleneck`` model learn apart. The
   controller learns the commands from the recorded poses (teacher forcing), the
   estimator the poses from ``pose_frames`` recorded frames per batch.
+- ``EstimatedPoseController``: only the controller of a ``pose_bottleneck`` model, on the
+  frozen estimator's readings of the recorded frames.
 
 Either adds the pose MSE on ``PoseViews`` (views rendered around the demonstrations)
 when the recipe asks for rendered views.
@@ -103,6 +105,17 @@ class PoseBottleneck(CommandCloning):
         return self._with_views(model, loss, parts, rng), parts, state
 
 
+class EstimatedPoseController:
+    """A ``pose_bottleneck`` model's controller alone, taught on poses that came with the
+    batch (a frozen estimator's readings of the recorded frames); the images are unused."""
+
+    def loss(self, model, batch, state, rng):
+        _images, twists, commands, mask, poses, pose_mask = batch
+        prediction, state = model.control(poses, twists, state)
+        loss = masked_mse(prediction, commands, mask * pose_mask)
+        return loss, {"command": loss.item()}, state
+
+
 def view_pose_loss(
     model: CNNLSTM, views: PoseViews, count: int, rng: np.random.Generator
 ) -> torch.Tensor:
@@ -124,6 +137,8 @@ def noisy_poses(poses: torch.Tensor, scale: float) -> torch.Tensor:
 
 def objective_for(recipe: Recipe, views: PoseViews | None) -> Objective:
     """The objective a recipe trains with."""
+    if recipe.controller_poses == "estimated":
+        return EstimatedPoseController()
     if recipe.pose_teacher:
         return PoseBottleneck(
             recipe.pose_weight, recipe.pose_noise, recipe.pose_frames, views, recipe.pose_views

@@ -10,6 +10,13 @@
   speed's MLP into a two-layer LSTM (2 × 128) and an MLP head (2 × 128), taught by
   truncated back-propagation through the recorded runs in 32-step chunks. This is the
   paper's figure 2 with the CNN's output made the pose; the shipped ``cnn-lstm``.
+- ``pose-lstm-controller``: the second stage of the shipped ``cnn-lstm``. It starts from
+  a trained ``pose-lstm`` checkpoint (``--init``), keeps its estimator frozen, and trains
+  the controller again from a fresh initialisation, on what that estimator reads from
+  the recorded frames instead of the recorded poses, so that the controller learns to
+  drive on the estimates it will get. With ``forkctl dagger`` the same controller also
+  learns from the runs it drives itself, labelled by the MPC expert. 20 epochs; an
+  epoch costs seconds, because the images are read once, up front.
 - ``bc``: plain behaviour cloning for datasets without ground truth (imported bags):
   80 × 80 images, a 2-layer LSTM, AdamW with a cosine decay and gradient clipping,
   truncated back-propagation through whole runs in 32-step chunks.
@@ -48,6 +55,7 @@ class Recipe:
     pose_teacher: bool = False  # a pose_bottleneck's controller learns from recorded poses
     pose_noise: float = 0.0  # teacher poses' noise, pose_target units (half per chunk)
     pose_frames: int = 0  # with pose_teacher: recorded frames per batch for the pose head
+    controller_poses: str = "recorded"  # "estimated": see below
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
 
     def __post_init__(self) -> None:
@@ -63,6 +71,13 @@ class Recipe:
             raise ValueError("Recipe.pose_teacher needs pose_weight > 0 and a pose_bottleneck")
         if self.pose_noise < 0 or self.pose_frames < 0:
             raise ValueError("Recipe.pose_noise and pose_frames must be ≥ 0")
+        if self.controller_poses not in ("recorded", "estimated"):
+            raise ValueError(
+                "Recipe.controller_poses must be 'recorded' or 'estimated', "
+                f"got {self.controller_poses!r}"
+            )
+        if self.controller_poses == "estimated" and not self.model.pose_bottleneck:
+            raise ValueError("Recipe.controller_poses='estimated' needs a pose_bottleneck model")
         object.__setattr__(self, "view_scale", tuple(float(v) for v in self.view_scale))
 
     @property
@@ -99,6 +114,17 @@ RECIPES = {
     "pose-lstm": replace(  # the same split, the paper's LSTM as the controller
         _BOTTLENECK,
         name="pose-lstm",
+        model=replace(
+            _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
+        ),
+    ),
+    "pose-lstm-controller": replace(  # the pose-lstm's controller, anew, on its estimates
+        _BOTTLENECK,
+        name="pose-lstm-controller",
+        epochs=20,
+        pose_views=0,
+        pose_frames=0,
+        controller_poses="estimated",
         model=replace(
             _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
         ),

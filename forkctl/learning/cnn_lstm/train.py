@@ -70,10 +70,11 @@ class TrainResult:
 
 
 def _optimizer(recipe: Recipe, model: nn.Module) -> torch.optim.Optimizer:
+    parameters = [p for p in model.parameters() if p.requires_grad]
     if recipe.optimizer == "adagrad":
-        return torch.optim.Adagrad(model.parameters(), lr=recipe.lr)
+        return torch.optim.Adagrad(parameters, lr=recipe.lr)
     if recipe.optimizer == "adamw":
-        return torch.optim.AdamW(model.parameters(), lr=recipe.lr, weight_decay=recipe.weight_decay)
+        return torch.optim.AdamW(parameters, lr=recipe.lr, weight_decay=recipe.weight_decay)
     raise ValueError(f"Recipe.optimizer must be 'adagrad' or 'adamw', got {recipe.optimizer!r}")
 
 
@@ -156,16 +157,23 @@ def train(
     all_images = np.concatenate([np.asarray(c.images[:: max(1, len(c) // 4000)]) for c in caches])
     all_twists = np.concatenate([np.asarray(c.twists) for c in caches])
     model = CNNLSTM(recipe.model, Normalization.from_arrays(all_images, all_twists, seed=seed))
+    skipped: list[str] = []
     if init is not None:
         skipped = load_matching(model, load_checkpoint(init)[0].state_dict())
         if skipped and progress:
             tqdm.write(
                 f"init from {init}: {len(skipped)} tensors left fresh ({', '.join(skipped)})"
             )
+    estimated = recipe.controller_poses == "estimated"
+    if estimated:
+        _fresh_controller(model, recipe, init, skipped)
     model.to(device)
     if world > 1:  # the same start everywhere, whatever each rank's initialization did
         for tensor in model.state_dict().values():
             torch.distributed.broadcast(tensor, 0)
+    estimates = None
+    if estimated:  # the frozen estimator's readings of every frame, once
+        estimates = {id(c): estimator_readings(model, c, device, progress) for c in caches}
     optimizer = _optimizer(recipe, model)
     epoch_frames = frames_per_epoch(recipe, train_items)
     views = None
@@ -212,7 +220,7 @@ def train(
         model.train()
         losses: dict[str, list[float]] = {}
         frames = 0
-        batches = epoch_batches(recipe, train_items, rng, shard=(rank, world))
+        batches = epoch_batches(recipe, train_items, rng, (rank, world), estimates)
         bar = tqdm(
             total=epoch_frames,
             disable=not progress,
@@ -305,6 +313,53 @@ def train(
     if world > 1:
         torch.distributed.barrier()
     return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
+
+
+def _fresh_controller(
+    model: CNNLSTM, recipe: Recipe, init: str | Path | None, skipped: list[str]
+) -> None:
+    """For ``controller_poses="estimated"``: the estimator as ``init`` trained it, frozen;
+    the controller (velocity MLP, LSTM, head) initialised anew."""
+    if init is None:
+        raise ValueError(
+            f"train: the {recipe.name} recipe trains the controller of a trained "
+            "pose-bottleneck model on its estimator's readings; give that model as init "
+            "(forkctl train --init CHECKPOINT)"
+        )
+    controller = [model.velocity, model.head] + ([model.lstm] if model.lstm is not None else [])
+    owned = {id(p) for module in controller for p in module.parameters()}
+    missing = [
+        name for name, p in model.named_parameters() if id(p) not in owned and name in skipped
+    ]
+    if missing:
+        raise ValueError(
+            f"train: {init} does not hold this recipe's estimator ({len(missing)} tensors "
+            f"differ, e.g. {missing[0]}); init from a checkpoint of the pose-lstm recipe"
+        )
+    for module in controller:
+        for layer in module.modules():
+            if isinstance(layer, (nn.Linear, nn.LSTM)):
+                layer.reset_parameters()
+    for p in model.parameters():
+        p.requires_grad_(id(p) in owned)
+
+
+@torch.inference_mode()
+def estimator_readings(
+    model: CNNLSTM, cache: Cache, device, progress: bool = True, batch: int = 256
+) -> np.ndarray:
+    """The pose head's reading ``(N, pose_width)`` of every frame of ``cache``, NaN where
+    the frame has no recorded pose (the controller learns only where the truth is known)."""
+    model.eval()
+    known = np.isfinite(pallet_frame_poses(cache)).all(axis=1)
+    readings = np.full((len(cache), model.config.pose_width), np.nan, np.float32)
+    for a in tqdm(
+        range(0, len(cache), batch), disable=not progress, desc="estimates", unit="batch"
+    ):
+        images = torch.from_numpy(np.array(cache.images[a : a + batch])).to(device)
+        readings[a : a + batch] = model.read(images.permute(0, 3, 1, 2))[1].float().cpu().numpy()
+    readings[~known] = np.nan
+    return readings
 
 
 def distributed_rank() -> tuple[int, int]:
