@@ -863,6 +863,8 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
         rerun = argv[0] in ("train", "export-onnx", "learn-online")  # the work folder's own
         rc = main([*argv, *(["--no-progress"] if quiet else []), *(["--force"] if rerun else [])])
         entry = {"argv": argv, "command": line, "rc": rc, "seconds": time.perf_counter() - start}
+        if rc == 0 and step.dataset:  # what the later steps learn from, as it was recorded
+            entry["dataset_sha256"] = dataset_checksum(step.dataset.replace("{work}", str(work)))
         # Re-read before writing: rebuilds of other steps may share the folder.
         log = json.loads(log_path.read_text()) if log_path.is_file() else {}
         log[step.name] = entry
@@ -882,8 +884,7 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown (not a git checkout)"
-    demos = work / "domain_fb"
-    checksum = dataset_checksum(demos) if demos.is_dir() else None
+    datasets = {step.name: Path(step.dataset).name for step in REBUILD if step.dataset}
     out.mkdir(parents=True, exist_ok=True)
     written = 0
     for name, source in OUTPUTS.items():
@@ -900,7 +901,9 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
             "commands": [log[n]["command"] for n in needed],
             "reproduce": f"forkctl zoo rebuild --only {' '.join(shlex.quote(n) for n in needed)}",
             "wall_time_min": round(sum(log[n]["seconds"] for n in needed) / 60, 1),
-            "demonstrations_sha256": checksum,
+            "demonstrations_sha256": {
+                datasets[n]: log[n].get("dataset_sha256") for n in needed if n in datasets
+            },
             "commit": commit,
             "small": bool(args.small),
             "notes": [log[n]["stopped"] for n in needed if "stopped" in log[n]],

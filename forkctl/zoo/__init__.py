@@ -91,6 +91,7 @@ class Step:
     argv: tuple[str, ...]
     small: dict[str, str]
     produces: str | None = None  # the shipped file this step writes, if any
+    dataset: str | None = None  # the demonstrations folder this step records, if any
 
 
 def _online(round_: int, beta: float) -> Step:
@@ -139,6 +140,7 @@ REBUILD: tuple[Step, ...] = (
             "{work}/domain_fb",
         ),
         {"--samples": "6"},
+        dataset="{work}/domain_fb",
     ),
     Step(
         "cnn-lstm",
@@ -153,7 +155,53 @@ REBUILD: tuple[Step, ...] = (
         + ("--out", "{work}/cnn_mlp"),
         {"--epochs": "1", "--rollouts": "2", "--rollout-every": "1"},
     ),
-    Step("onnx", ("export-onnx", "{work}/cnn_lstm/best.pt", "{work}/cnn_lstm.onnx"), {}),
+    Step(
+        "demonstrations 900",
+        (
+            "demos",
+            "--grid",
+            "domain",
+            "--samples",
+            "900",
+            "--sample-seed",
+            "1",
+            "--runs-per-situation",
+            "1",
+            "--state-feedback",
+            "--out",
+            "{work}/domain900",
+        ),
+        {"--samples": "6"},
+        dataset="{work}/domain900",
+    ),
+    Step(
+        "cnn-lstm controller",
+        ("train", "{work}/domain900", "--recipe", "pose-lstm-controller")
+        + ("--init", "{work}/cnn_lstm/best.pt", "--rollout-every", "5")
+        + ("--rollout-domain", "full", "--seed", "0", "--out", "{work}/cnn_lstm_controller"),
+        {"--epochs": "1", "--rollouts": "2", "--rollout-every": "1"},
+    ),
+    Step(
+        "cnn-lstm dagger",
+        ("dagger", "--checkpoint", "{work}/cnn_lstm_controller/best.pt")
+        + ("--demos", "{work}/domain900", "--grid", "domain", "--samples", "300")
+        + ("--sample-seed", "8", "--rounds", "3", "--beta", "0", "--episodes-per-round", "300")
+        + ("--epochs-per-round", "20", "--state-feedback", "--rollout-domain", "full")
+        + ("--lr", "1e-3", "--rollout-every", "5", "--workers", "2")
+        + ("--out", "{work}/cnn_lstm_dagger"),
+        {
+            "--samples": "3",
+            "--episodes-per-round": "3",
+            "--epochs-per-round": "1",
+            "--rollouts": "2",
+            "--rollout-every": "1",
+        },
+    ),
+    Step(
+        "onnx",
+        ("export-onnx", "{work}/cnn_lstm_dagger/round_3/train/best.pt", "{work}/cnn_lstm.onnx"),
+        {},
+    ),
     Step(
         "qhebb round 0",
         (
@@ -183,8 +231,11 @@ REBUILD: tuple[Step, ...] = (
 )
 """The commands that produce every shipped file, in order (``forkctl zoo rebuild``)."""
 
+_CNN_LSTM = ("demonstrations", "cnn-lstm", "demonstrations 900", "cnn-lstm controller")
+_CNN_LSTM += ("cnn-lstm dagger",)
+
 OUTPUTS: dict[str, str] = {
-    "cnn_lstm.pt": "{work}/cnn_lstm/best.pt",
+    "cnn_lstm.pt": "{work}/cnn_lstm_dagger/round_3/train/best.pt",
     "cnn_mlp.pt": "{work}/cnn_mlp/best.pt",
     "cnn_lstm.onnx": "{work}/cnn_lstm.onnx",
     "qhebb.npz": "{work}/qhebb_r4.npz",
@@ -192,9 +243,9 @@ OUTPUTS: dict[str, str] = {
 """Shipped file → the rebuild's output it is copied from."""
 
 PRODUCED_BY: dict[str, tuple[str, ...]] = {
-    "cnn_lstm.pt": ("demonstrations", "cnn-lstm"),
+    "cnn_lstm.pt": _CNN_LSTM,
     "cnn_mlp.pt": ("demonstrations", "cnn-mlp"),
-    "cnn_lstm.onnx": ("demonstrations", "cnn-lstm", "onnx"),
+    "cnn_lstm.onnx": (*_CNN_LSTM, "onnx"),
     "qhebb.npz": tuple(step.name for step in REBUILD if step.name.startswith("qhebb")),
 }
 """Shipped file → the names of the steps it depends on (its provenance lists their commands)."""
