@@ -578,6 +578,11 @@ def _train(args: argparse.Namespace) -> int:
     _writable(out / "log.csv")
     rank, world = distributed_rank()
     recipe = RECIPES[args.recipe]
+    if recipe.controller_poses == "estimated" and not (args.init or args.resume):
+        raise UserError(
+            f"the {recipe.name} recipe trains the controller of a trained pose-lstm model on "
+            "what its estimator reads; give that model with --init CHECKPOINT"
+        )
     if args.lr is not None:
         recipe = replace(recipe, lr=args.lr)
     if rank == 0:  # one process builds a missing cache, the others then open it
@@ -859,8 +864,10 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
             continue
         print(f"zoo rebuild: {step.name}: {line}", flush=True)
         start = time.perf_counter()
-        quiet = args.no_progress and argv[0] in ("demos", "train", "learn-online")
+        quiet = args.no_progress and argv[0] in ("demos", "train", "dagger", "learn-online")
         rerun = argv[0] in ("train", "export-onnx", "learn-online")  # the work folder's own
+        if argv[0] == "dagger":  # its rounds' datasets would grow on a rerun: start afresh
+            shutil.rmtree(argv[argv.index("--out") + 1], ignore_errors=True)
         rc = main([*argv, *(["--no-progress"] if quiet else []), *(["--force"] if rerun else [])])
         entry = {"argv": argv, "command": line, "rc": rc, "seconds": time.perf_counter() - start}
         if rc == 0 and step.dataset:  # what the later steps learn from, as it was recorded
@@ -906,7 +913,7 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
             },
             "commit": commit,
             "small": bool(args.small),
-            "notes": [log[n]["stopped"] for n in needed if "stopped" in log[n]],
+            "notes": [f"{n}: {log[n]['stopped']}" for n in needed if "stopped" in log[n]],
             "results_at_training_time": _training_results(source),
         }
         (out / f"{name}.provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")

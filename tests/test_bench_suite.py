@@ -2,6 +2,7 @@
 
 import json
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import pytest
 
@@ -125,6 +126,10 @@ def test_the_zoo_lists_every_shipped_policy_with_its_provenance(capsys):
         assert all(c.startswith("forkctl ") for c in provenance["commands"])
         assert provenance["reproduce"].startswith("forkctl zoo rebuild --only")
         assert provenance["wall_time_min"] > 0
+        needed = forkctl.zoo.PRODUCED_BY[entry.file]  # the checksum of each dataset used
+        steps = [s for s in forkctl.zoo.REBUILD if s.name in needed and s.dataset]
+        datasets = {Path(s.dataset).name for s in steps}
+        assert set(provenance["demonstrations_sha256"]) == datasets
 
 
 @pytest.mark.parametrize("policy", ["cnn-lstm", "cnn-mlp", "onnx", "qhebb", "solar"])

@@ -522,6 +522,13 @@ def test_10_an_empty_dataset_is_one_clear_line_for_train(tmp_path, capsys):
     _one_line_error(capsys, code, "no usable runs")
 
 
+def test_10_the_controller_recipe_without_init_is_one_clear_line(tmp_path, capsys):
+    _small_dataset(tmp_path / "ds")
+    argv = ["train", str(tmp_path / "ds"), "--recipe", "pose-lstm-controller", "--out"]
+    code = main([*argv, str(tmp_path / "t"), "--no-progress"])
+    _one_line_error(capsys, code, "--init CHECKPOINT")
+
+
 @pytest.mark.parametrize(
     "argv",
     [

@@ -166,7 +166,7 @@ def train(
             )
     estimated = recipe.controller_poses == "estimated"
     if estimated:
-        _fresh_controller(model, recipe, init, skipped)
+        _fresh_controller(model, recipe, init, skipped, resume is not None)
     model.to(device)
     if world > 1:  # the same start everywhere, whatever each rank's initialization did
         for tensor in model.state_dict().values():
@@ -316,11 +316,12 @@ def train(
 
 
 def _fresh_controller(
-    model: CNNLSTM, recipe: Recipe, init: str | Path | None, skipped: list[str]
+    model: CNNLSTM, recipe: Recipe, init: str | Path | None, skipped: list[str], resumed: bool
 ) -> None:
     """For ``controller_poses="estimated"``: the estimator as ``init`` trained it, frozen;
-    the controller (velocity MLP, LSTM, head) initialised anew."""
-    if init is None:
+    the controller (velocity MLP, LSTM, head) initialised anew (``resumed``: both come
+    from the run's ``last.pt`` instead)."""
+    if init is None and not resumed:
         raise ValueError(
             f"train: the {recipe.name} recipe trains the controller of a trained "
             "pose-bottleneck model on its estimator's readings; give that model as init "
@@ -336,7 +337,7 @@ def _fresh_controller(
             f"train: {init} does not hold this recipe's estimator ({len(missing)} tensors "
             f"differ, e.g. {missing[0]}); init from a checkpoint of the pose-lstm recipe"
         )
-    for module in controller:
+    for module in controller if not resumed else ():
         for layer in module.modules():
             if isinstance(layer, (nn.Linear, nn.LSTM)):
                 layer.reset_parameters()
