@@ -15,7 +15,7 @@ validation rollouts use ``DOMAIN.stratified(40, seed=7)``.
 The shipped ``cnn-lstm`` is made in three stages. ``pose-lstm`` trains the pose-estimating
 CNN and a controller on the recorded poses; ``pose-lstm-controller`` keeps that
 estimator and teaches a fresh controller on what the estimator reads in 900
-demonstrations; four DAgger rounds then let that controller drive 300 placements each
+demonstrations; three DAgger rounds then let that controller drive 300 placements each
 and learn the state-feedback expert's labels of where it went.
 """
 
@@ -62,7 +62,7 @@ SHIPPED: dict[str, Shipped] = {
             "cnn_lstm.pt",
             "the paper's CNN-LSTM: a pose-estimating CNN and the speed's MLP into a 2-layer "
             "LSTM and an MLP head (recipe pose-lstm), on MPC demonstrations over the domain; "
-            "its controller retrained on the CNN's estimates, then four DAgger rounds",
+            "its controller retrained on the CNN's estimates, then three DAgger rounds",
         ),
         Shipped(
             "cnn-mlp",
@@ -193,9 +193,9 @@ REBUILD: tuple[Step, ...] = (
         "cnn-lstm dagger",
         ("dagger", "--checkpoint", "{work}/cnn_lstm_controller/best.pt")
         + ("--demos", "{work}/domain900", "--grid", "domain", "--samples", "300")
-        + ("--sample-seed", "8", "--rounds", "4", "--beta", "0", "--episodes-per-round", "300")
+        + ("--sample-seed", "8", "--rounds", "3", "--beta", "0", "--episodes-per-round", "300")
         + ("--epochs-per-round", "20", "--state-feedback", "--rollout-domain", "full")
-        + ("--lr", "1e-3", "--rollouts", "100", "--rollout-every", "5", "--workers", "2")
+        + ("--lr", "1e-3", "--rollout-every", "5", "--workers", "2")
         + ("--out", "{work}/cnn_lstm_dagger"),
         {
             "--samples": "3",
@@ -207,7 +207,7 @@ REBUILD: tuple[Step, ...] = (
     ),
     Step(
         "onnx",
-        ("export-onnx", "{work}/cnn_lstm_dagger/round_4/train/best.pt", "{work}/cnn_lstm.onnx"),
+        ("export-onnx", "{work}/cnn_lstm_dagger/round_3/train/best.pt", "{work}/cnn_lstm.onnx"),
         {},
     ),
     Step(
@@ -243,7 +243,7 @@ _CNN_LSTM = ("demonstrations", "cnn-lstm", "demonstrations 900", "cnn-lstm contr
 _CNN_LSTM += ("cnn-lstm dagger",)
 
 OUTPUTS: dict[str, str] = {
-    "cnn_lstm.pt": "{work}/cnn_lstm_dagger/round_4/train/best.pt",
+    "cnn_lstm.pt": "{work}/cnn_lstm_dagger/round_3/train/best.pt",
     "cnn_mlp.pt": "{work}/cnn_mlp/best.pt",
     "cnn_lstm.onnx": "{work}/cnn_lstm.onnx",
     "qhebb.npz": "{work}/qhebb_r4.npz",

@@ -9,7 +9,8 @@
 - ``pose-lstm``: the same split with the paper's controller: the estimated pose and the
   speed's MLP into a two-layer LSTM (2 × 128) and an MLP head (2 × 128), taught by
   truncated back-propagation through the recorded runs in 32-step chunks. This is the
-  paper's figure 2 with the CNN's output made the pose; the shipped ``cnn-lstm``.
+  paper's figure 2 with the CNN's output made the pose; the first stage of the shipped
+  ``cnn-lstm``.
 - ``pose-lstm-controller``: the second stage of the shipped ``cnn-lstm``. It starts from
   a trained ``pose-lstm`` checkpoint (``--init``), keeps its estimator frozen, and trains
   the controller again from a fresh initialisation, on what that estimator reads from
@@ -55,7 +56,7 @@ class Recipe:
     pose_teacher: bool = False  # a pose_bottleneck's controller learns from recorded poses
     pose_noise: float = 0.0  # teacher poses' noise, pose_target units (half per chunk)
     pose_frames: int = 0  # with pose_teacher: recorded frames per batch for the pose head
-    controller_poses: str = "recorded"  # "estimated": see below
+    controller_poses: str = "recorded"  # "estimated": the controller alone, see below
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
 
     def __post_init__(self) -> None:
@@ -76,8 +77,13 @@ class Recipe:
                 "Recipe.controller_poses must be 'recorded' or 'estimated', "
                 f"got {self.controller_poses!r}"
             )
-        if self.controller_poses == "estimated" and not self.model.pose_bottleneck:
-            raise ValueError("Recipe.controller_poses='estimated' needs a pose_bottleneck model")
+        if self.controller_poses == "estimated" and not (
+            self.model.pose_bottleneck and self.stateful
+        ):
+            raise ValueError(
+                "Recipe.controller_poses='estimated' needs a pose_bottleneck model and "
+                "stateful=True (runs cut into chunks)"
+            )
         object.__setattr__(self, "view_scale", tuple(float(v) for v in self.view_scale))
 
     @property
