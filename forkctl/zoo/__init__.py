@@ -128,28 +128,17 @@ def _online(round_: int, beta: float) -> Step:
     return Step(f"qhebb round {round_}", argv, {"--samples": "4"})
 
 
+def _demos(name: str, samples: int, folder: str) -> Step:
+    """State-feedback MPC demonstrations, one run each on ``DOMAIN.sample(samples, seed=1)``."""
+    argv = ("demos", "--grid", "domain", "--samples", str(samples), "--sample-seed", "1")
+    argv += ("--runs-per-situation", "1", "--state-feedback", "--out", f"{{work}}/{folder}")
+    return Step(name, argv, {"--samples": "6"}, dataset=f"{{work}}/{folder}")
+
+
 _TRAIN_COMMON = ("--epochs", "20", "--rollout-domain", "full", "--seed", "0")
 
 REBUILD: tuple[Step, ...] = (
-    Step(
-        "demonstrations",
-        (
-            "demos",
-            "--grid",
-            "domain",
-            "--samples",
-            "300",
-            "--sample-seed",
-            "1",
-            "--runs-per-situation",
-            "1",
-            "--state-feedback",
-            "--out",
-            "{work}/domain_fb",
-        ),
-        {"--samples": "6"},
-        dataset="{work}/domain_fb",
-    ),
+    _demos("demonstrations", 300, "domain_fb"),
     Step(
         "cnn-lstm",
         ("train", "{work}/domain_fb", "--recipe", "pose-lstm", *_TRAIN_COMMON)
@@ -163,25 +152,7 @@ REBUILD: tuple[Step, ...] = (
         + ("--out", "{work}/cnn_mlp"),
         {"--epochs": "1", "--rollouts": "2", "--rollout-every": "1"},
     ),
-    Step(
-        "demonstrations 900",
-        (
-            "demos",
-            "--grid",
-            "domain",
-            "--samples",
-            "900",
-            "--sample-seed",
-            "1",
-            "--runs-per-situation",
-            "1",
-            "--state-feedback",
-            "--out",
-            "{work}/domain900",
-        ),
-        {"--samples": "6"},
-        dataset="{work}/domain900",
-    ),
+    _demos("demonstrations 900", 900, "domain900"),
     Step(
         "cnn-lstm controller",
         ("train", "{work}/domain900", "--recipe", "pose-lstm-controller")
