@@ -260,7 +260,11 @@ def train(
         row = {
             "epoch": epoch + 1,
             "train_loss": float(np.mean(losses["command"])),
-            "val_loss": evaluate_loss(model, recipe, val_items, device) if val_items else math.nan,
+            "val_loss": (
+                evaluate_loss(model, recipe, val_items, device, estimates)
+                if val_items
+                else math.nan
+            ),
             **{
                 f"{name}_loss": float(np.mean(v)) for name, v in losses.items() if name != "command"
             },
@@ -407,16 +411,31 @@ def load_matching(model: nn.Module, state_dict: dict) -> list[str]:
 
 
 @torch.no_grad()
-def evaluate_loss(model: CNNLSTM, recipe: Recipe, items, device) -> float:
-    """Mean squared error over whole runs, each driven from a zero state (as deployed)."""
+def evaluate_loss(
+    model: CNNLSTM, recipe: Recipe, items, device, estimates: dict[int, np.ndarray] | None = None
+) -> float:
+    """Mean squared error over whole runs, each driven from a zero state (as deployed).
+    With a frozen estimator's ``estimates`` (``estimator_readings``) the controller is
+    driven on them instead of reading the images again: the same commands, without the
+    CNN (over the frames with a recorded pose, where the readings are kept)."""
     model.eval()
     total, count = 0.0, 0.0
-    chunks = RunChunks(items, recipe.sequence_length, max(1, recipe.batch_size))
+    length, batch = recipe.sequence_length, max(1, recipe.batch_size)
+    if estimates is None:
+        chunks = RunChunks(items, length, batch)
+    else:
+        extended = recipe.model.pose_extended
+        chunks = RunChunks(items, length, batch, True, extended, estimates, images=False)
     state = None
-    for images, twists, commands, mask, first in chunks.epoch(np.random.default_rng(0)):
+    for images, twists, commands, mask, first, *poses in chunks.epoch(np.random.default_rng(0)):
         if first:
             state = None
-        prediction, state = model(images.to(device), twists.to(device), state)
+        if estimates is None:
+            prediction, state = model(images.to(device), twists.to(device), state)
+        else:
+            readings, known = poses
+            prediction, state = model.control(readings.to(device), twists.to(device), state)
+            mask = mask * known
         error = ((prediction.cpu() - commands) ** 2).sum(-1) * mask
         total += float(error.sum())
         count += float(mask.sum()) * 2
