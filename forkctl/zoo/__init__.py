@@ -136,6 +136,8 @@ def _demos(name: str, samples: int, folder: str) -> Step:
 
 
 _TRAIN_COMMON = ("--epochs", "20", "--rollout-domain", "full", "--seed", "0")
+_DAGGER_ROUNDS = 3
+_DAGGER_BEST = f"{{work}}/cnn_lstm_dagger/round_{_DAGGER_ROUNDS}/train/best.pt"
 
 REBUILD: tuple[Step, ...] = (
     _demos("demonstrations", 300, "domain_fb"),
@@ -164,7 +166,8 @@ REBUILD: tuple[Step, ...] = (
         "cnn-lstm dagger",
         ("dagger", "--checkpoint", "{work}/cnn_lstm_controller/best.pt")
         + ("--demos", "{work}/domain900", "--grid", "domain", "--samples", "300")
-        + ("--sample-seed", "8", "--rounds", "3", "--beta", "0", "--episodes-per-round", "300")
+        + ("--sample-seed", "8", "--rounds", str(_DAGGER_ROUNDS), "--beta", "0")
+        + ("--episodes-per-round", "300")
         + ("--epochs-per-round", "20", "--state-feedback", "--rollout-domain", "full")
         + ("--lr", "1e-3", "--rollout-every", "5", "--workers", "2")
         + ("--out", "{work}/cnn_lstm_dagger"),
@@ -178,7 +181,7 @@ REBUILD: tuple[Step, ...] = (
     ),
     Step(
         "onnx",
-        ("export-onnx", "{work}/cnn_lstm_dagger/round_3/train/best.pt", "{work}/cnn_lstm.onnx"),
+        ("export-onnx", _DAGGER_BEST, "{work}/cnn_lstm.onnx"),
         {},
     ),
     Step(
@@ -210,11 +213,16 @@ REBUILD: tuple[Step, ...] = (
 )
 """The commands that produce every shipped file, in order (``forkctl zoo rebuild``)."""
 
-_CNN_LSTM = ("demonstrations", "cnn-lstm", "demonstrations 900", "cnn-lstm controller")
-_CNN_LSTM += ("cnn-lstm dagger",)
+_CNN_LSTM = (
+    "demonstrations",
+    "cnn-lstm",
+    "demonstrations 900",
+    "cnn-lstm controller",
+    "cnn-lstm dagger",
+)
 
 OUTPUTS: dict[str, str] = {
-    "cnn_lstm.pt": "{work}/cnn_lstm_dagger/round_3/train/best.pt",
+    "cnn_lstm.pt": _DAGGER_BEST,
     "cnn_mlp.pt": "{work}/cnn_mlp/best.pt",
     "cnn_lstm.onnx": "{work}/cnn_lstm.onnx",
     "qhebb.npz": "{work}/qhebb_r4.npz",
