@@ -705,14 +705,14 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
 
 
 def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path, tiny_cache):
-    from forkctl.learning.cnn_lstm.train import estimator_readings
+    from forkctl.learning.cnn_lstm.train import estimator_readings, evaluate_loss
 
     first = tiny_recipe(
         "bottleneck-test", epochs=30, pose_weight=1.0, pose_teacher=True, model=SMALL_BOTTLENECK
     )
     train([tiny_cache], first, tmp_path / "a", validation=0.0, progress=False)
     estimator, _ = load_checkpoint(tmp_path / "a" / "last.pt")
-    second = replace(first, name="controller-test", epochs=300, controller_poses="estimated")
+    second = replace(first, name="controller-test", epochs=600, controller_poses="estimated")
     with pytest.raises(ValueError, match="--init"):
         train([tiny_cache], second, tmp_path / "b", validation=0.0, progress=False)
     result = train(
@@ -736,6 +736,10 @@ def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path
     recorded = torch.from_numpy(np.array(tiny_cache.commands[run.start : run.stop]))
     assert ((commands[0] - recorded) ** 2).mean() < 0.01
     assert torch.allclose(driven, commands, atol=1e-5)  # what the policy will drive on
+    items = [(tiny_cache, k) for k in range(len(tiny_cache.runs))]  # so is its validation
+    on_images = evaluate_loss(model, second, items, "cpu")
+    estimates = {id(tiny_cache): readings.numpy()}
+    assert evaluate_loss(model, second, items, "cpu", estimates) == pytest.approx(on_images, 1e-4)
     with pytest.raises(ValueError, match="pose_bottleneck"):
         Recipe("bad", controller_poses="estimated", model=SMALL_POSE)
 
