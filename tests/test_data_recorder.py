@@ -99,6 +99,27 @@ def test_an_interrupted_run_leaves_no_trace(tmp_path):
     assert not any((recorder.root / ".partial").iterdir())
 
 
+def test_an_interrupt_while_a_run_is_listed_leaves_it_unlisted_and_off_the_dataset(
+    tmp_path, monkeypatch
+):
+    """Between the bag's rename into place and the index write (the commit point)."""
+    recorder = DatasetRecorder(tmp_path)
+    record(recorder, steps=3)
+    index_before = (recorder.root / "dataset.json").read_text()
+
+    def interrupted_write():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(recorder, "_write_index", interrupted_write)
+    with pytest.raises(KeyboardInterrupt):
+        record(recorder, steps=3, seed=2)
+    monkeypatch.undo()
+    assert sorted(p.name for p in recorder.root.glob("run_*")) == ["run_0001"]
+    assert [r["number"] for r in recorder.runs] == [1]
+    assert (recorder.root / "dataset.json").read_text() == index_before
+    assert len(list((recorder.root / ".partial").iterdir())) == 1  # cleaned on the next open
+
+
 def test_a_truncated_bag_gives_an_error_naming_the_file(tmp_path):
     path, _ = record(DatasetRecorder(tmp_path))
     bag = next(path.glob("*.mcap"))

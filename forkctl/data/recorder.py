@@ -376,22 +376,29 @@ class DatasetRecorder:
         if target.exists() or any(r["number"] == number for r in self.runs):
             raise FileExistsError(17, "run number already taken", str(target))
         digest = run_digest(partial)
+        entry = {
+            "number": number,
+            "path": target.name,
+            "situation": _situation_record(situation),
+            "seed": seed,
+            "policy": policy,
+            "outcome": outcome,
+            "length": length,
+            "sha256": digest,
+            **extra,
+        }
         os.replace(partial, target)
-        self.runs.append(
-            {
-                "number": number,
-                "path": target.name,
-                "situation": _situation_record(situation),
-                "seed": seed,
-                "policy": policy,
-                "outcome": outcome,
-                "length": length,
-                "sha256": digest,
-                **extra,
-            }
-        )
-        self.runs.sort(key=lambda r: r["number"])
-        self._write_index()
+        listed = False
+        try:
+            self.runs.append(entry)
+            self.runs.sort(key=lambda r: r["number"])
+            self._write_index()  # the commit point: the run is in the dataset from here
+            listed = True
+        finally:
+            if not listed:  # interrupted in between: back to .partial/, which opening cleans
+                if entry in self.runs:
+                    self.runs.remove(entry)
+                os.replace(target, partial)
         return target
 
     def next_number(self) -> int:
