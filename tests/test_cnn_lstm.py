@@ -744,6 +744,35 @@ def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path
         Recipe("bad", controller_poses="estimated", model=SMALL_POSE)
 
 
+def test_the_mirror_recipe_learns_each_chunk_and_its_mirror_image():
+    from forkctl.learning.cnn_lstm.model import CNNLSTM, pose_target
+    from forkctl.learning.cnn_lstm.objectives import EstimatedPoseController
+
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL_BOTTLENECK)
+    relative = np.stack(
+        [np.linspace(-5, -1, 12), np.linspace(0.4, 0.0, 12), np.linspace(0.3, 0.0, 12)], axis=1
+    )
+    poses = torch.from_numpy(pose_target(relative, extended=True))[None]
+    twists = torch.tensor([[0.4, 0.05]]).repeat(12, 1)[None]
+    commands = torch.tensor([[0.5, -0.3]]).repeat(12, 1)[None]
+    mask = torch.ones(1, 12)
+    batch = (None, twists, commands, mask, poses, mask)
+    # The mirror image: lateral offset and heading negated, in every column that holds them.
+    image = torch.from_numpy(pose_target(relative * [1, -1, -1], extended=True))[None]
+    flip = torch.tensor([1.0, -1.0])
+    mirror_batch = (None, twists * flip, commands * flip, mask, image, mask)
+    plain = EstimatedPoseController().loss(model, batch, None, None)[0]
+    flipped = EstimatedPoseController().loss(model, mirror_batch, None, None)[0]
+    both, _, state = EstimatedPoseController(mirror=True).loss(model, batch, None, None)
+    assert both.item() == pytest.approx((plain.item() + flipped.item()) / 2, rel=1e-5)
+    assert state[0].shape[1] == 2  # the run and its mirror image, side by side
+    assert plain.item() != pytest.approx(flipped.item(), rel=1e-3)  # a real difference
+    assert Recipe("m", controller_poses="estimated", mirror=True, model=SMALL_BOTTLENECK).mirror
+    with pytest.raises(ValueError, match="mirror"):
+        Recipe("bad", mirror=True)
+
+
 def test_a_teacher_forced_command_loss_never_reaches_the_cnn(tiny_cache):
     from forkctl.learning.cnn_lstm.batches import RunChunks
 

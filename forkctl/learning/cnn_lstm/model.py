@@ -75,6 +75,12 @@ FULL_INSERTION = -1.0
 stop (the 285 state-feedback demonstrations end within −1.024 … −0.992 m)."""
 
 
+MIRROR_SIGNS = (1.0, -1.0, -1.0, -1.0, -1.0, 1.0)
+"""Signs that turn ``pose_target``'s columns into those of the truck's mirror image in the
+pallet's axis (lateral offset and heading change sign; the truck and the pallet are
+symmetric left-right, so that the mirrored state is as real as the recorded one)."""
+
+
 def pose_target(relative: np.ndarray, extended: bool = False) -> np.ndarray:
     """The pose head's target from ``(N, 3)`` truck poses in the pallet's frame
     ``(along, lateral, heading)`` (m, m, rad): ``(along/2, asinh(lateral/0.05),

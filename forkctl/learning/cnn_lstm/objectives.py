@@ -7,7 +7,8 @@
   controller learns the commands from the recorded poses (teacher forcing), the
   estimator the poses from ``pose_frames`` recorded frames per batch.
 - ``EstimatedPoseController``: only the controller of a ``pose_bottleneck`` model, on the
-  frozen estimator's readings of the recorded frames.
+  frozen estimator's readings of the recorded frames; with ``mirror``, on each chunk and
+  its mirror image (readings, yaw rate and steering negated where the mirror flips them).
 
 Either adds the pose MSE on ``PoseViews`` (views rendered around the demonstrations)
 when the recipe asks for rendered views.
@@ -21,7 +22,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from forkctl.learning.cnn_lstm.model import CNNLSTM, State
+from forkctl.learning.cnn_lstm.model import CNNLSTM, MIRROR_SIGNS, State
 from forkctl.learning.cnn_lstm.recipes import Recipe
 from forkctl.learning.cnn_lstm.views import PoseViews
 
@@ -107,13 +108,39 @@ class PoseBottleneck(CommandCloning):
 
 class EstimatedPoseController:
     """A ``pose_bottleneck`` model's controller alone, taught on poses that came with the
-    batch (a frozen estimator's readings of the recorded frames); the images are unused."""
+    batch (a frozen estimator's readings of the recorded frames); the images are unused.
+
+    With ``mirror`` the batch is learned twice, as recorded and mirrored left-right in the
+    pallet's axis (the state of a run and of its mirror image are carried side by side),
+    so that the controller cannot learn a turn to one side it does not learn to the other.
+    """
+
+    def __init__(self, mirror: bool = False):
+        self.mirror = mirror
 
     def loss(self, model, batch, state, rng):
         _images, twists, commands, mask, poses, pose_mask = batch
+        if self.mirror:
+            poses, twists, commands, mask, pose_mask = mirrored(
+                poses, twists, commands, mask, pose_mask
+            )
         prediction, state = model.control(poses, twists, state)
         loss = masked_mse(prediction, commands, mask * pose_mask)
         return loss, {"command": loss.item()}, state
+
+
+def mirrored(poses, twists, commands, mask, pose_mask):
+    """The batch with its mirror image appended along the batch axis: poses
+    ``(B, T, P)`` times ``MIRROR_SIGNS``, yaw rate (twist column 1) and steering (command
+    column 1) negated; masks (``None`` stays ``None``) repeated."""
+    flip = torch.tensor([1.0, -1.0], device=twists.device)
+    signs = torch.tensor(MIRROR_SIGNS[: poses.shape[-1]], device=poses.device)
+    return (
+        torch.cat([poses, poses * signs]),
+        torch.cat([twists, twists * flip.to(twists.dtype)]),
+        torch.cat([commands, commands * flip.to(commands.dtype)]),
+        *(None if m is None else torch.cat([m, m]) for m in (mask, pose_mask)),
+    )
 
 
 def view_pose_loss(
@@ -138,7 +165,7 @@ def noisy_poses(poses: torch.Tensor, scale: float) -> torch.Tensor:
 def objective_for(recipe: Recipe, views: PoseViews | None) -> Objective:
     """The objective a recipe trains with."""
     if recipe.controller_poses == "estimated":
-        return EstimatedPoseController()
+        return EstimatedPoseController(recipe.mirror)
     if recipe.pose_teacher:
         return PoseBottleneck(
             recipe.pose_weight, recipe.pose_noise, recipe.pose_frames, views, recipe.pose_views

@@ -18,6 +18,11 @@
   drive on the estimates it will get. With ``forkctl dagger`` the same controller also
   learns from the runs it drives itself, labelled by the MPC expert. 20 epochs; an
   epoch costs seconds, because the images are read once, up front.
+- ``pose-lstm-controller-mirror``: the same, and every chunk is learned a second time
+  mirrored left-right in the pallet's axis (lateral offset, heading, yaw rate and
+  steering negated): the truck, the pallet and the camera are symmetric, so the mirrored
+  run is as real as the recorded one, and the controller cannot learn to turn one way
+  better than the other.
 - ``bc``: plain behaviour cloning for datasets without ground truth (imported bags):
   80 × 80 images, a 2-layer LSTM, AdamW with a cosine decay and gradient clipping,
   truncated back-propagation through whole runs in 32-step chunks.
@@ -57,6 +62,7 @@ class Recipe:
     pose_noise: float = 0.0  # teacher poses' noise, pose_target units (half per chunk)
     pose_frames: int = 0  # with pose_teacher: recorded frames per batch for the pose head
     controller_poses: str = "recorded"  # "estimated": the controller alone, see below
+    mirror: bool = False  # with "estimated": every chunk also learned mirrored left-right
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
 
     def __post_init__(self) -> None:
@@ -84,6 +90,8 @@ class Recipe:
                 "Recipe.controller_poses='estimated' needs a pose_bottleneck model and "
                 "stateful=True (runs cut into chunks)"
             )
+        if self.mirror and self.controller_poses != "estimated":
+            raise ValueError("Recipe.mirror needs controller_poses='estimated'")
         object.__setattr__(self, "view_scale", tuple(float(v) for v in self.view_scale))
 
     @property
@@ -131,6 +139,18 @@ RECIPES = {
         pose_views=0,
         pose_frames=0,
         controller_poses="estimated",
+        model=replace(
+            _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
+        ),
+    ),
+    "pose-lstm-controller-mirror": replace(  # the same, on each chunk and its mirror image
+        _BOTTLENECK,
+        name="pose-lstm-controller-mirror",
+        epochs=20,
+        pose_views=0,
+        pose_frames=0,
+        controller_poses="estimated",
+        mirror=True,
         model=replace(
             _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
         ),
