@@ -184,6 +184,25 @@ def _add_state_feedback(parser: argparse.ArgumentParser) -> None:
         "command depends on the current state alone (default: it tracks the path planned "
         "at the start, replanning only far off it)",
     )
+    parser.add_argument(
+        "--staging-lead",
+        type=float,
+        metavar="M",
+        help="with --state-feedback: the staging pose lies at least M metres ahead of the "
+        "truck's projection onto the pallet's axis (default 0.5; 0.25 straightens the "
+        "truck before the tines enter)",
+    )
+
+
+def _expert_options(args: argparse.Namespace) -> dict:
+    """``MPCExpert`` keywords of ``--state-feedback`` and ``--staging-lead``."""
+    if args.staging_lead is None:
+        return {"state_feedback": args.state_feedback}
+    if not args.state_feedback:
+        raise UserError("--staging-lead needs --state-feedback")
+    if not args.staging_lead > 0:
+        raise UserError(f"--staging-lead must be > 0 m, got {args.staging_lead:g}")
+    return {"state_feedback": True, "staging_lead": args.staging_lead}
 
 
 def _add_vehicle(parser: argparse.ArgumentParser) -> None:
@@ -333,6 +352,7 @@ def _learn_online(args: argparse.Namespace) -> int:
     )
     from forkctl.planning.expert import MPCExpert
 
+    expert = _expert_options(args)
     _writable(args.out, force=args.force, what="learner")
     if args.init and Path(args.init).resolve() == Path(args.out).resolve():
         raise UserError(f"--init and --out are both {args.out}; write the new round elsewhere")
@@ -358,7 +378,7 @@ def _learn_online(args: argparse.Namespace) -> int:
     try:
         stats = learn_online(
             learner,
-            MPCExpert(style_seed=0, state_feedback=args.state_feedback),
+            MPCExpert(style_seed=0, **expert),
             vehicle,
             episodes,
             progress=not args.no_progress,
@@ -387,6 +407,7 @@ def _demos(args: argparse.Namespace) -> int:
     from forkctl.data.recorder import DatasetRecorder
     from forkctl.planning.expert import MPCExpert
 
+    expert = _expert_options(args)
     vehicle = _vehicle(args, "demos", resolution=args.resolution)
     if vehicle is None:
         return 2
@@ -404,7 +425,7 @@ def _demos(args: argparse.Namespace) -> int:
             partial(
                 MPCExpert,
                 style_seed=None if args.nominal_style else 0,
-                state_feedback=args.state_feedback,
+                **expert,
             ),
             vehicle,
             episodes,
@@ -657,6 +678,7 @@ def _dagger(args: argparse.Namespace) -> int:
     from forkctl.learning.dagger import DaggerConfig, dagger
     from forkctl.planning.expert import MPCExpert
 
+    expert = _expert_options(args)
     vehicle = _vehicle(args, "dagger")
     if vehicle is None:
         return 2
@@ -697,7 +719,7 @@ def _dagger(args: argparse.Namespace) -> int:
             args.checkpoint,
             args.demos,
             args.out,
-            partial(MPCExpert, style_seed=None, state_feedback=args.state_feedback),
+            partial(MPCExpert, style_seed=None, **expert),
             vehicle,
             situations,
             config,

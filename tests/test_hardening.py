@@ -530,6 +530,35 @@ def test_10_the_controller_recipe_without_init_is_one_clear_line(tmp_path, capsy
 
 
 @pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["demos", "--out", "x", "--staging-lead", "0.25"], "needs --state-feedback"),
+        (["demos", "--out", "x", "--state-feedback", "--staging-lead", "0"], "must be > 0"),
+        (
+            ["dagger", "--checkpoint", ".", "--demos", ".", "--out", "x", "--staging-lead", "1"],
+            "needs --state-feedback",
+        ),  # fmt: skip
+    ],
+)
+def test_10_a_staging_lead_without_state_feedback_is_one_line(tmp_path, argv, says, capsys):
+    argv = [a if a != "x" else str(tmp_path / "x") for a in argv]
+    _one_line_error(capsys, main(argv), says)
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_the_staging_lead_reaches_the_expert():
+    from argparse import Namespace
+
+    from forkctl.cli import _expert_options
+
+    options = _expert_options(Namespace(state_feedback=True, staging_lead=0.25))
+    assert options == {"state_feedback": True, "staging_lead": 0.25}
+    assert _expert_options(Namespace(state_feedback=False, staging_lead=None)) == {
+        "state_feedback": False
+    }
+
+
+@pytest.mark.parametrize(
     "argv",
     [
         ["eval", "--grid", "domain", "--samples", "0"],
