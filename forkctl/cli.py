@@ -674,7 +674,7 @@ def _dagger(args: argparse.Namespace) -> int:
 
     from forkctl.learning.cnn_lstm import load_checkpoint
     from forkctl.learning.cnn_lstm.recipes import recipe_from_dict
-    from forkctl.learning.cnn_lstm.train import train
+    from forkctl.learning.cnn_lstm.train import checkpoint_row, round_selection_key, train
     from forkctl.learning.dagger import DaggerConfig, dagger
     from forkctl.planning.expert import MPCExpert
 
@@ -727,10 +727,20 @@ def _dagger(args: argparse.Namespace) -> int:
             seed=args.seed,
             progress=not args.no_progress,
             executor=executor if parallel else None,
+            score=(lambda path: round_selection_key(checkpoint_row(path)))
+            if rollout is not None
+            else None,
         )
     for stats in history:
         print(stats.summary())
-    print(f"final checkpoint: {Path(args.out) / f'round_{config.rounds}' / 'train' / 'best.pt'}")
+    record = json.loads((Path(args.out) / "dagger.json").read_text())
+    if "best_round" in record:
+        print(
+            f"kept round {record['best_round']} of {config.rounds} (the best clean success on "
+            f"the validation rollouts): {record['best']}"
+        )
+    else:
+        print(f"final checkpoint: {record['checkpoint']}")
     return 0
 
 

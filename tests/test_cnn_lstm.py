@@ -639,6 +639,52 @@ def test_dagger_retrains_on_every_thread_after_single_threaded_rollouts(tmp_path
     assert seen == [2]
 
 
+def test_dagger_keeps_the_round_that_scores_best_not_the_last(tmp_path):
+    import json
+
+    from forkctl.learning.cnn_lstm.train import round_selection_key
+    from forkctl.learning.dagger import DaggerConfig, dagger
+
+    class Stop:
+        def reset(self):
+            pass
+
+        def act(self, observation):
+            return Command(0.0, 0.0)
+
+    rows = {  # round → its kept epoch's row: round 2 is cleanest, round 3 ties it
+        1: {"rollout_success": 1.0, "rollout_clean_success": 0.80, "val_loss": 1e-3},
+        2: {"rollout_success": 0.9, "rollout_clean_success": 0.95, "val_loss": 2e-3},
+        3: {"rollout_success": 0.9, "rollout_clean_success": 0.95, "val_loss": 2e-3},
+    }
+
+    def retrain(datasets, init, out, epochs):
+        out.mkdir(parents=True)
+        (out / "best.pt").write_text(out.parent.name)  # "round_k"
+        return out / "best.pt"
+
+    def score(path):
+        return round_selection_key(rows[int(path.read_text().split("_")[1])] | {"train_loss": 0})
+
+    dagger(
+        tmp_path / "init.pt",
+        [],
+        tmp_path / "dagger",
+        Stop,
+        lambda: KinematicSim(camera=TopViewCamera(resolution=32)),
+        KNOWN[:1],
+        DaggerConfig(rounds=3, episodes_per_round=1, max_steps_per_round=3),
+        retrain=retrain,
+        learner_factory=lambda path: Stop(),
+        progress=False,
+        score=score,
+    )
+    record = json.loads((tmp_path / "dagger" / "dagger.json").read_text())
+    assert record["best_round"] == 2  # clean success first; the tie goes to the earlier
+    assert (tmp_path / "dagger" / "best.pt").read_text() == "round_2"
+    assert record["checkpoint"].endswith("round_3/train/best.pt")  # the last, as before
+
+
 def test_the_extended_pose_columns_keep_metres_far_out_and_centimetres_at_the_stop():
     from forkctl.learning.cnn_lstm import POSE_EXTENDED_SCALES, pose_from_target, pose_target
 

@@ -12,6 +12,11 @@ any state. Each round:
 3. retrain on the demonstrations plus all rounds so far, starting from the previous
    weights.
 
+Like Ross et al.'s algorithm, which returns the best of the rounds' policies on
+validation rather than the last, ``dagger`` given a ``score`` keeps ``out/best.pt``: a
+copy of the round whose retrained checkpoint scores highest (one round's retraining can
+drive worse than the round before it, more data or not).
+
 The MPC replans from wherever the learner drifted. States it cannot recover from are
 counted and reported per round, not hidden: steps where it had no plan and could only
 command a stop, steps on a fallback plan after a failed solve, and episodes that
@@ -30,6 +35,7 @@ Without one they run here, one after the other, on one β stream.
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -259,6 +265,7 @@ def dagger(
     seed: int = 0,
     progress: bool = True,
     executor=None,
+    score: Callable[[Path], tuple] | None = None,
 ) -> list[RoundStats]:
     """Run ``config.rounds`` DAgger rounds from ``initial_checkpoint``.
 
@@ -272,6 +279,9 @@ def dagger(
             executor it must be picklable (a class or a ``functools.partial``).
         executor: run each round's rollouts on it (see the module docstring); the
             factories must then be picklable, and ``max_steps_per_round`` is not applied.
+        score: ``checkpoint → rank`` (higher first) of a round's retrained checkpoint;
+            with it and ``retrain``, ``out/best.pt`` is a copy of the best round's so far,
+            and ``dagger.json`` names that round (``best_round``).
     """
     import torch
 
@@ -285,7 +295,7 @@ def dagger(
     expert, vehicle = (
         (None, None) if executor is not None else (expert_factory(), vehicle_factory())
     )
-    history = []
+    history, ranks, best_round = [], [], None
     for r in range(1, config.rounds + 1):
         # New seeds every round: the learner meets fresh start perturbations and noise.
         base = 1000 * r
@@ -331,14 +341,24 @@ def dagger(
             checkpoint = retrain(
                 datasets, checkpoint, out / f"round_{r}" / "train", config.epochs_per_round
             )
-        (out / "dagger.json").write_text(
-            json.dumps(
-                {
-                    "config": asdict(config),
-                    "rounds": [asdict(s) for s in history],
-                    "checkpoint": str(checkpoint),
-                },
-                indent=1,
-            )
-        )
+            if score is not None:
+                ranks.append(score(checkpoint))  # ranks[k]: round k + 1's
+                if best_round is None or ranks[-1] > ranks[best_round - 1]:  # ties: earlier
+                    best_round = r
+                    _copy(checkpoint, out / "best.pt")
+        record = {
+            "config": asdict(config),
+            "rounds": [asdict(s) for s in history],
+            "checkpoint": str(checkpoint),
+        }
+        if best_round is not None:
+            record |= {"best_round": best_round, "best": str(out / "best.pt")}
+        (out / "dagger.json").write_text(json.dumps(record, indent=1))
     return history
+
+
+def _copy(source: Path, target: Path) -> None:
+    """``source`` to ``target`` through a partial file, so that no reader sees half of it."""
+    partial_target = target.with_name(target.name + ".partial")
+    shutil.copyfile(source, partial_target)
+    partial_target.replace(target)

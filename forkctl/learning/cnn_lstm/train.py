@@ -464,6 +464,20 @@ def selection_key(row: dict) -> tuple[float, float, float]:
     return (row.get("rollout_success", -1.0), row.get("rollout_clean_success", -1.0), -loss)
 
 
+def round_selection_key(row: dict) -> tuple[float, float, float]:
+    """How ``forkctl dagger`` ranks its rounds by their kept checkpoints' rows, higher first:
+    rollout clean success, then rollout success, then the lower validation loss. A round
+    is kept for picking without touching the pallet, which the rounds' labels teach; that
+    the success follows is checked second."""
+    success, clean, loss = selection_key(row)
+    return (clean, success, loss)
+
+
+def checkpoint_row(path: str | Path) -> dict:
+    """The ``log.csv`` row a checkpoint was kept with (``{}`` for none)."""
+    return read_payload(path).get("row") or {}
+
+
 def _format_row(row: dict) -> str:
     parts = [
         f"epoch {row['epoch']}",
