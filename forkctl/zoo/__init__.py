@@ -16,7 +16,12 @@ The shipped ``cnn-lstm`` is made in three stages. ``pose-lstm`` trains the pose-
 CNN and a controller on the recorded poses; ``pose-lstm-controller`` keeps that
 estimator and teaches a fresh controller on what the estimator reads in 900
 demonstrations; three DAgger rounds then let that controller drive 300 placements each
-and learn the state-feedback expert's labels of where it went.
+and learn the state-feedback expert's labels of where it went, and the round with the
+best clean success on the validation rollouts ships. The 900 demonstrations
+and the labels come from the state-feedback expert with a 0.25 m staging lead
+(``--staging-lead 0.25``), which straightens the truck before the tines enter: with the
+default 0.5 m and the driving style drawn per run, the demonstrations touch the pallet in
+about one run in six (``benchmarks/staging_lead.py``).
 """
 
 from __future__ import annotations
@@ -62,7 +67,8 @@ SHIPPED: dict[str, Shipped] = {
             "cnn_lstm.pt",
             "the paper's CNN-LSTM: a pose-estimating CNN and the speed's MLP into a 2-layer "
             "LSTM and an MLP head (recipe pose-lstm), on MPC demonstrations over the domain; "
-            "its controller retrained on the CNN's estimates, then three DAgger rounds",
+            "its controller retrained on the CNN's estimates and by DAgger (the cleanest of "
+            "three rounds)",
         ),
         Shipped(
             "cnn-mlp",
@@ -128,16 +134,22 @@ def _online(round_: int, beta: float) -> Step:
     return Step(f"qhebb round {round_}", argv, {"--samples": "4"})
 
 
-def _demos(name: str, samples: int, folder: str) -> Step:
-    """State-feedback MPC demonstrations, one run each on ``DOMAIN.sample(samples, seed=1)``."""
+def _demos(name: str, samples: int, folder: str, expert: tuple[str, ...] = ()) -> Step:
+    """State-feedback MPC demonstrations, one run each on ``DOMAIN.sample(samples, seed=1)``;
+    ``expert`` adds options of the expert (``--staging-lead``)."""
     argv = ("demos", "--grid", "domain", "--samples", str(samples), "--sample-seed", "1")
-    argv += ("--runs-per-situation", "1", "--state-feedback", "--out", f"{{work}}/{folder}")
+    argv += ("--runs-per-situation", "1", "--state-feedback", *expert)
+    argv += ("--out", f"{{work}}/{folder}")
     return Step(name, argv, {"--samples": "6"}, dataset=f"{{work}}/{folder}")
 
 
 _TRAIN_COMMON = ("--epochs", "20", "--rollout-domain", "full", "--seed", "0")
+_LABELLER = ("--staging-lead", "0.25")
+"""The state-feedback expert that teaches the CNN-LSTM's controller: it straightens the
+truck before the tines enter (clean in 91.5–92.2 % of its runs with styles drawn per run,
+against 82.5–85.0 % with the default 0.5 m lead)."""
 _DAGGER_ROUNDS = 3
-_DAGGER_BEST = f"{{work}}/cnn_lstm_dagger/round_{_DAGGER_ROUNDS}/train/best.pt"
+_DAGGER_BEST = "{work}/cnn_lstm_dagger/best.pt"  # the round kept for its clean success
 
 REBUILD: tuple[Step, ...] = (
     _demos("demonstrations", 300, "domain_fb"),
@@ -154,11 +166,11 @@ REBUILD: tuple[Step, ...] = (
         + ("--out", "{work}/cnn_mlp"),
         {"--epochs": "1", "--rollouts": "2", "--rollout-every": "1"},
     ),
-    _demos("demonstrations 900", 900, "domain900"),
+    _demos("demonstrations 900", 900, "domain900", _LABELLER),
     Step(
         "cnn-lstm controller",
         ("train", "{work}/domain900", "--recipe", "pose-lstm-controller")
-        + ("--init", "{work}/cnn_lstm/best.pt", "--rollout-every", "5")
+        + ("--init", "{work}/cnn_lstm/best.pt", "--rollout-every", "2")
         + ("--rollout-domain", "full", "--seed", "0", "--out", "{work}/cnn_lstm_controller"),
         {"--epochs": "1", "--rollouts": "2", "--rollout-every": "1"},
     ),
@@ -168,8 +180,9 @@ REBUILD: tuple[Step, ...] = (
         + ("--demos", "{work}/domain900", "--grid", "domain", "--samples", "300")
         + ("--sample-seed", "8", "--rounds", str(_DAGGER_ROUNDS), "--beta", "0")
         + ("--episodes-per-round", "300")
-        + ("--epochs-per-round", "20", "--state-feedback", "--rollout-domain", "full")
-        + ("--lr", "1e-3", "--rollout-every", "5", "--workers", "2")
+        + ("--epochs-per-round", "20", "--state-feedback", *_LABELLER)
+        + ("--rollout-domain", "full")
+        + ("--lr", "1e-3", "--rollout-every", "2", "--workers", "2")
         + ("--out", "{work}/cnn_lstm_dagger"),
         {
             "--samples": "3",
