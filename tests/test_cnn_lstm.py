@@ -599,19 +599,43 @@ def test_pose_head_errors_are_zero_for_a_head_that_reads_the_truth(tiny_cache):
         pose_head_errors(CNNLSTM(SMALL), tiny_cache, [0])
 
 
-def test_dagger_retrains_on_every_thread_after_single_threaded_rollouts(tmp_path):
+class _Stop:
+    """A policy that stands still: DAgger's learner and expert where only the rounds count."""
+
+    def reset(self):
+        pass
+
+    def act(self, observation):
+        return Command(0.0, 0.0)
+
+
+def _tiny_dagger(tmp_path, rounds, retrain, learner, score=None):
+    """``rounds`` DAgger rounds of one 3-step episode on a KNOWN placement, both policies
+    ``_Stop``-like; returns what ``dagger.json`` recorded."""
+    import json
+
     from forkctl.learning.dagger import DaggerConfig, dagger
 
-    class Stop:
-        def reset(self):
-            pass
+    dagger(
+        tmp_path / "init.pt",
+        [],
+        tmp_path / "dagger",
+        _Stop,
+        lambda: KinematicSim(camera=TopViewCamera(resolution=32)),
+        KNOWN[:1],
+        DaggerConfig(rounds=rounds, episodes_per_round=1, max_steps_per_round=3),
+        retrain=retrain,
+        learner_factory=learner,
+        progress=False,
+        score=score,
+    )
+    return json.loads((tmp_path / "dagger" / "dagger.json").read_text())
 
-        def act(self, observation):
-            return Command(0.0, 0.0)
 
+def test_dagger_retrains_on_every_thread_after_single_threaded_rollouts(tmp_path):
     def learner(path):
         torch.set_num_threads(1)  # as CNNLSTMPolicy does for inference
-        return Stop()
+        return _Stop()
 
     seen = []
 
@@ -622,35 +646,14 @@ def test_dagger_retrains_on_every_thread_after_single_threaded_rollouts(tmp_path
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        dagger(
-            tmp_path / "init.pt",
-            [],
-            tmp_path / "dagger",
-            Stop,
-            lambda: KinematicSim(camera=TopViewCamera(resolution=32)),
-            KNOWN[:1],
-            DaggerConfig(rounds=1, episodes_per_round=1, max_steps_per_round=5),
-            retrain=retrain,
-            learner_factory=learner,
-            progress=False,
-        )
+        _tiny_dagger(tmp_path, 1, retrain, learner)
     finally:
         torch.set_num_threads(before)
     assert seen == [2]
 
 
 def test_dagger_keeps_the_round_that_scores_best_not_the_last(tmp_path):
-    import json
-
     from forkctl.learning.cnn_lstm.train import round_selection_key
-    from forkctl.learning.dagger import DaggerConfig, dagger
-
-    class Stop:
-        def reset(self):
-            pass
-
-        def act(self, observation):
-            return Command(0.0, 0.0)
 
     rows = {  # round → its kept epoch's row: round 2 is cleanest, round 3 ties it
         1: {"rollout_success": 1.0, "rollout_clean_success": 0.80, "val_loss": 1e-3},
@@ -666,20 +669,7 @@ def test_dagger_keeps_the_round_that_scores_best_not_the_last(tmp_path):
     def score(path):
         return round_selection_key(rows[int(path.read_text().split("_")[1])] | {"train_loss": 0})
 
-    dagger(
-        tmp_path / "init.pt",
-        [],
-        tmp_path / "dagger",
-        Stop,
-        lambda: KinematicSim(camera=TopViewCamera(resolution=32)),
-        KNOWN[:1],
-        DaggerConfig(rounds=3, episodes_per_round=1, max_steps_per_round=3),
-        retrain=retrain,
-        learner_factory=lambda path: Stop(),
-        progress=False,
-        score=score,
-    )
-    record = json.loads((tmp_path / "dagger" / "dagger.json").read_text())
+    record = _tiny_dagger(tmp_path, 3, retrain, lambda path: _Stop(), score)
     assert record["best_round"] == 2  # clean success first; the tie goes to the earlier
     assert (tmp_path / "dagger" / "best.pt").read_text() == "round_2"
     assert record["checkpoint"].endswith("round_3/train/best.pt")  # the last, as before
