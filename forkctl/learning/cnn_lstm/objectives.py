@@ -112,7 +112,7 @@ class EstimatedPoseController:
 
     With ``mirror`` the batch is learned twice, as recorded and mirrored left-right in the
     pallet's axis (the state of a run and of its mirror image are carried side by side),
-    so that the controller cannot learn a turn to one side it does not learn to the other.
+    so that every turn is taught to both sides.
     """
 
     def __init__(self, mirror: bool = False):

@@ -21,8 +21,7 @@
 - ``pose-lstm-controller-mirror``: the same, and every chunk is learned a second time
   mirrored left-right in the pallet's axis (lateral offset, heading, yaw rate and
   steering negated): the truck, the pallet and the camera are symmetric, so the mirrored
-  run is as real as the recorded one, and the controller cannot learn to turn one way
-  better than the other.
+  run is as real as the recorded one, and every turn is taught to both sides.
 - ``bc``: plain behaviour cloning for datasets without ground truth (imported bags):
   80 × 80 images, a 2-layer LSTM, AdamW with a cosine decay and gradient clipping,
   truncated back-propagation through whole runs in 32-step chunks.
@@ -123,6 +122,18 @@ _BOTTLENECK = Recipe(
     ),
 )
 
+_CONTROLLER = replace(  # the pose-lstm's controller, anew, on its estimates
+    _BOTTLENECK,
+    name="pose-lstm-controller",
+    epochs=20,
+    pose_views=0,
+    pose_frames=0,
+    controller_poses="estimated",
+    model=replace(
+        _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
+    ),
+)
+
 RECIPES = {
     "pose-bottleneck": _BOTTLENECK,
     "pose-lstm": replace(  # the same split, the paper's LSTM as the controller
@@ -132,28 +143,9 @@ RECIPES = {
             _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
         ),
     ),
-    "pose-lstm-controller": replace(  # the pose-lstm's controller, anew, on its estimates
-        _BOTTLENECK,
-        name="pose-lstm-controller",
-        epochs=20,
-        pose_views=0,
-        pose_frames=0,
-        controller_poses="estimated",
-        model=replace(
-            _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
-        ),
-    ),
-    "pose-lstm-controller-mirror": replace(  # the same, on each chunk and its mirror image
-        _BOTTLENECK,
-        name="pose-lstm-controller-mirror",
-        epochs=20,
-        pose_views=0,
-        pose_frames=0,
-        controller_poses="estimated",
-        mirror=True,
-        model=replace(
-            _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
-        ),
+    "pose-lstm-controller": _CONTROLLER,
+    "pose-lstm-controller-mirror": replace(
+        _CONTROLLER, name="pose-lstm-controller-mirror", mirror=True
     ),
     "bc": Recipe("bc"),
     "paper": Recipe(

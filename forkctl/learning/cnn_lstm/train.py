@@ -468,7 +468,9 @@ def round_selection_key(row: dict) -> tuple[float, float, float]:
     """How ``forkctl dagger`` ranks its rounds by their kept checkpoints' rows, higher first:
     rollout clean success, then rollout success, then the lower validation loss. A round
     is kept for picking without touching the pallet, which the rounds' labels teach; that
-    the success follows is checked second."""
+    the success follows is checked second. A checkpoint kept without a row ranks last."""
+    if not row:
+        return (-1.0, -1.0, -math.inf)
     success, clean, loss = selection_key(row)
     return (clean, success, loss)
 
