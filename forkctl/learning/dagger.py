@@ -295,7 +295,7 @@ def dagger(
     expert, vehicle = (
         (None, None) if executor is not None else (expert_factory(), vehicle_factory())
     )
-    history, ranks, best_round = [], [], None
+    history, best_round, best_rank = [], None, None
     for r in range(1, config.rounds + 1):
         # New seeds every round: the learner meets fresh start perturbations and noise.
         base = 1000 * r
@@ -341,11 +341,10 @@ def dagger(
             checkpoint = retrain(
                 datasets, checkpoint, out / f"round_{r}" / "train", config.epochs_per_round
             )
-            if score is not None:
-                ranks.append(score(checkpoint))  # ranks[k]: round k + 1's
-                if best_round is None or ranks[-1] > ranks[best_round - 1]:  # ties: earlier
-                    best_round = r
-                    _copy(checkpoint, out / "best.pt")
+            rank = score(checkpoint) if score is not None else None
+            if rank is not None and (best_rank is None or rank > best_rank):  # ties: earlier
+                best_round, best_rank = r, rank
+                _copy(checkpoint, out / "best.pt")
         record = {
             "config": asdict(config),
             "rounds": [asdict(s) for s in history],

@@ -148,7 +148,6 @@ _LABELLER = ("--staging-lead", "0.25")
 """The state-feedback expert that teaches the CNN-LSTM's controller: it straightens the
 truck before the tines enter (clean in 91.5–92.2 % of its runs with styles drawn per run,
 against 82.5–85.0 % with the default 0.5 m lead)."""
-_DAGGER_ROUNDS = 3
 _DAGGER_BEST = "{work}/cnn_lstm_dagger/best.pt"  # the round kept for its clean success
 
 REBUILD: tuple[Step, ...] = (
@@ -178,7 +177,7 @@ REBUILD: tuple[Step, ...] = (
         "cnn-lstm dagger",
         ("dagger", "--checkpoint", "{work}/cnn_lstm_controller/best.pt")
         + ("--demos", "{work}/domain900", "--grid", "domain", "--samples", "300")
-        + ("--sample-seed", "8", "--rounds", str(_DAGGER_ROUNDS), "--beta", "0")
+        + ("--sample-seed", "8", "--rounds", "3", "--beta", "0")
         + ("--episodes-per-round", "300")
         + ("--epochs-per-round", "20", "--state-feedback", *_LABELLER)
         + ("--rollout-domain", "full")
