@@ -545,10 +545,15 @@ def _open_caches(folders, size: int, progress: bool) -> list:
     return [open_cache(f, Preprocess(size=(size, size)), progress=progress) for f in folders]
 
 
-def _rollout(args: argparse.Namespace, placements: Sequence[Situation], vehicle):
+def _rollout(
+    args: argparse.Namespace,
+    placements: Sequence[Situation],
+    vehicle,
+    executor: Executor | None = None,
+):
     """The validation rollouts of ``train``: ``--rollouts`` situations stratified over the
     box of the training ``placements`` (or over ``DOMAIN`` with ``--rollout-domain full``),
-    driven on the ``vehicle`` factory."""
+    driven on the ``vehicle`` factory (in this process, or spread over ``executor``)."""
     from forkctl.learning.cnn_lstm.train import make_rollout
 
     if not args.rollouts:
@@ -560,7 +565,8 @@ def _rollout(args: argparse.Namespace, placements: Sequence[Situation], vehicle)
         else:
             print("no recorded placements in the datasets: validating on the whole domain")
     situations = domain.stratified(args.rollouts, seed=args.rollout_seed)
-    return make_rollout(vehicle, [(s, 10_000 + k) for k, s in enumerate(situations)])
+    episodes = [(s, 10_000 + k) for k, s in enumerate(situations)]
+    return make_rollout(vehicle, episodes, executor=executor)
 
 
 def _views_camera(vehicle, recipe):
@@ -686,8 +692,8 @@ def _dagger(args: argparse.Namespace) -> int:
     recipe = recipe_from_dict(payload["recipe"])
     recipe = replace(recipe, lr=args.lr)
     situations = _situations(args)
-    rollout = _rollout(args, situations, vehicle)
     camera = _views_camera(vehicle, recipe)
+    rollout = None  # the validation rollouts, on the rounds' executor when there is one
 
     def retrain(datasets, init, out, epochs):
         caches = _open_caches(datasets, recipe.image_size, not args.no_progress)
@@ -715,6 +721,7 @@ def _dagger(args: argparse.Namespace) -> int:
     )
     parallel = args.workers is not None or args.executor  # else in this process, one β stream
     with _executor(args.workers, args.executor) as executor:
+        rollout = _rollout(args, situations, vehicle, executor if parallel else None)
         history = dagger(
             args.checkpoint,
             args.demos,
@@ -946,7 +953,7 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
             "commit": commit,
             "small": bool(args.small),
             "notes": [f"{n}: {log[n]['stopped']}" for n in needed if "stopped" in log[n]],
-            "results_at_training_time": _training_results(source),
+            "results_at_training_time": _training_results(source, log[needed[-1]]["argv"]),
         }
         (out / f"{name}.provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")
         written += 1
@@ -956,9 +963,10 @@ def _zoo_rebuild(args: argparse.Namespace) -> int:
     return 0
 
 
-def _training_results(path: Path) -> dict:
+def _training_results(path: Path, argv: Sequence[str]) -> dict:
     """What a rebuilt file scored while it was made: the kept epoch's validation rollouts
-    (CNN-LSTM checkpoints), the last round's runs (Hebbian linkages)."""
+    (CNN-LSTM checkpoints, made by the command ``argv``), the last round's runs (Hebbian
+    linkages)."""
     if path.suffix == ".npz":
         stats = path.with_suffix(".json")
         return json.loads(stats.read_text()) if stats.is_file() else {}
@@ -969,8 +977,15 @@ def _training_results(path: Path) -> dict:
     _, payload = load_checkpoint(path)
     row = payload.get("row") or {}
     keys = ("epoch", "rollout_success", "rollout_clean_success", "val_loss", "train_loss")
+    defaults = build_parser().parse_args(["train", "unused"])
+    rollouts = argv[argv.index("--rollouts") + 1] if "--rollouts" in argv else defaults.rollouts
+    seed = (
+        argv[argv.index("--rollout-seed") + 1]
+        if "--rollout-seed" in argv
+        else defaults.rollout_seed
+    )
     return {k: row[k] for k in keys if k in row} | {
-        "rollouts": "DOMAIN.stratified(40, seed=7), attempt seeds 10000…"
+        "rollouts": f"DOMAIN.stratified({rollouts}, seed={seed}), attempt seeds 10000…"
     }
 
 

@@ -1,6 +1,7 @@
 """The CNN-LSTM policy: shapes, bounds, state, training, checkpoints, ONNX, DAgger."""
 
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 import pytest
@@ -108,6 +109,22 @@ def test_the_policy_never_reads_the_ground_truth():
     policy.reset()
     b = policy.act(Observation(image, Twist(0.3, 0.1), 0.0, None))
     assert a == b and policy.uses_privileged is False
+
+
+def test_validation_rollouts_on_a_process_pool_drive_as_in_this_process():
+    """``make_rollout`` with an executor: the same runs, shared out to the workers."""
+    from forkctl.learning.cnn_lstm.train import make_rollout
+    from forkctl.rollout import process_pool
+
+    torch.manual_seed(0)
+    model = CNNLSTM(SMALL)
+    vehicle = partial(KinematicSim, timeout=5.0)  # an untrained model runs out the clock
+    episodes = [(KNOWN[9], 0), (KNOWN[28], 1), (KNOWN[47], 2)]
+    here = make_rollout(vehicle, episodes)(model)
+    with process_pool(2) as pool:
+        pooled = make_rollout(vehicle, episodes, executor=pool)(model)
+    assert here["steps"] >= len(episodes)
+    assert pooled == here
 
 
 @pytest.fixture(scope="module")
@@ -231,7 +248,9 @@ def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, 
     assert placements == [KNOWN[0], KNOWN[10], KNOWN[20], KNOWN[30]]
     seen = []
     monkeypatch.setattr(
-        training, "make_rollout", lambda _, episodes: seen.extend(s for s, _ in episodes)
+        training,
+        "make_rollout",
+        lambda _, episodes, **__: seen.extend(s for s, _ in episodes),
     )
     _rollout(
         Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements, KinematicSim

@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import math
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -55,7 +57,7 @@ from forkctl.learning.cnn_lstm.objectives import objective_for
 from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 from forkctl.learning.cnn_lstm.recipes import Recipe, recipe_dict
 from forkctl.learning.cnn_lstm.views import PoseViews, pallet_frame_poses
-from forkctl.rollout import run_episode
+from forkctl.rollout import run_batches, run_episode
 
 
 @dataclass
@@ -496,24 +498,51 @@ def _format_row(row: dict) -> str:
 
 
 def make_rollout(
-    vehicle_factory: Callable[[], object], episodes: Sequence[tuple], progress: bool = False
+    vehicle_factory: Callable[[], object],
+    episodes: Sequence[tuple],
+    progress: bool = False,
+    executor: Executor | None = None,
 ) -> Callable[[CNNLSTM], dict]:
     """A ``rollout`` for ``train``: closed-loop success and clean success (no contact
     with the pallet's solid parts) of the model on ``episodes`` (``(situation, seed)``
-    pairs), driven on CPU in this process."""
-    vehicle = vehicle_factory()
+    pairs), driven on CPU in this process, or spread over ``executor`` (a process pool:
+    ``vehicle_factory`` must then be picklable; each task gets the weights once and
+    drives a share of the episodes on one thread)."""
+    vehicle = vehicle_factory() if executor is None else None
 
     def rollout(model: CNNLSTM) -> dict:
-        policy = CNNLSTMPolicy(model=copy.deepcopy(model).cpu(), device="cpu", threads=None)
-        records = [
-            run_episode(policy, vehicle, situation, seed)
-            for situation, seed in tqdm(episodes, disable=not progress, desc="rollout", leave=False)
-        ]
-        n = max(1, len(records))
+        model = copy.deepcopy(model).cpu()
+        if executor is None:
+            policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
+            bar = tqdm(episodes, disable=not progress, desc="rollout", leave=False)
+            runs = [_outcome(run_episode(policy, vehicle, s, seed)) for s, seed in bar]
+        else:
+            weights = io.BytesIO()
+            torch.save(model, weights)
+            tasks = max(1, min(len(episodes), 4 * (getattr(executor, "_max_workers", 1) or 1)))
+            shares = [episodes[k::tasks] for k in range(tasks)]
+            batches = [(weights.getvalue(), vehicle_factory, share) for share in shares]
+            done = run_batches(_rollout_batch, batches, executor, progress, "rollout")
+            runs = [run for share in done for run in share]
+        n = max(1, len(runs))
         return {
-            "success": sum(r.success for r in records) / n,
-            "clean_success": sum(r.clean_success for r in records) / n,
-            "steps": sum(r.steps for r in records),
+            "success": sum(r[0] for r in runs) / n,
+            "clean_success": sum(r[1] for r in runs) / n,
+            "steps": sum(r[2] for r in runs),
         }
 
     return rollout
+
+
+def _outcome(record) -> tuple[bool, bool, int]:
+    return record.success, record.clean_success, record.steps
+
+
+def _rollout_batch(
+    weights: bytes, vehicle_factory: Callable[[], object], episodes: Sequence[tuple]
+) -> list[tuple[bool, bool, int]]:
+    """``make_rollout``'s task on a worker: the model from ``weights``, its episodes' outcomes."""
+    model = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=False)
+    policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
+    vehicle = vehicle_factory()
+    return [_outcome(run_episode(policy, vehicle, s, seed)) for s, seed in episodes]
