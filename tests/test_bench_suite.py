@@ -130,6 +130,11 @@ def test_the_zoo_lists_every_shipped_policy_with_its_provenance(capsys):
         steps = [s for s in forkctl.zoo.REBUILD if s.name in needed and s.dataset]
         datasets = {Path(s.dataset).name for s in steps}
         assert set(provenance["demonstrations_sha256"]) == datasets
+        if entry.file.endswith(".pt"):  # the validation rollouts its last step ran
+            last = next(s for s in forkctl.zoo.REBUILD if s.name == needed[-1]).argv
+            count = last[last.index("--rollouts") + 1] if "--rollouts" in last else "40"
+            rollouts = provenance["results_at_training_time"]["rollouts"]
+            assert rollouts.startswith(f"DOMAIN.stratified({count}, seed=7)")
 
 
 @pytest.mark.parametrize("policy", ["cnn-lstm", "cnn-mlp", "onnx", "qhebb", "solar"])
@@ -164,6 +169,9 @@ def test_zoo_rebuild_runs_end_to_end_at_a_small_scale(tmp_path):
         provenance = json.loads((zoo / f"{name}.provenance.json").read_text())
         assert provenance["sha256"] == forkctl.zoo.sha256(zoo / name)
         assert provenance["small"] and provenance["wall_time_min"] > 0
+        if name.endswith(".pt"):
+            rollouts = provenance["results_at_training_time"]["rollouts"]
+            assert rollouts.startswith("DOMAIN.stratified(2, seed=7)")
     checkpoints = [
         f"{policy}={zoo / entry.file}"
         for policy, entry in forkctl.zoo.SHIPPED.items()
