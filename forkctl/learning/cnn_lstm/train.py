@@ -542,6 +542,7 @@ def _rollout_batch(
     weights: bytes, vehicle_factory: Callable[[], object], episodes: Sequence[tuple]
 ) -> list[tuple[bool, bool, int]]:
     """``make_rollout``'s task on a worker: the model from ``weights``, its episodes' outcomes."""
+    # The bytes are the model that make_rollout pickled in the training process, never a file.
     model = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=False)
     policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
     vehicle = vehicle_factory()
