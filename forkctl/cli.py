@@ -977,15 +977,12 @@ def _training_results(path: Path, argv: Sequence[str]) -> dict:
     _, payload = load_checkpoint(path)
     row = payload.get("row") or {}
     keys = ("epoch", "rollout_success", "rollout_clean_success", "val_loss", "train_loss")
-    defaults = build_parser().parse_args(["train", "unused"])
-    rollouts = argv[argv.index("--rollouts") + 1] if "--rollouts" in argv else defaults.rollouts
-    seed = (
-        argv[argv.index("--rollout-seed") + 1]
-        if "--rollout-seed" in argv
-        else defaults.rollout_seed
-    )
+    rollouts = argparse.ArgumentParser(add_help=False)  # the step's own rollout options
+    _add_rollouts(rollouts, every=1)
+    chosen = rollouts.parse_known_args(argv)[0]
     return {k: row[k] for k in keys if k in row} | {
-        "rollouts": f"DOMAIN.stratified({rollouts}, seed={seed}), attempt seeds 10000…"
+        "rollouts": f"DOMAIN.stratified({chosen.rollouts}, seed={chosen.rollout_seed}), "
+        "attempt seeds 10000…"
     }
 
 
