@@ -30,7 +30,7 @@ import io
 import math
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from datetime import timedelta
@@ -513,9 +513,8 @@ def make_rollout(
     def rollout(model: CNNLSTM) -> dict:
         model = copy.deepcopy(model).cpu()
         if executor is None:
-            policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
             bar = tqdm(episodes, disable=not progress, desc="rollout", leave=False)
-            runs = [_outcome(run_episode(policy, vehicle, s, seed)) for s, seed in bar]
+            runs = _drive(model, vehicle, bar)
         else:
             weights = io.BytesIO()
             torch.save(model, weights)
@@ -534,8 +533,11 @@ def make_rollout(
     return rollout
 
 
-def _outcome(record) -> tuple[bool, bool, int]:
-    return record.success, record.clean_success, record.steps
+def _drive(model: CNNLSTM, vehicle, episodes: Iterable[tuple]) -> list[tuple[bool, bool, int]]:
+    """Success, clean success and steps of each of ``episodes``, driven by ``model``."""
+    policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
+    runs = (run_episode(policy, vehicle, situation, seed) for situation, seed in episodes)
+    return [(r.success, r.clean_success, r.steps) for r in runs]
 
 
 def _rollout_batch(
@@ -544,6 +546,4 @@ def _rollout_batch(
     """``make_rollout``'s task on a worker: the model from ``weights``, its episodes' outcomes."""
     # The bytes are the model that make_rollout pickled in the training process, never a file.
     model = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=False)
-    policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
-    vehicle = vehicle_factory()
-    return [_outcome(run_episode(policy, vehicle, s, seed)) for s, seed in episodes]
+    return _drive(model, vehicle_factory(), episodes)
