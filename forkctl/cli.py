@@ -260,6 +260,15 @@ def _add_workers(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_keep_controller(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--keep-controller",
+        action="store_true",
+        help="for the recipes that train a controller on a frozen estimator's readings: start "
+        "the controller from the given weights too and fine-tune it (default: afresh)",
+    )
+
+
 def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
     parser.add_argument("--rollouts", type=SEED, default=40, help="validation rollouts (0: none)")
     parser.add_argument("--rollout-seed", type=SEED, default=7)
@@ -635,6 +644,7 @@ def _train(args: argparse.Namespace) -> int:
         keep_rollout_checkpoints=args.keep_rollout_checkpoints,
         resume=args.resume,
         init=args.init,
+        keep_controller=args.keep_controller,
         threads=args.threads,
         camera=camera,
         view_pool=args.view_pool,
@@ -706,6 +716,7 @@ def _dagger(args: argparse.Namespace) -> int:
             rollout=rollout,
             rollout_every=args.rollout_every,
             init=init,
+            keep_controller=args.keep_controller,
             camera=camera,
             progress=not args.no_progress,
         )
@@ -1205,6 +1216,7 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument(
         "--init", type=_existing, metavar="CHECKPOINT", help="start from these weights"
     )
+    _add_keep_controller(trainer)
     trainer.add_argument(
         "--force", action="store_true", help="overwrite a training run already in --out"
     )
@@ -1216,7 +1228,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="DAgger: the MPC expert labels the states the learner visits; retrain",
         description="Roll out the CNN-LSTM on the grid's situations (β-mixed with the MPC "
         "expert), record the expert's label of every visited state, aggregate with the "
-        "demonstrations and retrain from the previous weights; repeat for ROUNDS rounds.",
+        "demonstrations and retrain from the previous weights (a controller trained on a "
+        "frozen estimator's readings starts afresh each round, unless --keep-controller); "
+        "repeat for ROUNDS rounds.",
     )
     dagger.add_argument(
         "--checkpoint", type=_existing, required=True, help="the behaviour-cloned start"
@@ -1242,6 +1256,7 @@ def build_parser() -> argparse.ArgumentParser:
     dagger.add_argument("--seed", type=SEED, default=0)
     _add_state_feedback(dagger)
     _add_vehicle(dagger)
+    _add_keep_controller(dagger)
     _add_rollouts(dagger, every=2)
     _add_workers(dagger)
     dagger.add_argument("--no-progress", action="store_true")

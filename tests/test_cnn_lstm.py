@@ -795,6 +795,20 @@ def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path
     on_images = evaluate_loss(model, second, items, "cpu")
     estimates = {id(tiny_cache): readings.numpy()}
     assert evaluate_loss(model, second, items, "cpu", estimates) == pytest.approx(on_images, 1e-4)
+    # keep_controller fine-tunes the trained controller: one epoch at a vanishing rate
+    # leaves it as it was, where the default starts it afresh.
+    still = replace(second, epochs=1, lr=1e-12)
+    for keep, folder in ((True, "kept"), (False, "fresh")):
+        train(
+            [tiny_cache], still, tmp_path / folder, validation=0.0, progress=False,
+            init=tmp_path / "b" / "last.pt", keep_controller=keep,
+        )  # fmt: skip
+    kept, _ = load_checkpoint(tmp_path / "kept" / "last.pt")
+    fresh, _ = load_checkpoint(tmp_path / "fresh" / "last.pt")
+    for name, tensor in model.state_dict().items():
+        assert torch.allclose(kept.state_dict()[name], tensor, atol=1e-6), name
+    head = next(n for n in model.state_dict() if n.startswith("head.") and n.endswith("weight"))
+    assert not torch.allclose(fresh.state_dict()[head], model.state_dict()[head], atol=1e-3)
     with pytest.raises(ValueError, match="pose_bottleneck"):
         Recipe("bad", controller_poses="estimated", model=SMALL_POSE)
 

@@ -94,6 +94,7 @@ def train(
     keep_rollout_checkpoints: bool = False,
     resume: str | Path | None = None,
     init: str | Path | None = None,
+    keep_controller: bool = False,
     threads: int | None = None,
     camera: TopViewRenderer | None = None,
     view_pool: int = 0,
@@ -114,6 +115,9 @@ def train(
         resume: continue from a ``last.pt`` (model, optimizer, schedule, RNG, history).
         init: start from another checkpoint's weights (e.g. the previous DAgger round);
             of another architecture, the tensors whose names and shapes match.
+        keep_controller: for a recipe that trains the controller on the estimator's
+            readings, start the controller from ``init``'s weights too (fine-tuning it)
+            rather than afresh; the estimator stays frozen either way.
         camera: the recording vehicle's top-view camera at the caches' resolution
             (``vehicle.top_view_camera(side)``), for recipes that render views.
         view_pool: render that many views once and sample each batch's from them (0:
@@ -168,7 +172,7 @@ def train(
             )
     estimated = recipe.controller_poses == "estimated"
     if estimated:
-        _fresh_controller(model, recipe, init, skipped, resume is not None)
+        _fresh_controller(model, recipe, init, skipped, resume is not None, keep_controller)
     model.to(device)
     if world > 1:  # the same start everywhere, whatever each rank's initialization did
         for tensor in model.state_dict().values():
@@ -322,11 +326,16 @@ def train(
 
 
 def _fresh_controller(
-    model: CNNLSTM, recipe: Recipe, init: str | Path | None, skipped: list[str], resumed: bool
+    model: CNNLSTM,
+    recipe: Recipe,
+    init: str | Path | None,
+    skipped: list[str],
+    resumed: bool,
+    keep: bool = False,
 ) -> None:
     """For ``controller_poses="estimated"``: the estimator as ``init`` trained it, frozen;
-    the controller (velocity MLP, LSTM, head) initialised anew (``resumed``: both come
-    from the run's ``last.pt`` instead)."""
+    the controller (velocity MLP, LSTM, head) initialised anew, unless ``keep`` (``init``'s
+    controller, fine-tuned) or ``resumed`` (the run's ``last.pt`` holds both)."""
     if init is None and not resumed:
         raise ValueError(
             f"train: the {recipe.name} recipe trains the controller of a trained "
@@ -343,7 +352,7 @@ def _fresh_controller(
             f"train: {init} does not hold this recipe's estimator ({len(missing)} tensors "
             f"differ, e.g. {missing[0]}); init from a checkpoint of the pose-lstm recipe"
         )
-    for module in controller if not resumed else ():
+    for module in controller if not (resumed or keep) else ():
         for layer in module.modules():
             if isinstance(layer, (nn.Linear, nn.LSTM)):
                 layer.reset_parameters()
