@@ -260,6 +260,16 @@ def _add_workers(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_ema(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--ema",
+        type=FRACTION,
+        metavar="DECAY",
+        help="validate, roll out and keep the weights' exponential moving average over the "
+        "training steps (DECAY per step, e.g. 0.995) instead of the last step's weights",
+    )
+
+
 def _add_keep_controller(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--keep-controller",
@@ -621,6 +631,8 @@ def _train(args: argparse.Namespace) -> int:
         )
     if args.lr is not None:
         recipe = replace(recipe, lr=args.lr)
+    if args.ema is not None:
+        recipe = replace(recipe, ema=args.ema)
     if rank == 0:  # one process builds a missing cache, the others then open it
         caches = _open_caches(args.datasets, recipe.image_size, not args.no_progress)
     if world > 1:
@@ -700,7 +712,7 @@ def _dagger(args: argparse.Namespace) -> int:
         return 2
     _, payload = load_checkpoint(args.checkpoint)
     recipe = recipe_from_dict(payload["recipe"])
-    recipe = replace(recipe, lr=args.lr)
+    recipe = replace(recipe, lr=args.lr, ema=recipe.ema if args.ema is None else args.ema)
     situations = _situations(args)
     camera = _views_camera(vehicle, recipe)
     rollout = None  # the validation rollouts, on the rounds' executor when there is one
@@ -1217,6 +1229,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--init", type=_existing, metavar="CHECKPOINT", help="start from these weights"
     )
     _add_keep_controller(trainer)
+    _add_ema(trainer)
     trainer.add_argument(
         "--force", action="store_true", help="overwrite a training run already in --out"
     )
@@ -1257,6 +1270,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_state_feedback(dagger)
     _add_vehicle(dagger)
     _add_keep_controller(dagger)
+    _add_ema(dagger)
     _add_rollouts(dagger, every=2)
     _add_workers(dagger)
     dagger.add_argument("--no-progress", action="store_true")

@@ -19,6 +19,7 @@ from forkctl.learning.cnn_lstm import (  # noqa: E402
     save_checkpoint,
 )
 from forkctl.learning.cnn_lstm.batches import RunChunks  # noqa: E402
+from forkctl.learning.cnn_lstm.model import read_payload  # noqa: E402
 from forkctl.learning.cnn_lstm.recipes import Recipe  # noqa: E402
 from forkctl.learning.cnn_lstm.train import train  # noqa: E402
 from forkctl.sim.camera import TopViewCamera  # noqa: E402
@@ -164,8 +165,10 @@ def test_a_tiny_dataset_is_overfit_in_seconds(tmp_path, tiny_cache):
     assert payload["recipe"]["name"] == "test" and (tmp_path / "run" / "log.csv").exists()
 
 
-def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
-    recipe = tiny_recipe("test", epochs=4, batch_size=2)
+@pytest.mark.parametrize("ema", [0.0, 0.9])
+def test_training_resumes_where_it_stopped(tmp_path, tiny_cache, ema):
+    """With ``ema`` the validation loss is the moving average's, so it resumes too."""
+    recipe = tiny_recipe("test", epochs=4, batch_size=2, ema=ema)
     whole = train([tiny_cache], recipe, tmp_path / "a", validation=0.25, progress=False)
     train([tiny_cache], recipe, tmp_path / "b", epochs=2, validation=0.25, progress=False)
     resumed = train(
@@ -177,9 +180,16 @@ def test_training_resumes_where_it_stopped(tmp_path, tiny_cache):
         resume=tmp_path / "b" / "last.pt",
     )
     assert len(resumed.history) == 4
-    assert [r["train_loss"] for r in resumed.history] == pytest.approx(
-        [r["train_loss"] for r in whole.history], rel=1e-5
-    )
+    for key in ("train_loss", "val_loss"):
+        assert [r[key] for r in resumed.history] == pytest.approx(
+            [r[key] for r in whole.history], rel=1e-5
+        )
+    payload = read_payload(tmp_path / "b" / "last.pt")  # the average is what it keeps
+    if ema:
+        trained = payload["training_state_dict"]
+        assert any(not torch.equal(v, trained[k]) for k, v in payload["state_dict"].items())
+    else:
+        assert "training_state_dict" not in payload
 
 
 def test_rollout_success_then_clean_success_pick_the_checkpoint_and_rollout_epochs_are_kept(

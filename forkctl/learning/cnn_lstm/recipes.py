@@ -54,6 +54,7 @@ class Recipe:
     batch_size: int = 16  # sequences (stateful: runs) per batch
     stateful: bool = True  # truncated BPTT through whole runs, else shuffled windows
     grad_clip: float | None = 1.0
+    ema: float = 0.0  # per-step decay of the weights' moving average, validated and kept (0: off)
     pose_weight: float = 0.0  # weight of the pose head's MSE beside the commands' MSE
     pose_views: int = 0  # rendered views per batch for the pose head (``PoseViews``)
     view_scale: tuple[float, float, float] = (0.3, 0.5, 10.0)  # PoseViews: m, m, degrees
@@ -75,6 +76,8 @@ class Recipe:
             raise ValueError("Recipe.pose_views needs pose_weight > 0")
         if self.pose_teacher and not (self.model.pose_bottleneck and self.pose_weight > 0):
             raise ValueError("Recipe.pose_teacher needs pose_weight > 0 and a pose_bottleneck")
+        if not 0.0 <= self.ema < 1.0:
+            raise ValueError(f"Recipe.ema must be in [0, 1), got {self.ema}")
         if self.pose_noise < 0 or self.pose_frames < 0:
             raise ValueError("Recipe.pose_noise and pose_frames must be ≥ 0")
         if self.controller_poses not in ("recorded", "estimated"):

@@ -181,6 +181,8 @@ def train(
     if estimated:  # the frozen estimator's readings of every frame, once
         estimates = {id(c): estimator_readings(model, c, device, progress) for c in caches}
     optimizer = _optimizer(recipe, model)
+    averaged = _moving_average(model, recipe.ema)
+    judged = model if averaged is None else averaged.module  # validated, rolled out, kept
     epoch_frames = frames_per_epoch(recipe, train_items)
     views = None
     if recipe.pose_views:
@@ -213,7 +215,10 @@ def train(
     start_epoch, best, best_epoch = 0, {"success": -1.0, "val_loss": math.inf}, -1
     if resume is not None:
         payload = read_payload(resume)
-        model.load_state_dict(payload["state_dict"])
+        model.load_state_dict(payload.get("training_state_dict", payload["state_dict"]))
+        if averaged is not None:
+            averaged.module.load_state_dict(payload["state_dict"])
+            averaged.n_averaged.fill_(payload.get("averaged_steps", 0))
         optimizer.load_state_dict(payload["optimizer"])
         rng.bit_generator.state = payload["rng"]
         torch.set_rng_state(payload["torch_rng"])
@@ -255,6 +260,8 @@ def train(
             if recipe.grad_clip:
                 nn.utils.clip_grad_norm_(model.parameters(), recipe.grad_clip)
             optimizer.step()
+            if averaged is not None:
+                averaged.update_parameters(model)
             for name, value in parts.items():
                 losses.setdefault(name, []).append(value)
             frames += done
@@ -267,7 +274,7 @@ def train(
             "epoch": epoch + 1,
             "train_loss": float(np.mean(losses["command"])),
             "val_loss": (
-                evaluate_loss(model, recipe, val_items, device, estimates)
+                evaluate_loss(judged, recipe, val_items, device, estimates)
                 if val_items
                 else math.nan
             ),
@@ -278,12 +285,12 @@ def train(
             "frames_per_s": frames / (time.perf_counter() - t0),
         }
         if rollout is not None and ((epoch + 1) % rollout_every == 0 or epoch + 1 == epochs):
-            model.eval()
-            row.update({f"rollout_{k}": v for k, v in rollout(model).items()})
+            judged.eval()
+            row.update({f"rollout_{k}": v for k, v in rollout(judged).items()})
             if keep_rollout_checkpoints:
                 save_checkpoint(
                     out / f"epoch_{epoch + 1:03d}.pt",
-                    model,
+                    judged,
                     recipe=recipe_dict(recipe),
                     epoch=epoch,
                     row=dict(row),
@@ -303,12 +310,19 @@ def train(
                 }
                 best_epoch = epoch + 1
                 save_checkpoint(
-                    out / "best.pt", model, recipe=recipe_dict(recipe), epoch=epoch, row=row
+                    out / "best.pt", judged, recipe=recipe_dict(recipe), epoch=epoch, row=row
                 )
         _write_csv(log, history)
+        averaging = {}  # what resuming needs besides the average: the trained weights
+        if averaged is not None:
+            averaging = {
+                "training_state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+                "averaged_steps": int(averaged.n_averaged),
+            }
         save_checkpoint(
             out / "last.pt",
-            model,
+            judged,
+            **averaging,
             recipe=recipe_dict(recipe),
             epoch=epoch,
             optimizer=optimizer.state_dict(),
@@ -323,6 +337,18 @@ def train(
     if world > 1:
         torch.distributed.barrier()
     return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
+
+
+def _moving_average(model: nn.Module, decay: float):
+    """The weights' exponential moving average over the training steps (``decay`` per step;
+    buffers follow the model), or ``None`` for ``decay == 0``. One epoch's closed-loop
+    success swings by several points between neighbouring epochs of the same run; the
+    average drives as the trajectory around it does, rather than as its last step."""
+    if not decay:
+        return None
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 def _fresh_controller(
