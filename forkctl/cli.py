@@ -249,9 +249,9 @@ def _situations(args: argparse.Namespace) -> tuple[Situation, ...]:
     return GRIDS[args.grid]
 
 
-def _add_workers(parser: argparse.ArgumentParser) -> None:
+def _add_workers(parser: argparse.ArgumentParser, default: str = "all cores") -> None:
     parser.add_argument(
-        "--workers", type=SEED, help="processes (0: in this process); default all cores"
+        "--workers", type=SEED, help=f"processes (0: in this process); default {default}"
     )
     parser.add_argument(
         "--executor",
@@ -607,7 +607,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
     from forkctl.learning.cnn_lstm.recipes import RECIPES
-    from forkctl.learning.cnn_lstm.train import distributed_rank, train
+    from forkctl.learning.cnn_lstm.train import distributed_rank
 
     if args.nproc > 1:
         return _torchrun(args.nproc, args.argv)
@@ -644,24 +644,9 @@ def _train(args: argparse.Namespace) -> int:
     if not sum(len(cache) for cache in caches):
         raise UserError(f"{', '.join(args.datasets)}: no usable runs to train on")
     camera = _views_camera(vehicle, recipe)
-    result = train(
-        caches,
-        recipe,
-        args.out,
-        epochs=args.epochs,
-        seed=args.seed,
-        device=args.device,
-        rollout=_rollout(args, _placements(caches), vehicle),
-        rollout_every=args.rollout_every,
-        keep_rollout_checkpoints=args.keep_rollout_checkpoints,
-        resume=args.resume,
-        init=args.init,
-        keep_controller=args.keep_controller,
-        threads=args.threads,
-        camera=camera,
-        view_pool=args.view_pool,
-        progress=not args.no_progress,
-    )
+    lead = rank == 0  # the one process that rolls out
+    with _executor(args.workers if lead else None, args.executor if lead else None) as pool:
+        result = _train_run(args, caches, recipe, vehicle, camera, pool)
     if rank > 0:
         return 0
     save_learning_curve(
@@ -695,6 +680,30 @@ def _torchrun(nproc: int, argv: list[str]) -> int:
     command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
     command += [f"--nproc-per-node={nproc}", "-m", "forkctl", *argv]
     return subprocess.call(command)
+
+
+def _train_run(args: argparse.Namespace, caches, recipe, vehicle, camera, executor):
+    """``forkctl train``'s training, its validation rollouts on ``executor`` if given."""
+    from forkctl.learning.cnn_lstm.train import train
+
+    return train(
+        caches,
+        recipe,
+        args.out,
+        epochs=args.epochs,
+        seed=args.seed,
+        device=args.device,
+        rollout=_rollout(args, _placements(caches), vehicle, executor),
+        rollout_every=args.rollout_every,
+        keep_rollout_checkpoints=args.keep_rollout_checkpoints,
+        resume=args.resume,
+        init=args.init,
+        keep_controller=args.keep_controller,
+        threads=args.threads,
+        camera=camera,
+        view_pool=args.view_pool,
+        progress=not args.no_progress,
+    )
 
 
 def _dagger(args: argparse.Namespace) -> int:
@@ -1219,6 +1228,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_vehicle(trainer)
     _add_rollouts(trainer, every=1)
+    _add_workers(trainer, default="this process (for the validation rollouts)")
     trainer.add_argument(
         "--keep-rollout-checkpoints",
         action="store_true",
@@ -1272,7 +1282,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_keep_controller(dagger)
     _add_ema(dagger)
     _add_rollouts(dagger, every=2)
-    _add_workers(dagger)
+    _add_workers(dagger, default="this process")
     dagger.add_argument("--no-progress", action="store_true")
     dagger.set_defaults(run=_dagger)
 

@@ -128,6 +128,35 @@ def test_validation_rollouts_on_a_process_pool_drive_as_in_this_process():
     assert pooled == here
 
 
+def test_train_workers_drive_the_validation_rollouts_as_this_process_does(
+    tmp_path, tiny_cache, monkeypatch
+):
+    import csv
+
+    import forkctl.learning.cnn_lstm.train as training
+    from forkctl.cli import main
+
+    pools = []  # the executor each command's rollouts were given
+
+    def spy(*args, executor=None, **kwargs):
+        pools.append(executor)
+        return make_rollout(*args, executor=executor, **kwargs)
+
+    make_rollout = training.make_rollout
+    monkeypatch.setattr(training, "make_rollout", spy)
+    dataset = tiny_cache.root.parents[1]  # the cache lies in DATASET/.cache/KEY
+    argv = ["train", str(dataset), "--recipe", "bc", "--epochs", "1", "--rollouts", "2"]
+    rows = []
+    for folder, workers in (("here", []), ("pool", ["--workers", "2"])):
+        out = tmp_path / folder
+        assert main([*argv, *workers, "--out", str(out), "--no-progress"]) == 0
+        with open(out / "log.csv") as log:
+            rows.append(next(csv.DictReader(log)))
+    keys = ("rollout_success", "rollout_clean_success", "rollout_steps")
+    assert rows[0]["rollout_steps"] and [rows[0][k] for k in keys] == [rows[1][k] for k in keys]
+    assert pools[0] is None and pools[1] is not None
+
+
 @pytest.fixture(scope="module")
 def tiny_cache(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny") / "ds"
