@@ -68,6 +68,16 @@ FRACTION = _number(float, 0.0, 1.0)
 """A finite float in [0, 1]."""
 
 
+def _decay(text: str) -> float:
+    """``--ema``: a fraction below 1 (at 1 the average would never move)."""
+    value = FRACTION(text)
+    if value >= 1.0:
+        raise argparse.ArgumentTypeError(
+            f"must be below 1 (at 1 the average never moves), got {text}"
+        )
+    return value
+
+
 def _crop(text: str) -> str | tuple[float, ...]:
     """``--crop``: 'square' or four fractions TOP,LEFT,HEIGHT,WIDTH inside the image."""
     if text == "square":
@@ -263,7 +273,7 @@ def _add_workers(parser: argparse.ArgumentParser, default: str = "all cores") ->
 def _add_ema(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ema",
-        type=FRACTION,
+        type=_decay,
         metavar="DECAY",
         help="validate, roll out and keep the weights' exponential moving average over the "
         "training steps (DECAY per step, e.g. 0.995) instead of the last step's weights",

@@ -563,6 +563,7 @@ def test_the_staging_lead_reaches_the_expert():
     [
         ["eval", "--grid", "domain", "--samples", "0"],
         ["train", ".", "--out", "x", "--epochs", "0"],
+        ["train", ".", "--out", "x", "--ema", "1"],
         ["import-bag", ".", "--out", "x", "--rate", "1e10"],
         ["dagger", "--checkpoint", ".", "--demos", ".", "--out", "x", "--beta", "nan"],
         ["demos", "--out", "x", "--command-noise", "-1"],
