@@ -27,9 +27,11 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def _number(kind: type, low: float | None = None, high: float | None = None, above=False):
+def _number(
+    kind: type, low: float | None = None, high: float | None = None, above=False, below=False
+):
     """An argparse type: a finite ``kind`` (int or float) in [low, high] (low excluded
-    when ``above``), so that no option can silently switch off a check."""
+    when ``above``, high when ``below``), so that no option can silently switch off a check."""
 
     def parse(text: str):
         try:
@@ -38,13 +40,13 @@ def _number(kind: type, low: float | None = None, high: float | None = None, abo
             raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
         finite = kind is int or math.isfinite(value)
         low_ok = low is None or (value > low if above else value >= low)
-        if not (finite and low_ok and (high is None or value <= high)):
-            bound = {True: ">", False: "≥"}[above]
+        high_ok = high is None or (value < high if below else value <= high)
+        if not (finite and low_ok and high_ok):
             where = " and ".join(
                 part
                 for part in (
-                    low is not None and f"{bound} {low:g}",
-                    high is not None and f"≤ {high:g}",
+                    low is not None and f"{'>' if above else '≥'} {low:g}",
+                    high is not None and f"{'<' if below else '≤'} {high:g}",
                 )
                 if part
             )
@@ -66,16 +68,8 @@ POSITIVE = _number(float, 0.0, above=True)
 """A finite float > 0."""
 FRACTION = _number(float, 0.0, 1.0)
 """A finite float in [0, 1]."""
-
-
-def _decay(text: str) -> float:
-    """``--ema``: a fraction below 1 (at 1 the average would never move)."""
-    value = FRACTION(text)
-    if value >= 1.0:
-        raise argparse.ArgumentTypeError(
-            f"must be below 1 (at 1 the average never moves), got {text}"
-        )
-    return value
+DECAY = _number(float, 0.0, 1.0, below=True)
+"""A per-step decay: a finite float in [0, 1) (at 1 nothing would ever move)."""
 
 
 def _crop(text: str) -> str | tuple[float, ...]:
@@ -273,7 +267,7 @@ def _add_workers(parser: argparse.ArgumentParser, default: str = "all cores") ->
 def _add_ema(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ema",
-        type=_decay,
+        type=DECAY,
         metavar="DECAY",
         help="validate, roll out and keep the weights' exponential moving average over the "
         "training steps (DECAY per step, e.g. 0.995) instead of the last step's weights",
