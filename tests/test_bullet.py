@@ -132,6 +132,15 @@ def test_the_top_view_is_the_kinematic_camera_s_window():
         assert (difference > 60).sum() < 128  # edge pixels: under 0.5 % of 25 600
 
 
+def test_the_view_of_the_mirrored_scene_is_the_view_flipped_left_right():
+    from test_camera import SCENES, mirrored_scene
+
+    camera = BulletSim(render=False).top_view_camera(160)
+    for truck, pallet in SCENES:
+        view = camera.render(truck, pallet)
+        assert np.array_equal(camera.render(*mirrored_scene(truck, pallet)), view[:, ::-1])
+
+
 def test_observations_carry_the_selected_camera():
     top = BulletSim(noise=False, resolution=96)
     mast = BulletSim(noise=False, camera="mast", resolution=96)

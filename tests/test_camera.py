@@ -15,6 +15,26 @@ def pallet_mask(image: np.ndarray, background: np.ndarray) -> np.ndarray:
     return np.any(image != background, axis=-1)
 
 
+def mirrored_scene(truck: Pose2D, pallet: Pose2D) -> tuple[Pose2D, Pose2D]:
+    """The scene reflected in the world's x axis: every y and yaw negated."""
+    return Pose2D(truck.x, -truck.y, -truck.yaw), Pose2D(pallet.x, -pallet.y, -pallet.yaw)
+
+
+SCENES = [
+    (Pose2D(0.3, 0.2, 0.4), Pose2D(6.0, 2.5, 0.9)),
+    (Pose2D(0.0, 0.0, 0.0), Pose2D(6.0, 0.3, 0.1)),
+    (START_POSE, Situation(5.0, -10.0, -45.0).pallet_pose),
+]
+
+
+def test_the_view_of_the_mirrored_scene_is_the_view_flipped_left_right():
+    camera = TopViewCamera(resolution=160)
+    for truck, pallet in SCENES:
+        view = camera.render(truck, pallet)
+        assert np.array_equal(camera.render(*mirrored_scene(truck, pallet)), view[:, ::-1])
+        assert not np.array_equal(view, view[:, ::-1])  # the scene itself is not symmetric
+
+
 def test_camera_puts_the_pallet_where_geometry_says():
     camera = TopViewCamera(resolution=320)
     truck = Pose2D(2.0, -1.0, 0.4)

@@ -1,5 +1,6 @@
 """The CNN-LSTM policy: shapes, bounds, state, training, checkpoints, ONNX, DAgger."""
 
+import importlib.util
 from dataclasses import replace
 from functools import partial
 
@@ -155,6 +156,36 @@ def test_train_workers_drive_the_validation_rollouts_as_this_process_does(
     keys = ("rollout_success", "rollout_clean_success", "rollout_steps")
     assert rows[0]["rollout_steps"] and [rows[0][k] for k in keys] == [rows[1][k] for k in keys]
     assert pools[0] is None and pools[1] is not None
+
+
+def test_mirror_average_drives_the_validation_rollouts_as_the_registered_policy_drives(
+    tmp_path, tiny_cache, monkeypatch
+):
+    import forkctl.learning.cnn_lstm.train as training
+    from forkctl.bench.registry import resolve_factory
+    from forkctl.cli import main
+
+    driven = []  # mirror_average of each policy the rollouts built
+
+    def spy(*args, **kwargs):
+        driven.append(kwargs.get("mirror_average", False))
+        return policy(*args, **kwargs)
+
+    policy = training.CNNLSTMPolicy
+    monkeypatch.setattr(training, "CNNLSTMPolicy", spy)
+    dataset = tiny_cache.root.parents[1]
+    argv = ["train", str(dataset), "--recipe", "bc", "--epochs", "1", "--rollouts", "2"]
+    for folder, flag in (("direct", []), ("mirrored", ["--mirror-average"])):
+        assert main([*argv, *flag, "--out", str(tmp_path / folder), "--no-progress"]) == 0
+    assert driven == [False, True]
+    save_checkpoint(tmp_path / "m.pt", CNNLSTM(SMALL))
+    for name in ("cnn-lstm", "cnn-mlp"):
+        assert resolve_factory(name)(checkpoint=str(tmp_path / "m.pt")).mirror_average
+    if importlib.util.find_spec("onnxruntime"):
+        from forkctl.learning.cnn_lstm.onnx import export_onnx
+
+        onnx = export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
+        assert resolve_factory("onnx")(checkpoint=str(onnx)).mirror_average
 
 
 @pytest.fixture(scope="module")
@@ -374,16 +405,51 @@ def test_spatial_softmax_finds_a_peak_with_sub_pixel_precision():
         CNNLSTMConfig(readout="pool")
 
 
+def _mirrored(observation: Observation) -> Observation:
+    """The observation of the mirror-image run: the view flipped left-right, yaw rate negated."""
+    twist = Twist(observation.twist.linear, -observation.twist.angular)
+    return Observation(observation.image[:, ::-1].copy(), twist, observation.time)
+
+
 @EVERY_KIND
-def test_onnx_equals_torch_over_a_whole_episode(tmp_path, config):
+def test_the_mirror_averaged_policy_commands_the_mirror_image_of_what_it_sees(config):
+    torch.manual_seed(3)
+    model = CNNLSTM(config)
+    direct, mirror = (CNNLSTMPolicy(model=model, device="cpu", mirror_average=True) for _ in "ab")
+    plain, plain_mirror = (CNNLSTMPolicy(model=model, device="cpu") for _ in "ab")
+    sim = KinematicSim(camera=TopViewCamera(resolution=64))  # resized to 32² by the policies
+    observation = sim.reset(KNOWN[5], seed=0)
+    worst_symmetry = worst_average = plain_asymmetry = 0.0
+    for _ in range(80):
+        seen, mirrored = observation.without_privileged(), _mirrored(observation)
+        a, b = direct.act(seen), mirror.act(mirrored)
+        worst_symmetry = max(worst_symmetry, abs(a.speed - b.speed), abs(a.steer + b.steer))
+        p, q = plain.act(seen), plain_mirror.act(mirrored)
+        plain_asymmetry = max(plain_asymmetry, abs(p.steer + q.steer))
+        average = Command((p.speed + q.speed) / 2, (p.steer - q.steer) / 2)
+        worst_average = max(
+            worst_average, abs(a.speed - average.speed), abs(a.steer - average.steer)
+        )
+        result = sim.step(a)
+        observation = result.observation
+        if result.done:
+            break
+    assert worst_symmetry < 1e-6  # speed kept, steering mirrored, step for step
+    assert worst_average < 1e-6  # the two streams' states are carried apart
+    assert plain_asymmetry > 1e-3  # the network alone is not symmetric
+
+
+@EVERY_KIND
+@pytest.mark.parametrize("mirror_average", [False, True], ids=["direct", "mirror-averaged"])
+def test_onnx_equals_torch_over_a_whole_episode(tmp_path, config, mirror_average):
     pytest.importorskip("onnxruntime")
     from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
 
     torch.manual_seed(3)
     save_checkpoint(tmp_path / "m.pt", CNNLSTM(config))
     export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
-    torch_policy = CNNLSTMPolicy(tmp_path / "m.pt", device="cpu")
-    onnx_policy = OnnxPolicy(tmp_path / "m.onnx")
+    torch_policy = CNNLSTMPolicy(tmp_path / "m.pt", device="cpu", mirror_average=mirror_average)
+    onnx_policy = OnnxPolicy(tmp_path / "m.onnx", mirror_average=mirror_average)
     sim = KinematicSim(camera=TopViewCamera(resolution=64))  # resized to 32² by both
     observation = sim.reset(KNOWN[5], seed=0)
     worst = 0.0

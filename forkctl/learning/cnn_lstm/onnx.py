@@ -24,6 +24,10 @@ import numpy as np
 from forkctl.imaging import resize_area
 from forkctl.types import CheckpointError, Command, Observation
 
+MIRROR = np.array([1.0, -1.0], np.float32)
+"""Signs that mirror a twist ``(linear, angular)`` or a command ``(speed, steer)``
+left-right."""
+
 
 def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Path:
     """Write one step of the checkpoint's policy as an ONNX graph to ``out``."""
@@ -76,11 +80,15 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
 
 
 class OnnxPolicy:
-    """The exported CNN-LSTM as a ``Policy`` on onnxruntime (one thread by default)."""
+    """The exported CNN-LSTM as a ``Policy`` on onnxruntime (one thread by default).
+
+    ``mirror_average`` drives the graph a second time on the mirrored view, as
+    ``CNNLSTMPolicy``'s does, and averages the two commands.
+    """
 
     uses_privileged = False
 
-    def __init__(self, path: str | Path, threads: int = 1) -> None:
+    def __init__(self, path: str | Path, threads: int = 1, mirror_average: bool = False) -> None:
         import onnxruntime
 
         options = onnxruntime.SessionOptions()
@@ -102,25 +110,39 @@ class OnnxPolicy:
         self.state_shape = tuple(
             meta.get("state_shape", (meta["lstm_layers"], 1, meta["lstm_hidden"]))
         )
+        self.mirror_average = mirror_average
         self.reset()
 
     def reset(self) -> None:
-        self.h = np.zeros(self.state_shape, np.float32)
-        self.c = np.zeros(self.state_shape, np.float32)
+        # One (h, c) per stream: the direct one and, with mirror_average, the mirrored one.
+        self.states = [
+            (np.zeros(self.state_shape, np.float32), np.zeros(self.state_shape, np.float32))
+            for _ in range(2 if self.mirror_average else 1)
+        ]
 
     def step(self, image: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """One step on raw arrays: ``image (H, W, 3) uint8``, ``twist (2,)`` → ``(2,)``."""
         if image.shape[:2] != (self.image_size, self.image_size):
             image = resize_area(image[None], (self.image_size, self.image_size))[0]
-        command, self.h, self.c = self.session.run(
+        twist = np.asarray(twist, np.float32).reshape(2)
+        command = self._run(0, image, twist)
+        if not self.mirror_average:
+            return command
+        mirrored = self._run(1, image[:, ::-1], twist * MIRROR)
+        return (command + mirrored * MIRROR) / 2
+
+    def _run(self, stream: int, image: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """One step of the graph on ``stream``'s state (the graph is traced for batch 1)."""
+        command, h, c = self.session.run(
             None,
             {
                 "image": np.ascontiguousarray(image.transpose(2, 0, 1)[None]),
-                "twist": np.asarray(twist, np.float32).reshape(1, 2),
-                "h": self.h,
-                "c": self.c,
+                "twist": twist.reshape(1, 2),
+                "h": self.states[stream][0],
+                "c": self.states[stream][1],
             },
         )
+        self.states[stream] = (h, c)
         return command[0]
 
     def act(self, observation: Observation) -> Command:
@@ -129,8 +151,9 @@ class OnnxPolicy:
         return Command(speed, steer)
 
 
-def onnx_policy(checkpoint: str | None = None) -> OnnxPolicy:
-    """The ``onnx`` policy (``forkctl eval --policy onnx --checkpoint FILE.onnx``)."""
+def onnx_policy(checkpoint: str | None = None, mirror_average: bool = True) -> OnnxPolicy:
+    """The ``onnx`` policy (``forkctl eval --policy onnx --checkpoint FILE.onnx``),
+    mirror-averaged as the ``cnn-lstm`` policy is."""
     if checkpoint is None:
         raise ValueError("the onnx policy needs --checkpoint FILE.onnx (forkctl export-onnx)")
-    return OnnxPolicy(checkpoint)
+    return OnnxPolicy(checkpoint, mirror_average=mirror_average)
