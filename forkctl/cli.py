@@ -296,6 +296,12 @@ def _add_rollouts(parser: argparse.ArgumentParser, every: int) -> None:
     parser.add_argument(
         "--rollout-every", type=COUNT, default=every, help="epochs between rollouts"
     )
+    parser.add_argument(
+        "--mirror-average",
+        action="store_true",
+        help="drive the validation rollouts mirror-averaged, as the registered cnn-lstm "
+        "policy drives (default: the network alone)",
+    )
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -589,7 +595,7 @@ def _rollout(
             print("no recorded placements in the datasets: validating on the whole domain")
     situations = domain.stratified(args.rollouts, seed=args.rollout_seed)
     episodes = [(s, 10_000 + k) for k, s in enumerate(situations)]
-    return make_rollout(vehicle, episodes, executor=executor)
+    return make_rollout(vehicle, episodes, executor=executor, mirror_average=args.mirror_average)
 
 
 def _views_camera(vehicle, recipe):
@@ -1018,7 +1024,7 @@ def _training_results(path: Path, argv: Sequence[str]) -> dict:
     chosen = rollouts.parse_known_args(argv)[0]
     return {k: row[k] for k in keys if k in row} | {
         "rollouts": f"DOMAIN.stratified({chosen.rollouts}, seed={chosen.rollout_seed}), "
-        "attempt seeds 10000…"
+        "attempt seeds 10000…" + (", mirror-averaged" if chosen.mirror_average else "")
     }
 
 

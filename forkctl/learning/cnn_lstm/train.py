@@ -537,25 +537,29 @@ def make_rollout(
     episodes: Sequence[tuple],
     progress: bool = False,
     executor: Executor | None = None,
+    mirror_average: bool = False,
 ) -> Callable[[CNNLSTM], dict]:
     """A ``rollout`` for ``train``: closed-loop success and clean success (no contact
     with the pallet's solid parts) of the model on ``episodes`` (``(situation, seed)``
     pairs), driven on CPU in this process, or spread over ``executor`` (a process pool:
     ``vehicle_factory`` must then be picklable; each task gets the weights once and
-    drives a share of the episodes on one thread)."""
+    drives a share of the episodes on one thread). ``mirror_average``: driven as
+    ``CNNLSTMPolicy(mirror_average=True)`` drives."""
     vehicle = vehicle_factory() if executor is None else None
 
     def rollout(model: CNNLSTM) -> dict:
         model = copy.deepcopy(model).cpu()
         if executor is None:
             bar = tqdm(episodes, disable=not progress, desc="rollout", leave=False)
-            runs = _drive(model, vehicle, bar)
+            runs = _drive(model, vehicle, bar, mirror_average)
         else:
             weights = io.BytesIO()
             torch.save(model, weights)
             tasks = max(1, min(len(episodes), 4 * (getattr(executor, "_max_workers", 1) or 1)))
             shares = [episodes[k::tasks] for k in range(tasks)]
-            batches = [(weights.getvalue(), vehicle_factory, share) for share in shares]
+            batches = [
+                (weights.getvalue(), vehicle_factory, share, mirror_average) for share in shares
+            ]
             done = run_batches(_rollout_batch, batches, executor, progress, "rollout")
             runs = [run for share in done for run in share]
         n = max(1, len(runs))
@@ -568,17 +572,22 @@ def make_rollout(
     return rollout
 
 
-def _drive(model: CNNLSTM, vehicle, episodes: Iterable[tuple]) -> list[tuple[bool, bool, int]]:
+def _drive(
+    model: CNNLSTM, vehicle, episodes: Iterable[tuple], mirror_average: bool = False
+) -> list[tuple[bool, bool, int]]:
     """Success, clean success and steps of each of ``episodes``, driven by ``model``."""
-    policy = CNNLSTMPolicy(model=model, device="cpu", threads=None)
+    policy = CNNLSTMPolicy(model=model, device="cpu", threads=None, mirror_average=mirror_average)
     runs = (run_episode(policy, vehicle, situation, seed) for situation, seed in episodes)
     return [(r.success, r.clean_success, r.steps) for r in runs]
 
 
 def _rollout_batch(
-    weights: bytes, vehicle_factory: Callable[[], object], episodes: Sequence[tuple]
+    weights: bytes,
+    vehicle_factory: Callable[[], object],
+    episodes: Sequence[tuple],
+    mirror_average: bool = False,
 ) -> list[tuple[bool, bool, int]]:
     """``make_rollout``'s task on a worker: the model from ``weights``, its episodes' outcomes."""
     # The bytes are the model that make_rollout pickled in the training process, never a file.
     model = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=False)
-    return _drive(model, vehicle_factory(), episodes)
+    return _drive(model, vehicle_factory(), episodes, mirror_average)
