@@ -7,17 +7,21 @@ time. Registered policies (``forkctl eval --policy cnn-lstm``) load the shipped 
 no ``--checkpoint`` is given.
 
 The plan trains on MPC demonstrations over the whole documented domain (|x| ≤ 6 m,
-−12 ≤ y ≤ −8 m, |θ| ≤ 45°; ``DOMAIN.sample`` with seeds 1–5, and seed 8 for the
-CNN-LSTM's DAgger rounds), never on the held-out benchmark sample
+−12 ≤ y ≤ −8 m, |θ| ≤ 45°; ``DOMAIN.sample`` with seeds 1–5, and seeds 8 and 9 for
+the CNN-LSTM's DAgger rounds), never on the held-out benchmark sample
 (``forkctl.bench.suite.HELD_OUT_SEED``) and never selected on it: the training's
-validation rollouts use ``DOMAIN.stratified(40, seed=7)``.
+validation rollouts use ``DOMAIN.stratified(40, seed=7)`` (200 of them for the
+CNN-LSTM's last round).
 
-The shipped ``cnn-lstm`` is made in three stages. ``pose-lstm`` trains the pose-estimating
+The shipped ``cnn-lstm`` is made in four stages. ``pose-lstm`` trains the pose-estimating
 CNN and a controller on the recorded poses; ``pose-lstm-controller`` keeps that
 estimator and teaches a fresh controller on what the estimator reads in 900
 demonstrations; three DAgger rounds then let that controller drive 300 placements each
 and learn the state-feedback expert's labels of where it went, and the round with the
-best clean success on the validation rollouts ships. The 900 demonstrations
+best clean success on the validation rollouts is kept; one more round driven by it
+teaches a fresh controller with the weights' moving average, validated on 200
+mirror-averaged rollouts (``DOMAIN.stratified(200, seed=7)``), as the registered policy
+drives. The 900 demonstrations
 and the labels come from the state-feedback expert with a 0.25 m staging lead
 (``--staging-lead 0.25``), which straightens the truck before the tines enter: with the
 default 0.5 m and the driving style drawn per run, the demonstrations touch the pallet in
@@ -67,8 +71,8 @@ SHIPPED: dict[str, Shipped] = {
             "cnn_lstm.pt",
             "the paper's CNN-LSTM: a pose-estimating CNN and the speed's MLP into a 2-layer "
             "LSTM and an MLP head (recipe pose-lstm), on MPC demonstrations over the domain; "
-            "its controller retrained on the CNN's estimates and by DAgger (the cleanest of "
-            "three rounds)",
+            "its controller retrained on the CNN's estimates, by DAgger, and in one more "
+            "round with the weights' moving average; driven mirror-averaged",
         ),
         Shipped(
             "cnn-mlp",
@@ -149,6 +153,7 @@ _LABELLER = ("--staging-lead", "0.25")
 truck before the tines enter (clean in 91.5–92.2 % of its runs with styles drawn per run,
 against 82.5–85.0 % with the default 0.5 m lead)."""
 _DAGGER_BEST = "{work}/cnn_lstm_dagger/best.pt"  # the round kept for its clean success
+_AVERAGED_BEST = "{work}/cnn_lstm_averaged/best.pt"  # what ships as cnn_lstm.pt
 
 REBUILD: tuple[Step, ...] = (
     _demos("demonstrations", 300, "domain_fb"),
@@ -192,8 +197,25 @@ REBUILD: tuple[Step, ...] = (
         },
     ),
     Step(
+        "cnn-lstm averaged round",
+        ("dagger", "--checkpoint", _DAGGER_BEST)
+        + ("--demos", "{work}/domain900", "{work}/cnn_lstm_dagger/round_1/data")
+        + ("--grid", "domain", "--samples", "300", "--sample-seed", "9", "--rounds", "1")
+        + ("--beta", "0", "--episodes-per-round", "300", "--epochs-per-round", "20")
+        + ("--state-feedback", *_LABELLER, "--rollout-domain", "full", "--rollouts", "200")
+        + ("--mirror-average", "--ema", "0.995", "--lr", "1e-3", "--rollout-every", "2")
+        + ("--workers", "2", "--out", "{work}/cnn_lstm_averaged"),
+        {
+            "--samples": "3",
+            "--episodes-per-round": "3",
+            "--epochs-per-round": "1",
+            "--rollouts": "2",
+            "--rollout-every": "1",
+        },
+    ),
+    Step(
         "onnx",
-        ("export-onnx", _DAGGER_BEST, "{work}/cnn_lstm.onnx"),
+        ("export-onnx", _AVERAGED_BEST, "{work}/cnn_lstm.onnx"),
         {},
     ),
     Step(
@@ -231,10 +253,11 @@ _CNN_LSTM = (
     "demonstrations 900",
     "cnn-lstm controller",
     "cnn-lstm dagger",
+    "cnn-lstm averaged round",
 )
 
 OUTPUTS: dict[str, str] = {
-    "cnn_lstm.pt": _DAGGER_BEST,
+    "cnn_lstm.pt": _AVERAGED_BEST,
     "cnn_mlp.pt": "{work}/cnn_mlp/best.pt",
     "cnn_lstm.onnx": "{work}/cnn_lstm.onnx",
     "qhebb.npz": "{work}/qhebb_r4.npz",
