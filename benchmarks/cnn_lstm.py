@@ -7,7 +7,10 @@ the model's size) and one twist through the CNN, the velocity MLP, both LSTM lay
 the head, the LSTM state carried (no LSTM in ``pose-bottleneck``'s). Measured for the
 ``default``, ``pose``, ``pose-bottleneck`` and ``paper`` recipes' architectures (random
 weights: the rate does not depend on them) or for a given checkpoint, torch (inference
-mode) and onnxruntime interleaved, medians of 7 repeats. Training: frames/s of forward
+mode) and onnxruntime interleaved, medians of 7 repeats; then the policies' whole
+``act`` (resizing and state included), driven directly and mirror-averaged (the network
+on the view and on its mirror image, as the registered policies drive), side by side.
+Training: frames/s of forward
 + backward + AdamW step on 32-step chunks of 16 runs (the default recipe's batches), all
 cores; not for ``pose-bottleneck``, whose training runs the CNN on a fixed number of
 frames per batch (its ``log.csv`` has the rate). Goal: ≥ 1,000 Hz single-step.
@@ -24,9 +27,10 @@ import numpy as np
 import torch
 from _timing import pin_one_core, rates
 
-from forkctl.learning.cnn_lstm import CNNLSTM, load_checkpoint, save_checkpoint
+from forkctl.learning.cnn_lstm import CNNLSTM, CNNLSTMPolicy, load_checkpoint, save_checkpoint
 from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
 from forkctl.learning.cnn_lstm.recipes import RECIPES
+from forkctl.types import Observation, Twist
 
 STEPS = 200
 
@@ -48,6 +52,16 @@ def onnx_steps(policy: OnnxPolicy) -> int:
     twist = np.zeros(2)
     for _ in range(STEPS):
         policy.step(image, twist)
+    return STEPS
+
+
+def act_steps(policy) -> int:
+    """``STEPS`` calls of ``policy.act`` on one 160² view (the simulators' resolution)."""
+    image = np.random.default_rng(0).integers(0, 255, (160, 160, 3), dtype=np.uint8)
+    observation = Observation(image, Twist(0.5, 0.1), 0.0)
+    policy.reset()
+    for _ in range(STEPS):
+        policy.act(observation)
     return STEPS
 
 
@@ -108,6 +122,22 @@ def main() -> None:
                 f"parameters): torch {result['torch']:,.0f} Hz, "
                 f"onnxruntime {result['onnx']:,.0f} Hz"
             )
+            onnx_path = Path(tmp) / f"{Path(path).stem}.onnx"
+            policies = {
+                f"{runtime} {mode}": policy
+                for mode, mirror in (("direct", False), ("mirror-averaged", True))
+                for runtime, policy in (
+                    ("torch", CNNLSTMPolicy(model=model, device="cpu", mirror_average=mirror)),
+                    ("onnx", OnnxPolicy(onnx_path, mirror_average=mirror)),
+                )
+            }
+            acts = rates({key: lambda p=policy: act_steps(p) for key, policy in policies.items()})
+            for runtime in ("torch", "onnx"):
+                direct, mirrored = acts[f"{runtime} direct"], acts[f"{runtime} mirror-averaged"]
+                print(
+                    f"    {runtime} act: direct {direct:,.0f} Hz, mirror-averaged "
+                    f"{mirrored:,.0f} Hz ({mirrored / direct:.2f}×)"
+                )
         print(f"training, all {os.cpu_count()} cores, 16 × 32-step chunks per batch:")
         for name, rate in training.items():
             print(f"  {name}: {rate:,.0f} frames/s")
