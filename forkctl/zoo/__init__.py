@@ -78,9 +78,13 @@ SHIPPED: dict[str, Shipped] = {
             "cnn-mlp",
             "cnn_mlp.pt",
             "the memoryless variant: the same pose-estimating CNN and an MLP controller "
-            "(recipe pose-bottleneck), on the same demonstrations",
+            "(recipe pose-bottleneck), on the same demonstrations; driven mirror-averaged",
         ),
-        Shipped("onnx", "cnn_lstm.onnx", "the shipped cnn-lstm exported to ONNX"),
+        Shipped(
+            "onnx",
+            "cnn_lstm.onnx",
+            "the shipped cnn-lstm exported to ONNX; driven mirror-averaged",
+        ),
         Shipped(
             "qhebb",
             "qhebb.npz",
