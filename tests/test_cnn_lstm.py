@@ -322,21 +322,17 @@ def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, 
         "make_rollout",
         lambda _, episodes, **__: seen.extend(s for s, _ in episodes),
     )
-    _rollout(
-        Namespace(rollouts=12, rollout_seed=7, rollout_domain="data"), placements, KinematicSim
-    )
+    options = {"rollout_seed": 7, "mirror_average": False}
+    _rollout(Namespace(rollouts=12, rollout_domain="data", **options), placements, KinematicSim)
     assert len(seen) == 12
     xs, yaws = [p.x for p in placements], [p.yaw_deg for p in placements]
     assert all(min(xs) <= s.x <= max(xs) and s.y == -10.0 for s in seen)
     assert all(min(yaws) <= s.yaw_deg <= max(yaws) for s in seen)
     seen.clear()
-    _rollout(
-        Namespace(rollouts=12, rollout_seed=7, rollout_domain="full"), placements, KinematicSim
-    )
+    _rollout(Namespace(rollouts=12, rollout_domain="full", **options), placements, KinematicSim)
     assert len({s.y for s in seen}) == 12  # the whole domain: every distance differs
     assert (
-        _rollout(Namespace(rollouts=0, rollout_seed=7, rollout_domain="data"), [], KinematicSim)
-        is None
+        _rollout(Namespace(rollouts=0, rollout_domain="data", **options), [], KinematicSim) is None
     )
 
 
