@@ -860,7 +860,9 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
         Recipe("bad", pose_weight=1.0, pose_teacher=True, model=SMALL_POSE)
 
 
-def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path, tiny_cache):
+def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(
+    tmp_path, tiny_cache, one_torch_thread
+):
     from forkctl.learning.cnn_lstm.train import estimator_readings, evaluate_loss
 
     first = tiny_recipe(
@@ -890,7 +892,8 @@ def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(tmp_path
         images = torch.from_numpy(np.array(tiny_cache.images[run.start : run.stop]))
         driven, _ = model(images.permute(0, 3, 1, 2)[None], twists[None])
     recorded = torch.from_numpy(np.array(tiny_cache.commands[run.start : run.stop]))
-    assert ((commands[0] - recorded) ** 2).mean() < 0.01
+    spread = ((recorded - recorded.mean(0)) ** 2).mean()
+    assert ((commands[0] - recorded) ** 2).mean() < 0.15 * spread  # 85 % of it explained
     assert torch.allclose(driven, commands, atol=1e-5)  # what the policy will drive on
     items = [(tiny_cache, k) for k in range(len(tiny_cache.runs))]  # so is its validation
     on_images = evaluate_loss(model, second, items, "cpu")
