@@ -5,15 +5,15 @@
 One step is what ``CNNLSTMPolicy.act`` does per control period: one image (already at
 the model's size) and one twist through the CNN, the velocity MLP, both LSTM layers and
 the head, the LSTM state carried (no LSTM in ``pose-bottleneck``'s). Measured for the
-``default``, ``pose``, ``pose-bottleneck`` and ``paper`` recipes' architectures (random
-weights: the rate does not depend on them) or for a given checkpoint, torch (inference
-mode) and onnxruntime interleaved, medians of 7 repeats; then the policies' whole
-``act`` (resizing and state included), driven directly and mirror-averaged (the network
-on the view and on its mirror image, as the registered policies drive), side by side.
-Training: frames/s of forward
-+ backward + AdamW step on 32-step chunks of 16 runs (the default recipe's batches), all
-cores; not for ``pose-bottleneck``, whose training runs the CNN on a fixed number of
-frames per batch (its ``log.csv`` has the rate). Goal: ≥ 1,000 Hz single-step.
+architectures of the ``pose-lstm-controller`` (the shipped ``cnn-lstm``'s),
+``pose-bottleneck`` and ``paper`` recipes (random weights: the rate does not depend on
+them) or for a given checkpoint, torch (inference mode) and onnxruntime interleaved,
+medians of 7 repeats; then the policies' whole ``act`` (resizing and state included),
+driven directly and mirror-averaged (the network on the view and on its mirror image, as
+the registered policies drive), side by side. Training: frames/s of forward + backward +
+AdamW step on 32-step chunks of 16 runs (the default recipe's batches), all cores; not
+for ``pose-bottleneck``, whose training runs the CNN on a fixed number of frames per
+batch (its ``log.csv`` has the rate). Goal: ≥ 1,000 Hz single-step.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def main() -> None:
                 args.checkpoint,
             )
         else:
-            for name in ("default", "pose", "pose-bottleneck", "paper"):
+            for name in ("pose-lstm-controller", "pose-bottleneck", "paper"):
                 torch.manual_seed(0)
                 model = CNNLSTM(RECIPES[name].model).eval()
                 path = Path(tmp) / f"{name}.pt"
