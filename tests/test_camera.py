@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from forkctl import DOMAIN, GRIDS, KinematicSim, Pose2D, Situation, TopViewCamera
+from forkctl.sim.camera import CameraColours
 from forkctl.world import START_POSE, StartPerturbation
 
 FLOOR = np.array(TopViewCamera().colours.floor)
@@ -124,3 +125,13 @@ def test_pallet_leaving_the_view_renders_partially_without_error():
     for forward in (-0.5, 14.3, 14.8, 30.0):
         image = camera.render(Pose2D(0, 0, 0), Pose2D(forward, 7.4, 0.3))
         assert image.shape == (160, 160, 3)
+
+
+def test_cameras_of_one_configuration_share_their_static_layers_read_only():
+    a, b = TopViewCamera(resolution=64), TopViewCamera(resolution=64)
+    assert a._background is b._background and a._texture is b._texture
+    assert not a._background.flags.writeable and not a._texture.flags.writeable
+    other = TopViewCamera(resolution=64, colours=CameraColours(floor=(0, 0, 0)))
+    assert other._background is not a._background
+    assert tuple(other._background[0, 0, :3]) != tuple(a._background[0, 0, :3])
+    assert np.array_equal(TopViewCamera(resolution=64)._background, a._background)

@@ -4,16 +4,16 @@ The image is a square window of ``extent`` m fixed to the truck: row 0 lies fart
 ahead, column 0 on the truck's left, and the window reaches ``behind`` m behind the
 front axle so the truck's own tines and the front of its body are in view.
 
-How it renders fast and anti-aliased, by hand rather than with a 2-D library: the
-floor, the tines and the body never move in this frame, so they are drawn once at
-construction with exact pixel coverage. The only moving thing is the pallet. It is
-drawn once, at construction, into an RGBA texture in the pallet frame with exact
-texel coverage, 7 texels per pixel side, and box-filtered to the footprint of one
-image pixel; each frame then looks up, for every pixel centre within the pallet's
-bounding box (about 150 pixels at 160²), the texel it falls in, and composites it over
-the static layer. That is the pallet's exact pixel coverage up to a position error of
-at most 1/14 pixel and the small difference between a rotated and an axis-aligned
-pixel footprint, at a cost independent of the scene's detail. (OpenCV's
+How it renders fast and anti-aliased, by hand rather than with a 2-D library: the floor,
+the tines and the body never move in this frame, so they are drawn once (per
+configuration, shared by the process's cameras) with exact pixel coverage. The only
+moving thing is the pallet. It is drawn once, the same way, into an RGBA texture in the
+pallet frame with exact texel coverage, 7 texels per pixel side, and box-filtered to the
+footprint of one image pixel; each frame then looks up, for every pixel centre within
+the pallet's bounding box (about 150 pixels at 160²), the texel it falls in, and
+composites it over the static layer. That is the pallet's exact pixel coverage up to a
+position error of at most 1/14 pixel and the small difference between a rotated and an
+axis-aligned pixel footprint, at a cost independent of the scene's detail. (OpenCV's
 ``fillPoly`` would be about as fast but would add a dependency for a dozen rectangles.)
 The pallet occludes the tines, as its top deck does when the forks are inserted.
 """
@@ -63,6 +63,25 @@ def _paint(layer: np.ndarray, coverage: np.ndarray, colour: RGB) -> None:
     layer[..., 3:] = layer[..., 3:] * (1 - a) + a
 
 
+_LAYERS: dict[tuple, tuple] = {}
+
+
+def _layers(camera: TopViewCamera) -> tuple:
+    """The camera's static layer and pallet texture, drawn once per process for each
+    configuration (a vehicle per run builds its camera often) and shared read-only."""
+    key = tuple(
+        getattr(camera, name) for name in ("resolution", "extent", "behind", "params", "pallet")
+    ) + (camera.colours, camera._oversample)
+    if key not in _LAYERS:
+        background = camera._render_static()
+        texture = camera._render_pallet_texture(camera._oversample)
+        for array in (background, texture[0]):
+            array.setflags(write=False)
+        _LAYERS.clear()  # one configuration at a time is what runs use
+        _LAYERS[key] = background, texture
+    return _LAYERS[key]
+
+
 class TopViewCamera:
     """Renders the egocentric bird's-eye view of the truck's surroundings.
 
@@ -101,9 +120,9 @@ class TopViewCamera:
         self.pallet = pallet
         self.colours = colours
         self.pixel_size = extent / resolution
+        self._oversample = oversample
         self.forward_max = extent - behind
-        self._background = self._render_static()
-        self._texture, self._texel, self._texture_origin = self._render_pallet_texture(oversample)
+        self._background, (self._texture, self._texel, self._texture_origin) = _layers(self)
         self._texture_side = math.isqrt(self._texture.shape[0])
         self._pixel_index = (np.arange(resolution) + 0.5).astype(np.float32)
 
