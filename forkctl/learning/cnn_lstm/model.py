@@ -157,6 +157,7 @@ class CNNLSTM(nn.Module):
         self.register_buffer("twist_mean", torch.tensor(normalization.twist_mean))
         self.register_buffer("twist_std", torch.tensor(normalization.twist_std))
         self.register_buffer("twist_mask", torch.tensor([1.0, 0.0]), persistent=False)
+        self.register_buffer("mirror_twist", torch.tensor([1.0, -1.0]), persistent=False)
         self.cnn, flat = _cnn(config, config.image_size)
         self.image_head = nn.Sequential(nn.Linear(flat, config.image_features), nn.ReLU())
         features = config.image_features
@@ -217,21 +218,41 @@ class CNNLSTM(nn.Module):
         return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
 
     def encode(
-        self, images: torch.Tensor, twists: torch.Tensor
+        self, images: torch.Tensor, twists: torch.Tensor, mirror: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Per-frame LSTM inputs of images ``(..., 3, H, W)`` and twists ``(..., 2)``, and
-        the pose head's prediction ``(..., pose_width)`` (``None`` without a pose head)."""
+        the pose head's prediction ``(..., pose_width)`` (``None`` without a pose head).
+        ``mirror``: sequences ``(B, T, …)`` only; each also as its mirror image (see
+        ``read``), the twist's angular rate negated: ``2B`` sequences, sequence b's mirror
+        image after it."""
         lead = images.shape[:-3]
-        features, pose = self.read(images)
-        inputs = self._inputs(features, pose, twists.reshape(-1, 2))
-        return inputs.reshape(*lead, -1), None if pose is None else pose.reshape(*lead, -1)
+        features, pose = self.read(images, mirror)
+        twists = twists.reshape(-1, 2).float()
+        if not mirror:
+            inputs = self._inputs(features, pose, twists)
+            return inputs.reshape(*lead, -1), None if pose is None else pose.reshape(*lead, -1)
+        if len(lead) != 2:
+            raise ValueError(f"CNNLSTM.encode: mirror takes (B, T, 3, H, W) images, not {lead}")
+        inputs = self._inputs(features, pose, _interleave(twists, twists * self.mirror_twist))
 
-    def read(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        def sequences(rows: torch.Tensor) -> torch.Tensor:  # frame-interleaved → (2B, T, ·)
+            return rows.reshape(*lead, 2, -1).transpose(1, 2).reshape(2 * lead[0], lead[1], -1)
+
+        return sequences(inputs), None if pose is None else sequences(pose)
+
+    def read(
+        self, images: torch.Tensor, mirror: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The image features ``(N, F)`` and pose prediction ``(N, pose_width)`` (or
-        ``None``) of images ``(..., 3, H, W)``, flattened over the leading dimensions."""
+        ``None``) of images ``(..., 3, H, W)``, flattened over the leading dimensions.
+
+        ``mirror``: ``2N`` rows, each image's mirror image (flipped left-right: the top
+        view's columns are the truck's lateral axis) after it, read from the flipped
+        network inputs (pooled and cropped once, not twice)."""
         config = self.config
         x = images.reshape(-1, *images.shape[-3:])
-        x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
+        scale = 255.0 if x.dtype == torch.uint8 else 1.0
+        x = x.float()
         # Normalization is per-channel affine: it commutes with the crop and the area
         # filter, so it is applied after them, to fewer pixels.
         if config.fovea is not None:
@@ -241,14 +262,34 @@ class CNNLSTM(nn.Module):
                     f"got {tuple(x.shape[-2:])}"
                 )
             top, left, side = config.fovea
-            fovea = x[..., top : top + side, left : left + side]
-            fovea = self.fovea_head(self.fovea_cnn((fovea - self.image_mean) / self.image_std))
+            fovea = self._normalized(x[..., top : top + side, left : left + side], scale)
+            if mirror:  # the mirror image's patch: the mirrored columns' patch, flipped
+                right = x.shape[-1] - left
+                flipped = x[..., top : top + side, right - side : right].flip(-1)
+                fovea = _interleave(fovea, self._normalized(flipped, scale))
+            fovea = self.fovea_head(self.fovea_cnn(fovea))
         if x.shape[-1] != config.image_size or x.shape[-2] != config.image_size:
-            x = F.interpolate(x, size=(config.image_size,) * 2, mode="area")
-        features = self.image_head(self.cnn((x - self.image_mean) / self.image_std))
+            factor = x.shape[-1] // config.image_size
+            if x.shape[-1] == x.shape[-2] == factor * config.image_size:
+                # The area filter at a whole factor: the sum of the factor² shifted
+                # subsamplings (integers for a uint8 image: exact), then the mean.
+                shifts = [(i, j) for i in range(factor) for j in range(factor)]
+                total = x[..., ::factor, ::factor]
+                for i, j in shifts[1:]:
+                    total = total + x[..., i::factor, j::factor]
+                x = total / factor**2
+            else:
+                x = F.interpolate(x, size=(config.image_size,) * 2, mode="area")
+        x = self._normalized(x, scale)
+        if mirror:  # the area filter's blocks are symmetric: pooled then flipped
+            x = _interleave(x, x.flip(-1))
+        features = self.image_head(self.cnn(x))
         if config.fovea is not None:
             features = torch.cat([features, fovea], dim=-1)
         return features, None if self.pose_head is None else self.pose_head(features)
+
+    def _normalized(self, x: torch.Tensor, scale: float) -> torch.Tensor:
+        return (x / scale - self.image_mean) / self.image_std
 
     def _inputs(
         self, features: torch.Tensor | None, pose: torch.Tensor | None, twists: torch.Tensor
@@ -293,19 +334,34 @@ class CNNLSTM(nn.Module):
         twists: torch.Tensor,
         state: State | None = None,
         with_pose: bool = False,
+        mirror: bool = False,
     ):
-        inputs, pose = self.encode(images, twists)
+        inputs, pose = self.encode(images, twists, mirror)
         output, state = self._recur(inputs, state)
         commands = torch.tanh(self.head(output))
         return (commands, state, pose) if with_pose else (commands, state)
 
     def step(
-        self, image: torch.Tensor, twist: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+        self,
+        image: torch.Tensor,
+        twist: torch.Tensor,
+        h: torch.Tensor,
+        c: torch.Tensor,
+        mirror: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One control step with explicit state (the ONNX graph): ``image (B, 3, H, W)``,
-        ``twist (B, 2)``, ``h, c (layers, B, hidden)`` → ``command (B, 2), h, c``."""
-        commands, (h, c) = self.forward(image[:, None], twist[:, None], (h, c))
+        ``twist (B, 2)``, ``h, c (layers, B, hidden)`` → ``command (B, 2), h, c``.
+        ``mirror``: each image also drives its mirror image (``read``) with the angular
+        rate negated, in row ``2i + 1`` after image i's row ``2i``: ``h, c`` and the
+        commands have ``2B`` rows (the mirrored rows' commands as the network gave them,
+        not mirrored back)."""
+        commands, (h, c) = self.forward(image[:, None], twist[:, None], (h, c), mirror=mirror)
         return commands[:, 0], h, c
+
+
+def _interleave(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Rows ``a[0], b[0], a[1], b[1], …`` of two equal-shaped ``(N, …)`` tensors."""
+    return torch.stack([a, b], dim=1).reshape(-1, *a.shape[1:])
 
 
 class StepModule(nn.Module):
