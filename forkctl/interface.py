@@ -14,6 +14,7 @@ Any policy drives any vehicle through these, and the benchmark knows nothing els
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from forkctl.types import Command, Observation, StepResult
@@ -105,6 +106,18 @@ class Policy(Protocol):
     A policy that needs the ground truth (an expert that "sees the scene") declares
     ``uses_privileged = True``; the benchmark hands every other policy observations
     with ``privileged = None``.
+
+    Optional capability, batching (``batches(policy)`` says whether a policy has it): a
+    network answers several runs in one batch far faster than one by one.
+
+    - ``lanes(n) -> list[Lane]`` starts ``n`` lanes, each a ``Policy`` of its own with
+      its own recurrent state (earlier lanes end);
+    - ``act_lanes(lanes, observations) -> list[Command]`` answers several lanes in one
+      call, each as its own ``act`` would;
+    - ``reset_lane(lane)`` clears one lane's state (what ``Lane.reset`` calls).
+
+    ``forkctl.rollout.run_lockstep`` drives runs side by side through it; the evaluation
+    drives the attempts of a situation that way.
     """
 
     def reset(self) -> None: ...
@@ -115,3 +128,44 @@ class Policy(Protocol):
 def uses_privileged(policy: Policy) -> bool:
     """Whether ``policy`` declared that it reads the privileged ground truth."""
     return bool(getattr(policy, "uses_privileged", False))
+
+
+def batches(policy: object) -> bool:
+    """Whether ``policy`` offers the batching capability (``lanes``, ``act_lanes``)."""
+    return all(callable(getattr(policy, name, None)) for name in ("lanes", "act_lanes"))
+
+
+class Lane:
+    """Lane ``index`` of a policy that batches: a ``Policy`` whose ``reset`` clears this
+    lane's state alone and whose ``act`` answers it alone; ``batch.act_lanes`` answers
+    it beside the other lanes in one call."""
+
+    def __init__(self, batch: Policy, index: int) -> None:
+        self.batch, self.index = batch, index
+
+    @property
+    def uses_privileged(self) -> bool:
+        return uses_privileged(self.batch)
+
+    def reset(self) -> None:
+        self.batch.reset_lane(self)
+
+    def act(self, observation: Observation) -> Command:
+        return self.batch.act_lanes([self], [observation])[0]
+
+
+class StaleLaneError(ValueError):
+    """A lane used after its policy started new lanes (or of another policy)."""
+
+
+def lane_indices(lanes: Sequence[Lane], current: Sequence[Lane]) -> list[int]:
+    """The indices of ``lanes`` among a policy's ``current`` ones; a ``StaleLaneError``
+    for a lane that is not one of them."""
+    indices = []
+    for lane in lanes:
+        if not (0 <= lane.index < len(current) and current[lane.index] is lane):
+            raise StaleLaneError(
+                "a lane of an earlier lanes() call (or of another policy): use the latest lanes"
+            )
+        indices.append(lane.index)
+    return indices

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.interface import Policy, Vehicle, uses_privileged
+from forkctl.interface import Policy, Vehicle, batches, uses_privileged
 from forkctl.types import Command, Observation, Outcome, StepResult
 from forkctl.world.situations import Situation
 
@@ -199,14 +199,22 @@ class Episode:
     def step(self) -> StepResult:
         """Drive one control period (raising ``KeyboardInterrupt`` first if an interrupt
         arrived that a library swallowed, see ``interruptible``)."""
+        return self.apply(self.policy.act(self.seen()))
+
+    def seen(self) -> Observation:
+        """The observation the policy is to answer now (without the ground truth unless it
+        declared ``uses_privileged``)."""
+        observation = self.observation
+        return observation if self._privileged else observation.without_privileged()
+
+    def apply(self, command: Command) -> StepResult:
+        """The second half of ``step``, for a caller that asked the policy itself (as
+        ``run_lockstep`` does): ``command`` answers ``seen()``."""
         if self.done:
             raise EpisodeEndedError("Episode.step: the run has ended; start a new Episode")
         if _INTERRUPTED.is_set():
             raise KeyboardInterrupt("interrupted")
         observation = self.observation
-        command = self.policy.act(
-            observation if self._privileged else observation.without_privileged()
-        )
         label = getattr(self.policy, "label", None) or command
         if self.on_step:
             step = EpisodeStep(observation, command, label)
@@ -266,6 +274,58 @@ def run_episode(
             )
         episode.step()
     return episode.record(attempt)
+
+
+def run_lockstep(
+    policy: Policy,
+    vehicles: Sequence[Vehicle],
+    runs: Sequence[tuple[Situation, int]],
+    attempts: Sequence[int] | None = None,
+    max_steps: int = 100_000,
+) -> list[RunRecord]:
+    """Drive ``runs`` (``(situation, seed)`` pairs, one per vehicle) side by side, one
+    control period at a time, and record each, in order.
+
+    ``policy`` batches (``forkctl.interface.batches``): each run drives one of its lanes,
+    and one ``act_lanes`` call answers every run still going. Each record is the one
+    ``run_episode`` gives for its run (to the round-off of a batched network: a run at a
+    margin may end the other way). Raises ``EpisodeOverrunError`` as ``run_episode`` does.
+    """
+    if not batches(policy):
+        raise TypeError(f"run_lockstep: {type(policy).__name__} does not batch (no lanes)")
+    if len(vehicles) != len(runs):
+        raise ValueError(
+            f"run_lockstep: {len(runs)} runs need as many vehicles, not {len(vehicles)}"
+        )
+    lanes = policy.lanes(len(runs))
+    episodes = [
+        Episode(lane, vehicle, situation, seed)
+        for lane, vehicle, (situation, seed) in zip(lanes, vehicles, runs)
+    ]
+    going = list(episodes)
+    while going:
+        if going[0].steps >= max_steps:
+            raise EpisodeOverrunError(
+                f"{type(going[0].vehicle).__name__} did not end a run within {max_steps} steps"
+            )
+        commands = policy.act_lanes([e.policy for e in going], [e.seen() for e in going])
+        for episode, command in zip(going, commands):
+            episode.apply(command)
+        going = [e for e in going if not e.done]
+    attempts = attempts if attempts is not None else [seed for _, seed in runs]
+    return [episode.record(attempt) for episode, attempt in zip(episodes, attempts)]
+
+
+def run_attempts(
+    policy: Policy, vehicle_factory: Callable[[], Vehicle], situation: Situation, attempts: int
+) -> list[RunRecord]:
+    """The ``attempts`` runs of ``situation`` (attempt k: seed k) with ``policy``: side by
+    side on as many vehicles where the policy batches, else one after another on one."""
+    if batches(policy) and attempts > 1:
+        vehicles = [vehicle_factory() for _ in range(attempts)]
+        return run_lockstep(policy, vehicles, [(situation, k) for k in range(attempts)])
+    vehicle = vehicle_factory()
+    return [run_episode(policy, vehicle, situation, seed=k, attempt=k) for k in range(attempts)]
 
 
 class MixedPolicy:

@@ -435,6 +435,138 @@ def test_the_mirror_averaged_policy_commands_the_mirror_image_of_what_it_sees(co
     assert plain_asymmetry > 1e-3  # the network alone is not symmetric
 
 
+@pytest.mark.parametrize(
+    "config",
+    [SMALL, replace(SMALL_FOVEA, fovea=(16, 4, 16)), replace(SMALL, input_size=48)],
+    ids=["whole-image", "fovea-off-centre", "area-filter-at-1.5"],
+)
+def test_a_steps_mirror_rows_are_the_step_on_the_flipped_views(config):
+    torch.manual_seed(4)
+    model = CNNLSTM(config).eval()
+    side = config.input_side
+    images = torch.randint(0, 255, (3, 3, side, side), dtype=torch.uint8)
+    twists = torch.randn(3, 2)
+    h, c = (torch.randn_like(part) for part in model.initial_state(6))
+    flipped = torch.stack([images, images.flip(-1)], dim=1).reshape(6, 3, side, side)
+    mirrored_twists = torch.stack([twists, twists * torch.tensor([1.0, -1.0])], 1).reshape(6, 2)
+    with torch.no_grad():
+        rows = model.step(images, twists, h, c, mirror=True)
+        reference = model.step(flipped, mirrored_twists, h, c)
+    for got, expected in zip(rows, reference):
+        assert got.shape == expected.shape
+        assert torch.allclose(got, expected, atol=1e-5)
+    with pytest.raises(ValueError, match="mirror"):
+        model.encode(images, twists, mirror=True)  # frames without a time axis
+
+
+def test_the_whole_factor_area_filter_is_the_interpolating_one():
+    from torch.nn import functional as F
+
+    model = CNNLSTM(replace(SMALL, input_size=64)).eval()  # 64² → 32², factor 2
+    images = torch.randint(0, 255, (4, 3, 64, 64), dtype=torch.uint8)
+    pooled = {}
+
+    def capture(module, args):
+        pooled["x"] = args[0]
+
+    model.cnn.register_forward_pre_hook(capture)
+    with torch.no_grad():
+        model.read(images)
+    expected = F.interpolate(images.float() / 255.0, size=(32, 32), mode="area")
+    expected = (expected - model.image_mean) / model.image_std
+    assert torch.allclose(pooled["x"], expected, atol=1e-5)
+
+
+def _lane_policies(config, tmp_path, kind):
+    """Two fresh policies of one model, torch or onnx (``onnx-rows``: the graph run one row
+    at a time, as for a file exported for batch 1), mirror-averaged."""
+    torch.manual_seed(5)
+    save_checkpoint(tmp_path / "m.pt", CNNLSTM(config))
+    if kind == "torch":
+        return [CNNLSTMPolicy(tmp_path / "m.pt", device="cpu", mirror_average=True) for _ in "ab"]
+    pytest.importorskip("onnxruntime")
+    from forkctl.learning.cnn_lstm.onnx import OnnxPolicy, export_onnx
+
+    export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
+    policies = [OnnxPolicy(tmp_path / "m.onnx", mirror_average=True) for _ in "ab"]
+    assert all(policy.batched for policy in policies)
+    for policy in policies:
+        policy.batched = kind == "onnx"
+    return policies
+
+
+@pytest.mark.parametrize("kind", ["torch", "onnx", "onnx-rows"])
+@pytest.mark.parametrize("config", [SMALL_FOVEA, SMALL_MEMORYLESS], ids=["lstm", "memoryless"])
+def test_lanes_answer_as_separate_policies_whichever_lanes_go_together(tmp_path, config, kind):
+    from forkctl.interface import StaleLaneError, batches
+
+    batch, single = _lane_policies(config, tmp_path, kind)
+    assert batches(batch)
+    rng = np.random.default_rng(0)
+
+    def observation():
+        image = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)  # resized to 32²
+        return Observation(image, Twist(*rng.normal(size=2)), 0.0)
+
+    lanes = batch.lanes(3)
+    alone = {i: [] for i in range(3)}  # each lane's observations so far, for a replay
+    # Lanes go together in changing groups, one is reset half-way: the state of each
+    # must be its own, as if it were a policy of its own.
+    schedule = [[0, 1, 2], [0, 2], [1], [2, 1, 0], ["reset 1"], [0, 1], [1, 2], [0, 1, 2]]
+    for group in schedule:
+        if group == ["reset 1"]:
+            lanes[1].reset()
+            alone[1] = []
+            continue
+        seen = [observation() for _ in group]
+        commands = batch.act_lanes([lanes[i] for i in group], seen)
+        for i, o, command in zip(group, seen, commands):
+            alone[i].append(o)
+            single.reset()
+            for earlier in alone[i]:
+                expected = single.act(earlier)
+            assert abs(command.speed - expected.speed) < 1e-5
+            assert abs(command.steer - expected.steer) < 1e-5
+    assert lanes[0].act(observation()) is not None  # a lane is a policy of its own
+    fresh = batch.lanes(2)
+    with pytest.raises(StaleLaneError):
+        batch.act_lanes([lanes[2]], [observation()])
+    with pytest.raises(StaleLaneError):
+        single.act_lanes([fresh[0]], [observation()])
+
+
+@pytest.mark.parametrize("kind", ["torch", "onnx"])
+def test_the_attempts_side_by_side_are_the_attempts_one_after_another(tmp_path, kind):
+    from forkctl.rollout import run_attempts, run_episode
+
+    together, alone = _lane_policies(SMALL_FOVEA, tmp_path, kind)
+
+    def vehicle():
+        return KinematicSim(camera=TopViewCamera(resolution=64), timeout=6.0)
+
+    records = run_attempts(together, vehicle, KNOWN[5], 3)
+    one = vehicle()
+    for k, record in enumerate(records):
+        expected = run_episode(alone, one, KNOWN[5], seed=k, attempt=k)
+        assert (record.attempt, record.seed, record.outcome) == (k, k, expected.outcome)
+        assert record.steps == expected.steps
+        assert np.allclose(record.commands, expected.commands, atol=1e-5)
+        assert np.allclose(record.path, expected.path, atol=1e-5)
+    assert len({tuple(r.path[-1]) for r in records}) == 3  # the seeds' runs differ
+
+
+def test_lockstep_needs_a_policy_that_batches():
+    from forkctl.bench.baselines import StopPolicy
+    from forkctl.rollout import run_attempts, run_lockstep
+
+    with pytest.raises(TypeError, match="does not batch"):
+        run_lockstep(StopPolicy(), [KinematicSim(render=False)], [(KNOWN[0], 0)])
+    records = run_attempts(
+        StopPolicy(), partial(KinematicSim, render=False, timeout=2.0), KNOWN[0], 2
+    )
+    assert [r.seed for r in records] == [0, 1] and all(r.steps == 20 for r in records)
+
+
 @EVERY_KIND
 @pytest.mark.parametrize("mirror_average", [False, True], ids=["direct", "mirror-averaged"])
 def test_onnx_equals_torch_over_a_whole_episode(tmp_path, config, mirror_average):

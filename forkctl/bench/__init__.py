@@ -1,8 +1,9 @@
 """The evaluation protocol, result tables in the paper's layout, and the policy registry."""
 
-from forkctl.bench.evaluate import EvaluationResult, RunRecord, evaluate, run_episode
+from forkctl.bench.evaluate import EvaluationResult, RunRecord, evaluate
 from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
 from forkctl.bench.registry import POLICIES, UnknownPolicyError, resolve_factory
+from forkctl.rollout import run_episode
 
 __all__ = [
     "PAPER_CNN_LSTM",

@@ -27,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from forkctl.interface import Policy, Vehicle
-from forkctl.rollout import RunRecord, run_batches, run_episode
+from forkctl.rollout import RunRecord, run_attempts, run_batches
 from forkctl.world.situations import Situation
 
 PolicyFactory = Callable[[], Policy]
@@ -40,9 +40,9 @@ def _run_situation(
     situation: Situation,
     attempts: int,
 ) -> list[RunRecord]:
-    """All attempts of one situation, in one worker (policy and vehicle built once)."""
-    policy, vehicle = policy_factory(), vehicle_factory()
-    return [run_episode(policy, vehicle, situation, seed=k, attempt=k) for k in range(attempts)]
+    """All attempts of one situation, in one worker (the policy built once; side by side
+    where it batches)."""
+    return run_attempts(policy_factory(), vehicle_factory, situation, attempts)
 
 
 def evaluate(

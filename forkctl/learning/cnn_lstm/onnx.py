@@ -1,27 +1,31 @@
 """ONNX export of the CNN-LSTM policy and a runtime that needs only onnxruntime and numpy.
 
 onnxruntime is stateless, so the exported graph is one control step with the LSTM
-state as explicit inputs and outputs::
+state as explicit inputs and outputs, for a batch of any size N::
 
-    image   uint8   (1, 3, S, S)   the top view, resized to the model's input size S
-    twist   float32 (1, 2)         linear m/s, angular rad/s
-    h, c    float32 (layers, 1, hidden)
-    → command float32 (1, 2) in [−1, 1], h_next, c_next
+    image   uint8   (N, 3, S, S)   the top view, resized to the model's input size S
+    twist   float32 (N, 2)         linear m/s, angular rad/s
+    h, c    float32 (layers, N, hidden)
+    → command float32 (N, 2) in [−1, 1], h_next, c_next
 
 ``OnnxPolicy`` carries the state between steps and resets it per episode; it is a
 ``Policy``, so it drives any ``Vehicle`` (ours or the user's simulator) from the ONNX file
-alone — torch is not imported.
+alone — torch is not imported. It batches as ``CNNLSTMPolicy`` does (``lanes``,
+``act_lanes``); a graph exported for batch 1 only (by forkctl before batching) runs its
+rows one at a time.
 """
 
 from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from forkctl.imaging import resize_area
+from forkctl.interface import Lane, lane_indices
 from forkctl.types import CheckpointError, Command, Observation
 
 MIRROR = np.array([1.0, -1.0], np.float32)
@@ -45,10 +49,10 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
     )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    batch = {"image": 0, "twist": 0, "h": 1, "c": 1, "command": 0, "h_next": 1, "c_next": 1}
     with warnings.catch_warnings():
-        # The graph is traced for batch 1 and the model's image size, with the LSTM state
-        # as inputs: the tracer's warnings about shape checks and LSTM batch sizes apply
-        # to other uses.
+        # The graph is traced at the model's image size, with the LSTM state as inputs:
+        # the tracer's warnings about shape checks and LSTM batch sizes apply to other uses.
         warnings.simplefilter("ignore")
         torch.onnx.export(
             StepModule(model).eval(),
@@ -56,8 +60,9 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
             str(out),
             input_names=["image", "twist", "h", "c"],
             output_names=["command", "h_next", "c_next"],
+            dynamic_axes={name: {axis: "batch"} for name, axis in batch.items()},
             opset_version=opset,
-            dynamo=False,  # the TorchScript exporter: no onnxscript needed, a static graph
+            dynamo=False,  # the TorchScript exporter: no onnxscript needed
         )
     import onnx
 
@@ -83,7 +88,9 @@ class OnnxPolicy:
     """The exported CNN-LSTM as a ``Policy`` on onnxruntime (one thread by default).
 
     ``mirror_average`` drives the graph a second time on the mirrored view, as
-    ``CNNLSTMPolicy``'s does, and averages the two commands.
+    ``CNNLSTMPolicy``'s does, and averages the two commands. It batches (``lanes``,
+    ``act_lanes``) as ``CNNLSTMPolicy`` does: one ``session.run`` for every lane and
+    stream.
     """
 
     uses_privileged = False
@@ -107,48 +114,81 @@ class OnnxPolicy:
                 "write one with forkctl export-onnx"
             ) from None
         self.image_size = meta["image_size"]
-        self.state_shape = tuple(
-            meta.get("state_shape", (meta["lstm_layers"], 1, meta["lstm_hidden"]))
-        )
+        layers, _, hidden = meta.get("state_shape", (meta["lstm_layers"], 1, meta["lstm_hidden"]))
+        self.state_shape = (layers, hidden)
+        self.batched = not isinstance(self.session.get_inputs()[0].shape[0], int)
+        """Whether the graph takes any batch size (else it runs one row at a time)."""
         self.mirror_average = mirror_average
+        self.streams = 2 if mirror_average else 1
         self.reset()
 
     def reset(self) -> None:
-        # One (h, c) per stream: the direct one and, with mirror_average, the mirrored one.
-        self.states = [
-            (np.zeros(self.state_shape, np.float32), np.zeros(self.state_shape, np.float32))
-            for _ in range(2 if self.mirror_average else 1)
-        ]
+        """One lane, its state cleared (``act`` and ``step`` drive it)."""
+        self.lanes(1)
+
+    def lanes(self, n: int) -> list[Lane]:
+        """``n`` lanes driven as one batch (``act_lanes``), their states cleared."""
+        layers, hidden = self.state_shape
+        rows = n * self.streams  # lane i's view at row i·streams, its mirror image next
+        self.state = tuple(np.zeros((layers, rows, hidden), np.float32) for _ in range(2))
+        self._lanes = [Lane(self, i) for i in range(n)]
+        return list(self._lanes)
+
+    def reset_lane(self, lane: Lane) -> None:
+        (i,) = lane_indices([lane], self._lanes)
+        for part in self.state:
+            part[:, i * self.streams : (i + 1) * self.streams] = 0.0
 
     def step(self, image: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """One step on raw arrays: ``image (H, W, 3) uint8``, ``twist (2,)`` → ``(2,)``."""
-        if image.shape[:2] != (self.image_size, self.image_size):
-            image = resize_area(image[None], (self.image_size, self.image_size))[0]
-        twist = np.asarray(twist, np.float32).reshape(2)
-        command = self._run(0, image, twist)
-        if not self.mirror_average:
-            return command
-        mirrored = self._run(1, image[:, ::-1], twist * MIRROR)
-        return (command + mirrored * MIRROR) / 2
-
-    def _run(self, stream: int, image: np.ndarray, twist: np.ndarray) -> np.ndarray:
-        """One step of the graph on ``stream``'s state (the graph is traced for batch 1)."""
-        command, h, c = self.session.run(
-            None,
-            {
-                "image": np.ascontiguousarray(image.transpose(2, 0, 1)[None]),
-                "twist": twist.reshape(1, 2),
-                "h": self.states[stream][0],
-                "c": self.states[stream][1],
-            },
-        )
-        self.states[stream] = (h, c)
-        return command[0]
+        return self._commands([0], [image], [twist])[0]
 
     def act(self, observation: Observation) -> Command:
-        twist = (observation.twist.linear, observation.twist.angular)
-        speed, steer = self.step(observation.image, np.array(twist)).tolist()
-        return Command(speed, steer)
+        return self.act_lanes(self._lanes[:1], [observation])[0]
+
+    def act_lanes(
+        self, lanes: Sequence[Lane], observations: Sequence[Observation]
+    ) -> list[Command]:
+        """Commands for ``observations``, one per lane, from one run of the graph."""
+        twists = [(o.twist.linear, o.twist.angular) for o in observations]
+        commands = self._commands(
+            lane_indices(lanes, self._lanes), [o.image for o in observations], twists
+        )
+        return [Command(speed, steer) for speed, steer in commands.tolist()]
+
+    def _commands(self, lanes: list[int], images: Sequence[np.ndarray], twists) -> np.ndarray:
+        """``(len(lanes), 2)`` commands of lanes ``lanes`` for their images and twists, the
+        lanes' states carried."""
+        size = self.image_size
+        images = [
+            image if image.shape[:2] == (size, size) else resize_area(image[None], (size, size))[0]
+            for image in images
+        ]
+        twist = np.asarray(twists, np.float32).reshape(-1, 2)
+        views = np.stack(images).transpose(0, 3, 1, 2)  # (N, 3, S, S)
+        if self.mirror_average:  # each lane's view, then its mirror image
+            image = np.empty((2 * len(views), *views.shape[1:]), np.uint8)
+            image[0::2], image[1::2] = views, views[..., ::-1]
+            twist = np.stack([twist, twist * MIRROR], axis=1).reshape(-1, 2)
+        else:
+            image = np.ascontiguousarray(views)
+        rows = np.array([i * self.streams + s for i in lanes for s in range(self.streams)])
+        h, c = (part[:, rows] for part in self.state)
+        command, h, c = self._run(image, twist, h, c)
+        self.state[0][:, rows], self.state[1][:, rows] = h, c
+        if not self.mirror_average:
+            return command
+        return (command[0::2] + command[1::2] * MIRROR) / 2
+
+    def _run(self, image, twist, h, c) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The graph on a batch; row by row where it was exported for batch 1."""
+        if self.batched or len(image) == 1:
+            feed = {"image": image, "twist": twist, "h": h, "c": c}
+            command, h, c = self.session.run(None, feed)
+            return command, h, c
+        rows = [self._run(image[k : k + 1], twist[k : k + 1], h[:, k : k + 1], c[:, k : k + 1])
+                for k in range(len(image))]  # fmt: skip
+        return tuple(np.concatenate(parts, axis=axis) for parts, axis in zip(zip(*rows), (0, 1, 1)))
 
 
 def onnx_policy(checkpoint: str | None = None, mirror_average: bool = True) -> OnnxPolicy:

@@ -7,12 +7,15 @@ present.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from forkctl.imaging import resize_area
+from forkctl.interface import Lane, lane_indices
 from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device, load_checkpoint
 from forkctl.types import Command, Observation
 
@@ -30,6 +33,9 @@ class CNNLSTMPolicy:
             its command, steering mirrored back, with the direct one. The top view, the
             truck and the pallet are symmetric left-right, so the mirrored stream is one the
             network could have seen; the average is the policy's mirror-symmetric part.
+
+    It batches (``lanes``, ``act_lanes``: see ``forkctl.interface.Policy``): several runs
+    side by side go through the network as one batch.
     """
 
     uses_privileged = False
@@ -51,32 +57,69 @@ class CNNLSTMPolicy:
             model, _ = load_checkpoint(checkpoint, self.device)
         self.model = model.to(self.device).eval()
         self.mirror_average = mirror_average
+        self.streams = 2 if mirror_average else 1
+        """Network rows per lane: the view, and its mirror image with ``mirror_average``."""
         self.reset()
 
     def reset(self) -> None:
-        self.state = self.model.initial_state(2 if self.mirror_average else 1, self.device)
+        """One lane, its state cleared (``act`` drives it)."""
+        self.lanes(1)
 
     @torch.inference_mode()
+    def lanes(self, n: int) -> list[Lane]:
+        """``n`` lanes driven as one batch (``act_lanes``), their states cleared."""
+        self.state = self.model.initial_state(n * self.streams, self.device)
+        self._lanes = [Lane(self, i) for i in range(n)]
+        return list(self._lanes)
+
+    @torch.inference_mode()
+    def reset_lane(self, lane: Lane) -> None:
+        rows = self._rows(lane_indices([lane], self._lanes))
+        for part in self.state:
+            part[:, rows] = 0.0
+
+    def _rows(self, indices: list[int]) -> list[int]:
+        """The network's rows of lanes ``indices``: lane i's view at ``i·streams``, its
+        mirror image next to it."""
+        return [i * self.streams + s for i in indices for s in range(self.streams)]
+
     def act(self, observation: Observation) -> Command:
-        image = observation.image
+        return self.act_lanes(self._lanes[:1], [observation])[0]
+
+    @torch.inference_mode()
+    def act_lanes(
+        self, lanes: Sequence[Lane], observations: Sequence[Observation]
+    ) -> list[Command]:
+        """Commands for ``observations``, one per lane, from one batch through the network."""
+        rows = self._rows(lane_indices(lanes, self._lanes))
         size = self.model.config.input_side
-        if image.shape[:2] != (size, size):  # the cache's area filter, to the same uint8
-            image = resize_area(image[None], (size, size))[0]
-        linear, angular = observation.twist.linear, observation.twist.angular
-        if self.mirror_average:  # columns are the truck's lateral axis: a flip mirrors it
-            image = np.stack([image, image[:, ::-1]])
-            twist = [[linear, angular], [linear, -angular]]
+        images, twists = [], []
+        for observation in observations:
+            image = observation.image
+            if image.shape[:2] != (size, size):  # the cache's area filter, to the same uint8
+                image = resize_area(image[None], (size, size))[0]
+            images.append(image)
+            twists.append((observation.twist.linear, observation.twist.angular))
+        image = torch.from_numpy(np.stack(images)).to(self.device).permute(0, 3, 1, 2)
+        twist = torch.tensor(twists, device=self.device)
+        # With mirror_average the network also reads each view's mirror image (columns are
+        # the truck's lateral axis: a flip mirrors it), in the row after the view's.
+        step = functools.partial(self.model.step, mirror=self.mirror_average)
+        h, c = self.state
+        if rows == list(range(h.shape[1])):  # every lane, in order: the whole state
+            command, h, c = step(image, twist, h, c)
+            self.state = (h, c)
         else:
-            image, twist = image[None], [[linear, angular]]
-        image = torch.from_numpy(np.ascontiguousarray(image)).to(self.device)
-        twist = torch.tensor(twist, device=self.device)
-        command, h, c = self.model.step(image.permute(0, 3, 1, 2), twist, *self.state)
-        self.state = (h, c)
-        speed, steer = command[0].tolist()
-        if self.mirror_average:
-            mirrored_speed, mirrored_steer = command[1].tolist()
-            speed, steer = (speed + mirrored_speed) / 2, (steer - mirrored_steer) / 2
-        return Command(speed, steer)
+            index = torch.tensor(rows, device=self.device)
+            command, h_next, c_next = step(image, twist, h[:, index], c[:, index])
+            h[:, index], c[:, index] = h_next, c_next
+        values = command.tolist()
+        if not self.mirror_average:
+            return [Command(speed, steer) for speed, steer in values]
+        return [  # the mirrored stream's steering mirrored back
+            Command((speed + mirrored_speed) / 2, (steer - mirrored_steer) / 2)
+            for (speed, steer), (mirrored_speed, mirrored_steer) in zip(values[::2], values[1::2])
+        ]
 
 
 def cnn_lstm_policy(
