@@ -225,6 +225,35 @@ def test_reference_path_starts_at_the_given_speed():
     assert ReferencePath.plan(START_POSE, pallet_pose, start_speed=0.8).speed[0] == 0.8
 
 
+@pytest.mark.parametrize("situation", [Situation(0.0, -10.0, 0.0), Situation(-6.0, -8.0, 45.0)])
+def test_the_speed_profile_is_the_fastest_within_its_limits(situation):
+    shape = ApproachShape()
+    path = ReferencePath.plan(START_POSE, situation.pallet_pose, start_speed=0.3)
+    v2, ds = path.speed**2, np.diff(path.s)
+    near_end = path.s[:-1] >= path.s[-1] - shape.target_depth
+    braking = np.where(near_end, shape.stop_deceleration, shape.deceleration)
+    tol = 1e-9
+    assert path.speed[-1] == 0.0 and path.speed[0] == pytest.approx(0.3)
+    assert np.all(path.speed <= shape.cruise_speed + tol)
+    assert np.all(v2[:-1] <= v2[1:] + 2 * braking * ds + tol)  # can brake to the next
+    assert np.all(v2[1:] <= v2[:-1] + 2 * shape.acceleration * ds + tol)  # can reach it
+    # The fastest such profile: every sample sits on one of its bounds (the curve's
+    # lateral acceleration, the run's speed limits, braking or acceleration).
+    limit = np.minimum(
+        shape.cruise_speed,
+        np.sqrt(shape.lateral_acceleration / np.maximum(np.abs(path.curvature), 1e-9)),
+    )
+    limit = np.where(path.s >= path.staging_s, np.minimum(limit, shape.approach_speed), limit)
+    creep = path.s >= path.s[-1] - (shape.target_depth + shape.creep_margin)
+    limit = np.where(creep, np.minimum(limit, shape.creep_speed), limit)
+    bounds = [
+        limit[1:-1] ** 2,
+        v2[2:] + 2 * braking[1:] * ds[1:],
+        v2[:-2] + 2 * shape.acceleration * ds[:-1],
+    ]
+    assert np.all(np.min(np.abs(np.array(bounds) - v2[1:-1]), axis=0) < 1e-9)
+
+
 def test_staging_lead_gives_a_truck_near_the_pallet_the_straight_remainder():
     pallet_pose = Situation(0.0, -10.0, 20.0).pallet_pose
     goal = final_pose(pallet_pose, ApproachShape(), ForkliftParams(), EuroPallet())

@@ -71,31 +71,35 @@ def final_pose(
     return Pose2D(x, y, pallet_pose.yaw)
 
 
+_HERMITE = np.array(  # columns h0, h1, h2, h4, h5; rows the coefficients of t⁰ … t⁵
+    [
+        [1.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.5, 0.0, 0.0],
+        [-10.0, -6.0, -1.5, -4.0, 10.0],
+        [15.0, 8.0, 1.5, 7.0, -15.0],
+        [-6.0, -3.0, -0.5, -3.0, 6.0],
+    ]
+)
+"""The quintic Hermite basis: ``h0`` (start point), ``h1`` (start tangent), ``h2`` (start
+second derivative), ``h4`` (end tangent), ``h5`` (end point); the end's second derivative
+is zero."""
+_POWERS = np.arange(6)
+_HERMITE_FIRST = _HERMITE[1:] * _POWERS[1:, None]  # d/dt: coefficients of t⁰ … t⁴
+_HERMITE_SECOND = _HERMITE_FIRST[1:] * _POWERS[1:5, None]  # d²/dt²: of t⁰ … t³
+
+
 def _quintic_hermite(p0, t0, p1, t1, n: int, a0=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points, first and second derivatives of the quintic Hermite curve.
+    """Points, first and second derivatives of the quintic Hermite curve, at ``n`` values
+    of its parameter spread evenly over [0, 1].
 
     Its second derivative is ``a0`` at the start (zero by default) and zero at the end.
     """
-    t = np.linspace(0.0, 1.0, n)[:, None]
-    t2, t3, t4, t5 = t**2, t**3, t**4, t**5
-    h0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
-    h1 = t - 6 * t3 + 8 * t4 - 3 * t5
-    h2 = 0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5
-    h4 = -4 * t3 + 7 * t4 - 3 * t5
-    h5 = 10 * t3 - 15 * t4 + 6 * t5
-    d0 = -30 * t2 + 60 * t3 - 30 * t4
-    d1 = 1 - 18 * t2 + 32 * t3 - 15 * t4
-    d2 = t - 4.5 * t2 + 6 * t3 - 2.5 * t4
-    d4 = -12 * t2 + 28 * t3 - 15 * t4
-    d5 = 30 * t2 - 60 * t3 + 30 * t4
-    s0 = -60 * t + 180 * t2 - 120 * t3
-    s1 = -36 * t + 96 * t2 - 60 * t3
-    s2 = 1 - 9 * t + 18 * t2 - 10 * t3
-    s4 = -24 * t + 84 * t2 - 60 * t3
-    s5 = 60 * t - 180 * t2 + 120 * t3
-    points = h0 * p0 + h1 * t0 + h2 * a0 + h4 * t1 + h5 * p1
-    first = d0 * p0 + d1 * t0 + d2 * a0 + d4 * t1 + d5 * p1
-    second = s0 * p0 + s1 * t0 + s2 * a0 + s4 * t1 + s5 * p1
+    t = np.vander(np.linspace(0.0, 1.0, n), 6, increasing=True)  # (n, 6): t⁰ … t⁵
+    ends = np.stack(np.broadcast_arrays(p0, t0, a0, t1, p1)).astype(float)  # (5, 2)
+    points = t @ (_HERMITE @ ends)
+    first = t[:, :5] @ (_HERMITE_FIRST @ ends)
+    second = t[:, :4] @ (_HERMITE_SECOND @ ends)
     return points, first, second
 
 
@@ -248,14 +252,18 @@ def _speed_profile(
     creep = s >= s[-1] - (shape.target_depth + shape.creep_margin)
     limit[creep] = np.minimum(limit[creep], shape.creep_speed)
     limit[-1] = 0.0
-    speed = limit.copy()
     ds = np.diff(s)
     braking = np.where(
         s[:-1] >= s[-1] - shape.target_depth, shape.stop_deceleration, shape.deceleration
     )
-    for i in range(len(s) - 2, -1, -1):  # braking: v² ≤ v_next² + 2·a·ds
-        speed[i] = min(speed[i], math.sqrt(speed[i + 1] ** 2 + 2 * braking[i] * ds[i]))
-    speed[0] = min(speed[0], start_speed)
-    for i in range(1, len(s)):  # acceleration
-        speed[i] = min(speed[i], math.sqrt(speed[i - 1] ** 2 + 2 * shape.acceleration * ds[i - 1]))
-    return speed
+    # Braking, v_i² ≤ v_{i+1}² + 2·a_i·ds_i from the end back, and then acceleration from
+    # the start, v_i² ≤ v_{i−1}² + 2·a·ds_{i−1}, each a min-plus recurrence in v²: with
+    # the budget's running sum B_i = Σ_{k<i} 2·a_k·ds_k, the first is
+    # v_i² = min_{j ≥ i}(L_j² + B_j) − B_i and the second v_i² = min_{j ≤ i}(L_j² − B_j)
+    # + B_i: a running minimum each, not a loop over the samples.
+    budget = np.concatenate([[0.0], np.cumsum(2 * braking * ds)])
+    squared = np.minimum.accumulate((limit**2 + budget)[::-1])[::-1] - budget
+    squared[0] = min(squared[0], start_speed**2)
+    budget = np.concatenate([[0.0], np.cumsum(2 * shape.acceleration * ds)])
+    squared = np.minimum.accumulate(squared - budget) + budget
+    return np.sqrt(np.maximum(squared, 0.0))
