@@ -267,7 +267,7 @@ class CNNLSTM(nn.Module):
                 right = x.shape[-1] - left
                 flipped = x[..., top : top + side, right - side : right].flip(-1)
                 fovea = _interleave(fovea, self._normalized(flipped, scale))
-            fovea = self.fovea_head(self.fovea_cnn(fovea))
+            fovea = self.fovea_head(self.fovea_cnn(_channels_last(fovea)))
         if x.shape[-1] != config.image_size or x.shape[-2] != config.image_size:
             factor = x.shape[-1] // config.image_size
             if x.shape[-1] == x.shape[-2] == factor * config.image_size:
@@ -283,7 +283,7 @@ class CNNLSTM(nn.Module):
         x = self._normalized(x, scale)
         if mirror:  # the area filter's blocks are symmetric: pooled then flipped
             x = _interleave(x, x.flip(-1))
-        features = self.image_head(self.cnn(x))
+        features = self.image_head(self.cnn(_channels_last(x)))
         if config.fovea is not None:
             features = torch.cat([features, fovea], dim=-1)
         return features, None if self.pose_head is None else self.pose_head(features)
@@ -357,6 +357,12 @@ class CNNLSTM(nn.Module):
         not mirrored back)."""
         commands, (h, c) = self.forward(image[:, None], twist[:, None], (h, c), mirror=mirror)
         return commands[:, 0], h, c
+
+
+def _channels_last(x: torch.Tensor) -> torch.Tensor:
+    """``x (N, C, H, W)`` laid out channels-last: the convolutions run faster on CPU so
+    (about a sixth, measured at batch 10); the same numbers to round-off."""
+    return x.contiguous(memory_format=torch.channels_last)
 
 
 def _interleave(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
