@@ -317,15 +317,21 @@ def run_lockstep(
 
 
 def run_attempts(
-    policy: Policy, vehicle_factory: Callable[[], Vehicle], situation: Situation, attempts: int
+    policy: Policy,
+    vehicle_factory: Callable[[], Vehicle],
+    situations: Situation | Sequence[Situation],
+    attempts: int,
 ) -> list[RunRecord]:
-    """The ``attempts`` runs of ``situation`` (attempt k: seed k) with ``policy``: side by
-    side on as many vehicles where the policy batches, else one after another on one."""
-    if batches(policy) and attempts > 1:
-        vehicles = [vehicle_factory() for _ in range(attempts)]
-        return run_lockstep(policy, vehicles, [(situation, k) for k in range(attempts)])
+    """The ``attempts`` runs of each of ``situations`` (one or several; attempt k: seed k)
+    with ``policy``, in that order: all side by side on as many vehicles where the policy
+    batches, else one after another on one vehicle."""
+    if isinstance(situations, Situation):
+        situations = [situations]
+    runs = [(situation, k) for situation in situations for k in range(attempts)]
+    if batches(policy) and len(runs) > 1:
+        return run_lockstep(policy, [vehicle_factory() for _ in runs], runs)
     vehicle = vehicle_factory()
-    return [run_episode(policy, vehicle, situation, seed=k, attempt=k) for k in range(attempts)]
+    return [run_episode(policy, vehicle, situation, seed=k, attempt=k) for situation, k in runs]
 
 
 class MixedPolicy:

@@ -544,15 +544,18 @@ def test_the_attempts_side_by_side_are_the_attempts_one_after_another(tmp_path, 
     def vehicle():
         return KinematicSim(camera=TopViewCamera(resolution=64), timeout=6.0)
 
-    records = run_attempts(together, vehicle, KNOWN[5], 3)
+    situations = [KNOWN[5], KNOWN[40]]
+    records = run_attempts(together, vehicle, situations, 3)  # six runs side by side
     one = vehicle()
-    for k, record in enumerate(records):
-        expected = run_episode(alone, one, KNOWN[5], seed=k, attempt=k)
-        assert (record.attempt, record.seed, record.outcome) == (k, k, expected.outcome)
+    runs = [(situation, k) for situation in situations for k in range(3)]
+    assert [(r.situation, r.attempt) for r in records] == runs
+    for record, (situation, k) in zip(records, runs):
+        expected = run_episode(alone, one, situation, seed=k, attempt=k)
+        assert (record.seed, record.outcome) == (k, expected.outcome)
         assert record.steps == expected.steps
         assert np.allclose(record.commands, expected.commands, atol=1e-5)
         assert np.allclose(record.path, expected.path, atol=1e-5)
-    assert len({tuple(r.path[-1]) for r in records}) == 3  # the seeds' runs differ
+    assert len({tuple(r.path[-1]) for r in records}) == 6  # the seeds' runs differ
 
 
 def test_lockstep_needs_a_policy_that_batches():

@@ -34,15 +34,28 @@ PolicyFactory = Callable[[], Policy]
 VehicleFactory = Callable[[], Vehicle]
 
 
-def _run_situation(
+SITUATIONS_PER_TASK = 2
+"""Situations a worker drives per task: a policy that batches drives all their attempts
+side by side (10 runs at 5 attempts: a network's batch is then about a tenth cheaper per
+run than at 5)."""
+
+
+def _run_situations(
     policy_factory: PolicyFactory,
     vehicle_factory: VehicleFactory,
-    situation: Situation,
+    situations: Sequence[Situation],
     attempts: int,
 ) -> list[RunRecord]:
-    """All attempts of one situation, in one worker (the policy built once; side by side
-    where it batches)."""
-    return run_attempts(policy_factory(), vehicle_factory, situation, attempts)
+    """All attempts of ``situations``, situation by situation, in one worker (the policy
+    built once; all side by side where it batches)."""
+    return run_attempts(policy_factory(), vehicle_factory, situations, attempts)
+
+
+def situation_tasks(
+    situations: Sequence[Situation], per_task: int = SITUATIONS_PER_TASK
+) -> list[tuple[Situation, ...]]:
+    """``situations`` in consecutive groups of ``per_task`` (the last one may be shorter)."""
+    return [tuple(situations[i : i + per_task]) for i in range(0, len(situations), per_task)]
 
 
 def evaluate(
@@ -57,7 +70,8 @@ def evaluate(
     """Run every situation ``attempts`` times (seeds ``0 … attempts − 1``) and collect the records.
 
     Args:
-        policy_factory: builds a fresh ``Policy`` (called once per situation, in the worker).
+        policy_factory: builds a fresh ``Policy`` (called once per task of
+            ``SITUATIONS_PER_TASK`` situations, in the worker).
         vehicle_factory: builds a fresh ``Vehicle``.
         situations: e.g. ``forkctl.KNOWN``.
         attempts: runs per situation (the paper's 5).
@@ -67,11 +81,11 @@ def evaluate(
     """
     if attempts < 1:
         raise ValueError("evaluate: attempts must be at least 1")
-    batches = [(policy_factory, vehicle_factory, s, attempts) for s in situations]
-    per_situation = run_batches(
-        _run_situation, batches, executor, progress, "eval", len(situations) * attempts
+    batches = [(policy_factory, vehicle_factory, t, attempts) for t in situation_tasks(situations)]
+    per_task = run_batches(
+        _run_situations, batches, executor, progress, "eval", len(situations) * attempts
     )
-    records = [record for batch in per_situation for record in batch]
+    records = [record for batch in per_task for record in batch]
     return EvaluationResult(records, attempts, grid_name)
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.bench.evaluate import EvaluationResult, _run_situation
+from forkctl.bench.evaluate import EvaluationResult, _run_situations, situation_tasks
 from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
 from forkctl.bench.registry import policy_factory, with_vehicle_camera
 from forkctl.rollout import Episode, RunRecord, run_batches
@@ -388,11 +388,11 @@ def _run_cell(
     start = time.perf_counter()
     rate = inference_rate(factory, vehicle, rate_steps) if rate_steps else None
     bar.set_postfix_str(f"{policy_name} on {vehicle_name}")
-    names = [name for name, situations in sets.items() for _ in situations]
-    batches = [(factory, vehicle, s, attempts) for situations in sets.values() for s in situations]
-    per_situation = run_batches(_run_situation, batches, executor, bar)
+    tasks = [(name, t) for name, situations in sets.items() for t in situation_tasks(situations)]
+    batches = [(factory, vehicle, situations, attempts) for _, situations in tasks]
+    per_task = run_batches(_run_situations, batches, executor, bar)
     records: dict[str, list[RunRecord]] = {name: [] for name in sets}
-    for name, batch in zip(names, per_situation):
+    for (name, _), batch in zip(tasks, per_task):
         records[name].extend(batch)
     return BenchCell(
         policy_name,
