@@ -212,3 +212,16 @@ def test_predictive_coding_rewards_predictable_frames_and_punishes_surprises():
     surprise = coding.observe(rng.random(50))
     calm = coding.observe(base + 0.01 * rng.random(50))
     assert surprise < 0 < calm and abs(np.mean(offsets[5:])) < 0.01
+
+
+@pytest.mark.parametrize("basis", [ChannelBasis(32, 0.0, 1.0), ChannelBasis(7, -1.2, 1.2)])
+def test_one_value_codes_bit_for_bit_as_an_array_of_them(basis):
+    values = np.concatenate(
+        [np.linspace(basis.low - 0.3, basis.high + 0.3, 2001), [basis.low, basis.high]]
+    )
+    indices, weights = basis.encode_sparse(values)  # numpy's path
+    for k, value in enumerate(values):
+        one_indices, one_weights = basis.encode_sparse(float(value))  # the scalar one
+        assert one_indices.dtype == indices.dtype
+        assert np.array_equal(one_indices, indices[k]) and np.array_equal(one_weights, weights[k])
+    assert basis.encode_sparse(np.float64(0.5))[1].shape == (3,)

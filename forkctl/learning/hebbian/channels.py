@@ -80,6 +80,8 @@ class ChannelBasis:
         ``indices`` are 0-based channel indices; weights of channels outside the basis
         never occur, because the range keeps every value one channel from each end.
         """
+        if np.ndim(values) == 0 and math.isfinite(values):  # one value per step: in floats
+            return self._encode_one(float(values))
         xi = self.to_xi(np.clip(np.asarray(values, dtype=float), self.low, self.high))
         first = np.clip(
             np.floor(xi - 0.5).astype(np.intp), 1, self.n_channels - 2
@@ -90,6 +92,19 @@ class ChannelBasis:
             np.abs(offsets) < 1.5, (2.0 / 3.0) * np.cos(np.pi * offsets / 3.0) ** 2, 0.0
         )
         return centres - 1, weights
+
+    def _encode_one(self, value: float) -> tuple[np.ndarray, np.ndarray]:
+        """``encode_sparse`` of one value with Python floats: the same operations in the
+        same order (the same numbers, bit for bit), without numpy's per-call cost."""
+        alpha = (self.n_channels - 2) / (self.high - self.low)
+        xi = alpha * min(max(value, self.low), self.high) + (1.5 - alpha * self.low)
+        first = min(max(math.floor(xi - 0.5), 1), self.n_channels - 2)
+        weights = []
+        for centre in (first, first + 1, first + 2):
+            offset = xi - centre
+            cosine = math.cos(math.pi * offset / 3.0)
+            weights.append((2.0 / 3.0) * (cosine * cosine) if abs(offset) < 1.5 else 0.0)
+        return np.arange(first - 1, first + 2), np.array(weights)
 
     def decode(self, coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strongest mode of each ``(..., n_channels)`` vector: ``(values, confidence)``.
