@@ -225,3 +225,30 @@ def test_policies_that_take_a_camera_get_the_driven_vehicle_s():
         def step(self, command): ...
 
     assert with_vehicle_camera(perceiving, Blind) is perceiving
+
+
+class EpisodeCounter:
+    """Creeps at a speed set by how many episodes this instance has started: a policy
+    whose state runs on from one episode to the next, as the experts' style draws do."""
+
+    uses_image = False
+
+    def __init__(self) -> None:
+        self.episode = -1
+
+    def reset(self) -> None:
+        self.episode += 1
+
+    def act(self, observation: Observation) -> Command:
+        return Command(0.01 * (self.episode + 1), 0.0)
+
+
+def test_every_situation_is_driven_by_a_fresh_policy_whatever_the_task_grouping():
+    from forkctl.rollout import InProcessExecutor
+
+    vehicle = partial(KinematicSim, render=False, timeout=1.0)
+    result = evaluate(
+        EpisodeCounter, vehicle, KNOWN[:5], attempts=2, executor=InProcessExecutor(), progress=False
+    )
+    first_commands = [float(r.commands[0][0]) for r in result.records]
+    assert first_commands == pytest.approx([0.01, 0.02] * 5)  # episodes 0 and 1, each time

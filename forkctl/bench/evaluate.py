@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.interface import Policy, Vehicle
+from forkctl.interface import Policy, Vehicle, batches
 from forkctl.rollout import RunRecord, run_attempts, run_batches
 from forkctl.world.situations import Situation
 
@@ -46,9 +46,19 @@ def _run_situations(
     situations: Sequence[Situation],
     attempts: int,
 ) -> list[RunRecord]:
-    """All attempts of ``situations``, situation by situation, in one worker (the policy
-    built once; all side by side where it batches)."""
-    return run_attempts(policy_factory(), vehicle_factory, situations, attempts)
+    """All attempts of ``situations``, situation by situation, in one worker: all side by
+    side through one policy where it batches (each run its own lane, its state fresh);
+    otherwise one policy per situation, as the protocol has it (a policy's state may
+    run on from one episode to the next: the experts draw their style from an episode
+    counter, SOLAR learns while it drives)."""
+    policy = policy_factory()
+    if batches(policy):
+        return run_attempts(policy, vehicle_factory, situations, attempts)
+    records = []
+    for k, situation in enumerate(situations):
+        fresh = policy if k == 0 else policy_factory()
+        records += run_attempts(fresh, vehicle_factory, situation, attempts)
+    return records
 
 
 def situation_tasks(
