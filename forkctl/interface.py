@@ -117,7 +117,7 @@ class Policy(Protocol):
     - ``reset_lane(lane)`` clears one lane's state (what ``Lane.reset`` calls).
 
     ``forkctl.rollout.run_lockstep`` drives runs side by side through it; the evaluation
-    drives the attempts of a situation that way.
+    drives the attempts of two situations at a time that way.
     """
 
     def reset(self) -> None: ...

@@ -80,8 +80,8 @@ def evaluate(
     """Run every situation ``attempts`` times (seeds ``0 … attempts − 1``) and collect the records.
 
     Args:
-        policy_factory: builds a fresh ``Policy`` (called once per task of
-            ``SITUATIONS_PER_TASK`` situations, in the worker).
+        policy_factory: builds a fresh ``Policy`` (called once per situation, in the
+            worker; once per task of ``SITUATIONS_PER_TASK`` for a policy that batches).
         vehicle_factory: builds a fresh ``Vehicle``.
         situations: e.g. ``forkctl.KNOWN``.
         attempts: runs per situation (the paper's 5).
