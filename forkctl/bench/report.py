@@ -20,7 +20,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from forkctl.bench.suite import HELD_OUT_SEED, HELD_OUT_SIZE, Bench, BenchCell  # noqa: E402
+from forkctl.bench.suite import (  # noqa: E402
+    HELD_OUT_SEED,
+    HELD_OUT_SIZE,
+    Bench,
+    BenchCell,
+    environment,
+)
 from forkctl.kinematics.footprint import transform_points  # noqa: E402
 from forkctl.world.pallet import EuroPallet  # noqa: E402
 from forkctl.world.situations import Situation  # noqa: E402
@@ -219,6 +225,13 @@ def write_report(
             "is in the table below).",
             "",
         ]
+    env = environment()
+    packages = ", ".join(f"{name} {version}" for name, version in env["packages"].items())
+    lines += [
+        f"Environment: Python {env['python']}, {packages}; {env['cpus']} CPU cores. Round-off "
+        "differs between library versions and can tip a run at the clean-success margin.",
+        "",
+    ]
     lines += [
         "## Success / clean success (%)",
         "",

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import platform
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor
@@ -247,11 +248,31 @@ class Bench:
     def to_json(self, path: str | Path) -> None:
         document = {
             "config": self.config,
+            "environment": environment(),
             "held_out": [vars(s) for s in HELD_OUT] if "held-out" in self.config["sets"] else [],
             "cells": [_without_paths(c.to_dict(self.config, with_paths=False)) for c in self.cells],
             "failures": self.failures,
         }
         _write_atomic(Path(path), json.dumps(document, indent=1))
+
+
+ENVIRONMENT_PACKAGES = ("numpy", "scipy", "casadi", "shapely", "torch", "onnxruntime", "pybullet")
+"""The libraries whose versions a bench records: their round-off can tip a run at the
+clean-success margin, so figures compare exactly only within one install."""
+
+
+def environment() -> dict[str, object]:
+    """This process's Python, the versions of ``ENVIRONMENT_PACKAGES`` that are installed,
+    and the machine's core count."""
+    from importlib import metadata
+
+    versions = {}
+    for name in ENVIRONMENT_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return {"python": platform.python_version(), "packages": versions, "cpus": os.cpu_count()}
 
 
 def _without_paths(cell: dict) -> dict:
