@@ -169,3 +169,48 @@ def lane_indices(lanes: Sequence[Lane], current: Sequence[Lane]) -> list[int]:
             )
         indices.append(lane.index)
     return indices
+
+
+class LaneBatch:
+    """The lane bookkeeping of a policy that batches, for its implementations to share.
+
+    Each lane has ``streams`` rows in the policy's batch (lane i's at ``i·streams`` and
+    after it: a network's view and its mirror image, say); ``reset`` and ``act`` drive
+    lane 0 of one lane. A subclass sets ``streams`` and implements ``_new_state(rows)``
+    (a cleared state of that many rows), ``_clear_rows(rows)`` and ``act_lanes``.
+    """
+
+    streams: int = 1
+
+    def reset(self) -> None:
+        """One lane, its state cleared (``act`` drives it)."""
+        self.lanes(1)
+
+    def lanes(self, n: int) -> list[Lane]:
+        """``n`` lanes driven as one batch (``act_lanes``), their states cleared."""
+        self._new_state(n * self.streams)
+        self._lanes = [Lane(self, i) for i in range(n)]
+        return list(self._lanes)
+
+    def reset_lane(self, lane: Lane) -> None:
+        self._clear_rows(self.rows([lane]))
+
+    def rows(self, lanes: Sequence[Lane]) -> list[int]:
+        """The batch's rows of ``lanes``, in order (a ``StaleLaneError`` for a lane that
+        is not one of the latest)."""
+        indices = lane_indices(lanes, self._lanes)
+        return [i * self.streams + s for i in indices for s in range(self.streams)]
+
+    def act(self, observation: Observation) -> Command:
+        return self.act_lanes(self._lanes[:1], [observation])[0]
+
+    def act_lanes(
+        self, lanes: Sequence[Lane], observations: Sequence[Observation]
+    ) -> list[Command]:
+        raise NotImplementedError
+
+    def _new_state(self, rows: int) -> None:
+        raise NotImplementedError
+
+    def _clear_rows(self, rows: list[int]) -> None:
+        raise NotImplementedError

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from forkctl.imaging import resize_area
-from forkctl.interface import Lane, lane_indices
+from forkctl.interface import Lane, LaneBatch
 from forkctl.types import CheckpointError, Command, Observation
 
 MIRROR = np.array([1.0, -1.0], np.float32)
@@ -84,7 +84,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = 17) -> Pat
     return out
 
 
-class OnnxPolicy:
+class OnnxPolicy(LaneBatch):
     """The exported CNN-LSTM as a ``Policy`` on onnxruntime (one thread by default).
 
     ``mirror_average`` drives the graph a second time on the mirrored view, as
@@ -122,42 +122,28 @@ class OnnxPolicy:
         self.streams = 2 if mirror_average else 1
         self.reset()
 
-    def reset(self) -> None:
-        """One lane, its state cleared (``act`` and ``step`` drive it)."""
-        self.lanes(1)
-
-    def lanes(self, n: int) -> list[Lane]:
-        """``n`` lanes driven as one batch (``act_lanes``), their states cleared."""
+    def _new_state(self, rows: int) -> None:
         layers, hidden = self.state_shape
-        rows = n * self.streams  # lane i's view at row i·streams, its mirror image next
         self.state = tuple(np.zeros((layers, rows, hidden), np.float32) for _ in range(2))
-        self._lanes = [Lane(self, i) for i in range(n)]
-        return list(self._lanes)
 
-    def reset_lane(self, lane: Lane) -> None:
-        (i,) = lane_indices([lane], self._lanes)
+    def _clear_rows(self, rows: list[int]) -> None:
         for part in self.state:
-            part[:, i * self.streams : (i + 1) * self.streams] = 0.0
+            part[:, rows] = 0.0
 
     def step(self, image: np.ndarray, twist: np.ndarray) -> np.ndarray:
         """One step on raw arrays: ``image (H, W, 3) uint8``, ``twist (2,)`` → ``(2,)``."""
-        return self._commands([0], [image], [twist])[0]
-
-    def act(self, observation: Observation) -> Command:
-        return self.act_lanes(self._lanes[:1], [observation])[0]
+        return self._commands(self._lanes[:1], [image], [twist])[0]
 
     def act_lanes(
         self, lanes: Sequence[Lane], observations: Sequence[Observation]
     ) -> list[Command]:
         """Commands for ``observations``, one per lane, from one run of the graph."""
         twists = [(o.twist.linear, o.twist.angular) for o in observations]
-        commands = self._commands(
-            lane_indices(lanes, self._lanes), [o.image for o in observations], twists
-        )
+        commands = self._commands(lanes, [o.image for o in observations], twists)
         return [Command(speed, steer) for speed, steer in commands.tolist()]
 
-    def _commands(self, lanes: list[int], images: Sequence[np.ndarray], twists) -> np.ndarray:
-        """``(len(lanes), 2)`` commands of lanes ``lanes`` for their images and twists, the
+    def _commands(self, lanes: Sequence[Lane], images: Sequence[np.ndarray], twists) -> np.ndarray:
+        """``(len(lanes), 2)`` commands of ``lanes`` for their images and twists, the
         lanes' states carried."""
         size = self.image_size
         images = [
@@ -172,7 +158,7 @@ class OnnxPolicy:
             twist = np.stack([twist, twist * MIRROR], axis=1).reshape(-1, 2)
         else:
             image = np.ascontiguousarray(views)
-        rows = np.array([i * self.streams + s for i in lanes for s in range(self.streams)])
+        rows = np.array(self.rows(lanes))
         h, c = (part[:, rows] for part in self.state)
         command, h, c = self._run(image, twist, h, c)
         self.state[0][:, rows], self.state[1][:, rows] = h, c

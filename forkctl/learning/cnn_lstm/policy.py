@@ -15,12 +15,12 @@ import numpy as np
 import torch
 
 from forkctl.imaging import resize_area
-from forkctl.interface import Lane, lane_indices
+from forkctl.interface import Lane, LaneBatch
 from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device, load_checkpoint
 from forkctl.types import Command, Observation
 
 
-class CNNLSTMPolicy:
+class CNNLSTMPolicy(LaneBatch):
     """The CNN-LSTM as a ``Policy``: image + twist in, command out, LSTM state carried.
 
     Args:
@@ -61,37 +61,21 @@ class CNNLSTMPolicy:
         """Network rows per lane: the view, and its mirror image with ``mirror_average``."""
         self.reset()
 
-    def reset(self) -> None:
-        """One lane, its state cleared (``act`` drives it)."""
-        self.lanes(1)
+    @torch.inference_mode()
+    def _new_state(self, rows: int) -> None:
+        self.state = self.model.initial_state(rows, self.device)
 
     @torch.inference_mode()
-    def lanes(self, n: int) -> list[Lane]:
-        """``n`` lanes driven as one batch (``act_lanes``), their states cleared."""
-        self.state = self.model.initial_state(n * self.streams, self.device)
-        self._lanes = [Lane(self, i) for i in range(n)]
-        return list(self._lanes)
-
-    @torch.inference_mode()
-    def reset_lane(self, lane: Lane) -> None:
-        rows = self._rows(lane_indices([lane], self._lanes))
+    def _clear_rows(self, rows: list[int]) -> None:
         for part in self.state:
             part[:, rows] = 0.0
-
-    def _rows(self, indices: list[int]) -> list[int]:
-        """The network's rows of lanes ``indices``: lane i's view at ``i·streams``, its
-        mirror image next to it."""
-        return [i * self.streams + s for i in indices for s in range(self.streams)]
-
-    def act(self, observation: Observation) -> Command:
-        return self.act_lanes(self._lanes[:1], [observation])[0]
 
     @torch.inference_mode()
     def act_lanes(
         self, lanes: Sequence[Lane], observations: Sequence[Observation]
     ) -> list[Command]:
         """Commands for ``observations``, one per lane, from one batch through the network."""
-        rows = self._rows(lane_indices(lanes, self._lanes))
+        rows = self.rows(lanes)
         size = self.model.config.input_side
         images, twists = [], []
         for observation in observations:
