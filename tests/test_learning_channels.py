@@ -225,3 +225,25 @@ def test_one_value_codes_bit_for_bit_as_an_array_of_them(basis):
         assert one_indices.dtype == indices.dtype
         assert np.array_equal(one_indices, indices[k]) and np.array_equal(one_weights, weights[k])
     assert basis.encode_sparse(np.float64(0.5))[1].shape == (3,)
+
+
+@pytest.mark.parametrize("basis", [ChannelBasis(7, -0.25, 1.0), ChannelBasis(8, -1.0, 1.0)])
+def test_one_vector_decodes_bit_for_bit_as_a_batch_of_them(basis):
+    rng = np.random.default_rng(14)
+    vectors = rng.random((4000, basis.n_channels)) ** 3
+    vectors[rng.random(vectors.shape) < 0.5] = 0.0
+    vectors[::9] = 0.0
+    vectors[1::9] = basis.encode(rng.uniform(basis.low - 0.1, basis.high + 0.1, len(vectors[1::9])))
+    vectors[2::9] = np.round(vectors[2::9], 1)  # equal window sums
+    values, confidence = basis.decode(vectors)  # numpy's path
+    for k, vector in enumerate(vectors):
+        one_value, one_confidence = basis.decode(vector)  # the floats' one
+        assert one_value.shape == () and one_confidence.shape == (2,)
+        assert np.array_equal(one_value, values[k], equal_nan=True)
+        assert np.array_equal(one_confidence, confidence[k])
+    assert np.isnan(values).sum() > 400  # the empty vectors
+    infinite = np.zeros(basis.n_channels)
+    infinite[2] = math.inf
+    with np.errstate(invalid="ignore"):  # numpy's path, where it is not finite
+        one, batch = basis.decode(infinite)[0], basis.decode(infinite[None])[0][0]
+    assert np.array_equal(one, batch, equal_nan=True)

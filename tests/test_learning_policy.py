@@ -87,6 +87,26 @@ def test_steer_mapping_gives_resolution_near_zero():
     assert np.allclose(unmap_steer(map_steer(values)), values)
 
 
+def test_command_decode_in_floats_gives_numpys_numbers_bit_for_bit():
+    rng = np.random.default_rng(13)
+    outputs = CommandChannels()
+    decoded = 0
+    for k in range(3000):
+        y = rng.random(56) ** 4 * (rng.random(56) < rng.random())
+        if k % 5 == 0:
+            y = np.round(y, 1)  # equal block sums
+        if k % 7 == 0:
+            y = y * 0.0
+        grid = y.reshape(7, 8)
+        fast, slow = outputs._decode_floats(grid.tolist()), outputs._decode_arrays(grid)
+        assert fast == slow and type(fast[1]) is float
+        decoded += fast[0] is not None
+    assert decoded > 1000
+    y = np.zeros(56)
+    y[10] = math.nan
+    assert outputs.decode(y) == outputs._decode_arrays(y.reshape(7, 8))  # numpy's path
+
+
 def test_decode_of_an_empty_prediction_is_none():
     assert CommandChannels().decode(np.zeros(56)) == (None, 0.0)
 
@@ -146,7 +166,12 @@ def test_policies_loaded_from_one_file_learn_apart_and_a_rewritten_file_is_read_
     path = tmp_path / "learner.npz"
     teacher.save(path)
     first, second = qhebb_policy(str(path)), qhebb_policy(str(path))
+    shared = first.learner._matrix
+    assert shared is second.learner._matrix and not shared.flags.writeable  # read once
     first.learn(observation, Command(0.2, -0.4))  # changes first's linkage only
+    assert first.learner._matrix is not shared and second.learner._matrix is shared
+    second.feedback(-1.0)  # qHebb takes no feedback: still shared
+    assert second.learner._matrix is shared
     assert not np.array_equal(first.linkage, second.linkage)
     assert np.array_equal(second.linkage, teacher.linkage)
     assert np.array_equal(qhebb_policy(str(path)).linkage, teacher.linkage)
@@ -203,6 +228,72 @@ def test_pallet_pose_features_say_when_no_pallet_is_in_view():
     assert np.all((features(image) >= 0) & (features(image) <= 1))
     with pytest.raises(ValueError, match="expects"):
         features.pose(image[:80])
+
+
+def _whole_image_pose(features, image):
+    """``PalletPoseFeatures.pose`` as every pixel's arithmetic, as it was first written."""
+    pixels = image.astype(np.int16)
+    difference = np.abs(pixels - features._empty)
+    change = difference[..., 0] + difference[..., 1] + difference[..., 2]
+    weight = np.clip(change / 90.0, 0.0, 1.0)
+    red = pixels[..., 0] - pixels[..., 1]
+    mark = np.clip((red - 40) / 70.0, 0.0, 1.0) * (change > 20)
+
+    def centroid(weight):
+        total = float(weight.sum())
+        if total < 1.0:
+            return None
+        return (
+            float(weight.sum(axis=1) @ features._x_of_row) / total,
+            float(weight.sum(axis=0) @ features._y_of_col) / total,
+        )
+
+    centre, entry = centroid(weight), centroid(mark)
+    if centre is None or entry is None:
+        return None
+    dx, dy = features._x_of_row - centre[0], features._y_of_col - centre[1]
+    total = float(weight.sum())
+    xx = float(weight.sum(axis=1) @ dx**2) / total
+    yy = float(weight.sum(axis=0) @ dy**2) / total
+    xy = float(dx @ weight @ dy) / total
+    yaw = 0.5 * math.atan2(2.0 * xy, xx - yy)
+    c, s = math.cos(yaw), math.sin(yaw)
+    if (centre[0] - entry[0]) * c + (centre[1] - entry[1]) * s < 0:
+        yaw = math.remainder(yaw + math.pi, 2 * math.pi)
+        c, s = -c, -s
+    return centre[0] * c + centre[1] * s, centre[0] * s - centre[1] * c, -yaw
+
+
+def test_pallet_pose_features_give_the_whole_image_arithmetics_numbers_bit_for_bit():
+    features, camera = pallet_pose_features(), TopViewCamera()
+    rng = np.random.default_rng(11)
+    seen = 0
+    for _ in range(300):
+        truck = Pose2D(rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-0.8, 0.8))
+        pallet = Pose2D(rng.uniform(-6, 6), rng.uniform(-11, -1), rng.uniform(-3.2, 3.2))
+        image = camera.render(truck, pallet)
+        pose = features.pose(image)
+        assert pose == _whole_image_pose(features, image)
+        seen += pose is not None
+        odd = np.ascontiguousarray(image[:, ::-1])  # a view that no render gives
+        assert features.pose(odd) == _whole_image_pose(features, odd)
+    assert seen > 100  # most of them see the pallet
+
+
+def test_joint_channel_features_code_in_floats_as_in_numpy_bit_for_bit():
+    from forkctl.learning import JointChannelFeatures
+
+    rng = np.random.default_rng(12)
+    for weight in (0.0, 0.7):
+        joint = JointChannelFeatures(pallet_pose_features(), yaw_rate_weight=weight)
+        for _ in range(500):
+            values = [*rng.uniform(-0.1, 1.1, 3), float(rng.uniform(0, 1))]
+            values[rng.integers(4)] = float(rng.choice([0.0, 1.0, 0.5, values[0]]))
+            yaw_rate = float(rng.uniform(-1.5, 1.5))
+            fast = joint._encode_floats(values, yaw_rate)
+            slow = joint._encode_arrays(values, yaw_rate)
+            for a, b in zip(fast, slow):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
 
 
 def test_joint_channel_features_code_pose_and_speed_as_one_sparse_product():

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 _W = np.array([1.0, -0.5, -0.5]) + 1j * np.array([0.0, math.sqrt(3) / 2, -math.sqrt(3) / 2])
+_W_FLOATS = tuple(complex(w) for w in _W)
+_TWO_PI = 2 * math.pi
 
 
 @dataclass(frozen=True)
@@ -94,8 +96,14 @@ class ChannelBasis:
         return centres - 1, weights
 
     def _encode_one(self, value: float) -> tuple[np.ndarray, np.ndarray]:
-        """``encode_sparse`` of one value with Python floats: the same operations in the
-        same order (the same numbers, bit for bit), without numpy's per-call cost."""
+        """``encode_sparse`` of one finite value as arrays (``encode_floats``)."""
+        first, weights = self.encode_floats(value)
+        return np.arange(first, first + 3), np.array(weights)
+
+    def encode_floats(self, value: float) -> tuple[int, list[float]]:
+        """``encode_sparse`` of one finite value with Python floats: the first channel's
+        0-based index and the three weights, from the same operations in the same order
+        (the same numbers, bit for bit), without numpy's per-call cost."""
         alpha = (self.n_channels - 2) / (self.high - self.low)
         xi = alpha * min(max(value, self.low), self.high) + (1.5 - alpha * self.low)
         first = min(max(math.floor(xi - 0.5), 1), self.n_channels - 2)
@@ -104,7 +112,7 @@ class ChannelBasis:
             offset = xi - centre
             cosine = math.cos(math.pi * offset / 3.0)
             weights.append((2.0 / 3.0) * (cosine * cosine) if abs(offset) < 1.5 else 0.0)
-        return np.arange(first - 1, first + 2), np.array(weights)
+        return first - 1, weights
 
     def decode(self, coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Strongest mode of each ``(..., n_channels)`` vector: ``(values, confidence)``.
@@ -113,6 +121,11 @@ class ChannelBasis:
         is valid (an all-zero vector) the value is ``nan`` with confidence ``[0, 0]``.
         """
         y = np.asarray(coefficients, dtype=float)
+        if y.ndim == 1 and len(y) == self.n_channels:  # one vector per step: in floats
+            values = y.tolist()
+            if all(map(math.isfinite, values)):
+                value, r1, r2 = self._decode_one(values)
+                return np.array(value), np.array([r1, r2])
         windows = np.lib.stride_tricks.sliding_window_view(y, 3, axis=-1)  # (..., N-2, 3)
         z = windows @ _W
         r1, r2 = np.abs(z), windows.sum(axis=-1)
@@ -127,6 +140,30 @@ class ChannelBasis:
         values = np.where(ok, self.from_xi(xi), np.nan)
         confidence = np.stack([np.where(ok, take(r1), 0.0), np.where(ok, take(r2), 0.0)], axis=-1)
         return values, confidence
+
+    def _decode_one(self, y: list[float]) -> tuple[float, float, float]:
+        """``decode`` of one vector with Python floats: ``(value, r1, r2)``. The same
+        operations in the same order as numpy's path (the window's complex sum term by
+        term, ``hypot``, ``atan2``, the floored modulo, the first of equal scores), so the
+        same numbers bit for bit, at a twelfth of the cost."""
+        w0, w1, w2 = _W_FLOATS
+        best, best_score, best_local, best_z, best_r2 = 0, -math.inf, math.nan, 0j, 0.0
+        best_valid = False
+        for start in range(len(y) - 2):
+            a, b, c = y[start], y[start + 1], y[start + 2]
+            z = a * w0 + b * w1 + c * w2
+            r2 = a + b + c
+            local = 3.0 * (math.atan2(z.imag, z.real) % _TWO_PI) / _TWO_PI
+            valid = local >= 0.5 - 1e-12 and local <= 1.5 + 1e-12 and r2 > 0
+            score = r2 if valid else -math.inf
+            if score > best_score or (start == 0 and score == best_score):
+                best, best_score, best_local, best_valid = start, score, local, valid
+                best_z, best_r2 = z, r2
+        if not best_valid:
+            return math.nan, 0.0, 0.0
+        xi = best + 1 + best_local
+        r1 = float(np.abs(np.complex128(best_z)))  # numpy's |z|, not Python's: they differ
+        return (xi - self.beta) / self.alpha, r1, best_r2
 
     def decode_full(self, coefficients: np.ndarray) -> np.ndarray:
         """The decode that sums over all non-zero channels (exact for shifted vectors, eq. 4).

@@ -277,6 +277,12 @@ class PalletPoseFeatures:
         rows = camera.pixel_to_truck(np.arange(self.resolution) + 0.5, 0.0)[0]
         cols = camera.pixel_to_truck(0.0, np.arange(self.resolution) + 0.5)[1]
         object.__setattr__(self, "_empty", empty.astype(np.int16))
+        object.__setattr__(self, "_empty_bytes", empty.reshape(-1))
+        if empty.size % 8 == 0:
+            object.__setattr__(
+                self, "_empty_words", np.ascontiguousarray(empty).reshape(-1).view(np.uint64)
+            )
+        object.__setattr__(self, "_empty_pixels", self._empty.reshape(-1, 3))
         object.__setattr__(self, "_x_of_row", np.asarray(rows, dtype=np.float64))
         object.__setattr__(self, "_y_of_col", np.asarray(cols, dtype=np.float64))
         low = (
@@ -291,6 +297,8 @@ class PalletPoseFeatures:
         )
         object.__setattr__(self, "_low", np.array(low))
         object.__setattr__(self, "_span", np.array(high) - np.array(low))
+        object.__setattr__(self, "_low_floats", self._low.tolist())
+        object.__setattr__(self, "_span_floats", self._span.tolist())
 
     def pose(self, image: np.ndarray) -> tuple[float, float, float] | None:
         """``(along m, lateral m, heading rad)`` of the truck in the pallet's frame, or
@@ -299,13 +307,24 @@ class PalletPoseFeatures:
             raise ValueError(
                 f"PalletPoseFeatures expects {self._empty.shape} images, got {image.shape}"
             )
-        pixels = image.astype(np.int16)
-        difference = np.abs(pixels - self._empty)
-        change = difference[..., 0] + difference[..., 1] + difference[..., 2]  # 10× .sum(-1)
-        weight = np.clip(change / 90.0, 0.0, 1.0)
-        red = pixels[..., 0] - pixels[..., 1]
-        mark = np.clip((red - 40) / 70.0, 0.0, 1.0) * (change > 20)
-        centre, entry = self._centroid(weight), self._centroid(mark)
+        # Only the pixels that differ from the empty view are computed (about 1 % of
+        # them), and the row and column sums only over their rows; everywhere else both
+        # maps are 0, as the whole-image arithmetic gives them, so the maps and their sums
+        # are the same numbers bit for bit.
+        height, width = image.shape[:2]
+        candidates = self._changed_pixels(image)
+        pixels = image.reshape(-1, 3)[candidates].astype(np.int16)
+        difference = np.abs(pixels - self._empty_pixels[candidates])
+        change = difference[:, 0] + difference[:, 1] + difference[:, 2]
+        weight, mark = np.zeros(height * width), np.zeros(height * width)
+        weight[candidates] = np.clip(change / 90.0, 0.0, 1.0)
+        red = pixels[:, 0] - pixels[:, 1]
+        mark[candidates] = np.clip((red - 40) / 70.0, 0.0, 1.0) * (change > 20)
+        weight, mark = weight.reshape(height, width), mark.reshape(height, width)
+        rows = np.zeros(height, dtype=bool)
+        rows[candidates // width] = True
+        weight_sums = self._sums(weight, rows)
+        centre, entry = self._centroid(weight_sums), self._centroid(self._sums(mark, rows))
         if centre is None or entry is None:
             return None
         # The long (x) axis from the second moments, its sign from the entry mark. A
@@ -313,9 +332,9 @@ class PalletPoseFeatures:
         # are sums over the row and column sums (and one bilinear form for xy).
         dx = self._x_of_row - centre[0]
         dy = self._y_of_col - centre[1]
-        total = float(weight.sum())
-        xx = float(weight.sum(axis=1) @ dx**2) / total
-        yy = float(weight.sum(axis=0) @ dy**2) / total
+        total, per_row, per_column = weight_sums
+        xx = float(per_row @ dx**2) / total
+        yy = float(per_column @ dy**2) / total
         xy = float(dx @ weight @ dy) / total
         yaw = 0.5 * math.atan2(2.0 * xy, xx - yy)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -326,12 +345,31 @@ class PalletPoseFeatures:
         lateral = centre[0] * s - centre[1] * c
         return along, lateral, -yaw
 
-    def _centroid(self, weight: np.ndarray) -> tuple[float, float] | None:
-        total = float(weight.sum())
+    def _changed_pixels(self, image: np.ndarray) -> np.ndarray:
+        """Indices of the pixels (row-major) that may differ from the empty view: every
+        one that does, and a few neighbours that do not (compared 8 bytes at a time)."""
+        flat = image.reshape(-1)
+        if flat.dtype == np.uint8 and len(flat) % 8 == 0 and flat.flags.c_contiguous:
+            words = np.flatnonzero(flat.view(np.uint64) != self._empty_words)
+            return ((8 * words[:, None] + np.arange(8)) // 3).ravel()
+        return np.flatnonzero(flat != self._empty_bytes) // 3
+
+    @staticmethod
+    def _sums(weight: np.ndarray, rows: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """A map's total, its row sums and its column sums; ``rows``: where it is not 0
+        (each row sums on its own, and the columns sum row after row, so the rows of
+        zeros change nothing)."""
+        per_row = np.zeros(len(weight))
+        per_row[rows] = weight[rows].sum(axis=1)
+        per_column = weight[rows].sum(axis=0) if rows.any() else np.zeros(weight.shape[1])
+        return float(weight.sum()), per_row, per_column
+
+    def _centroid(self, sums: tuple[float, np.ndarray, np.ndarray]) -> tuple[float, float] | None:
+        total, per_row, per_column = sums
         if total < 1.0:
             return None
-        x = float(weight.sum(axis=1) @ self._x_of_row) / total
-        y = float(weight.sum(axis=0) @ self._y_of_col) / total
+        x = float(per_row @ self._x_of_row) / total
+        y = float(per_column @ self._y_of_col) / total
         return x, y
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
@@ -339,14 +377,17 @@ class PalletPoseFeatures:
         if pose is None:  # nothing in view: the far end of the range
             return np.array([1.0, 0.5, 0.5])
         along, lateral, heading = pose
-        warped = np.array(
+        warped = (
+            math.log(max(along - self.along_offset, 1e-6)),
+            math.asinh(lateral / self.lateral_scale),
+            math.asinh(math.degrees(heading) / self.heading_scale_deg),
+        )
+        return np.array(
             [
-                math.log(max(along - self.along_offset, 1e-6)),
-                math.asinh(lateral / self.lateral_scale),
-                math.asinh(math.degrees(heading) / self.heading_scale_deg),
+                min(max((value - low) / span, 0.0), 1.0)  # np.clip((w − low)/span, 0, 1)
+                for value, low, span in zip(warped, self._low_floats, self._span_floats)
             ]
         )
-        return np.clip((warped - self._low) / self._span, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -378,30 +419,61 @@ class JointChannelFeatures:
                 f"JointChannelFeatures: {len(self.channels)} channel counts for an extractor "
                 f"of {self.extractor.size} values"
             )
+        object.__setattr__(self, "_visual_size", int(np.prod(self.channels)) * self.speed_channels)
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.channels)) * self.speed_channels + self.yaw_rate_channels
+        return self._visual_size + self.yaw_rate_channels
 
     @property
     def visual_size(self) -> int:
         """Length of ``x``'s leading part that codes the image (here jointly with the speed)."""
-        return int(np.prod(self.channels)) * self.speed_channels
+        return self._visual_size
 
     def encode(self, image: np.ndarray, twist: Twist) -> tuple[np.ndarray, np.ndarray]:
         """``(indices, values)`` of the non-zero entries of ``x`` (sorted)."""
         low, high = self.speed_range
         speed = (min(max(twist.linear, low), high) - low) / (high - low)
         values = [*self.extractor(image), speed]
+        if all(map(math.isfinite, values)) and math.isfinite(twist.angular):
+            return self._encode_floats([float(v) for v in values], twist.angular)
+        return self._encode_arrays(values, twist.angular)
+
+    def _encode_arrays(self, values: list[float], yaw_rate: float) -> tuple[np.ndarray, np.ndarray]:
+        """``encode`` of the feature values and the scaled speed, in numpy."""
         indices, weights = np.zeros(1, dtype=np.intp), np.ones(1)
         for value, n in zip(values, (*self.channels, self.speed_channels), strict=True):
             idx, w = ChannelBasis(n, 0.0, 1.0).encode_sparse(value)
             indices = (indices[:, None] * n + idx[None, :]).ravel()
             weights = (weights[:, None] * w[None, :]).ravel()
         yaw_basis = ChannelBasis(self.yaw_rate_channels, *self.yaw_rate_range)
-        y_idx, y_w = yaw_basis.encode_sparse(twist.angular)
+        y_idx, y_w = yaw_basis.encode_sparse(yaw_rate)
         indices = np.concatenate([indices, self.size - self.yaw_rate_channels + y_idx.ravel()])
         weights = np.concatenate([weights, self.yaw_rate_weight * y_w.ravel()])
         keep = weights > 0
         order = np.argsort(indices[keep], kind="stable")
         return indices[keep][order], weights[keep][order]
+
+    def _encode_floats(self, values: list[float], yaw_rate: float) -> tuple[np.ndarray, np.ndarray]:
+        """``encode`` of finite values with Python floats: the outer product's terms in
+        numpy's order (each weight times the next value's, left to right), the same
+        numbers bit for bit, at a fifth of the cost. Each value's three channels are
+        consecutive and the product is row-major, so the indices come out sorted."""
+        indices, weights = [0], [1.0]
+        for value, n in zip(values, (*self.channels, self.speed_channels), strict=True):
+            first, (w0, w1, w2) = ChannelBasis(n, 0.0, 1.0).encode_floats(value)
+            indices = [
+                j for i in indices for j in (i * n + first, i * n + first + 1, i * n + first + 2)
+            ]
+            weights = [w for a in weights for w in (a * w0, a * w1, a * w2)]
+        first, w = ChannelBasis(self.yaw_rate_channels, *self.yaw_rate_range).encode_floats(
+            yaw_rate
+        )
+        offset = self._visual_size
+        indices += [offset + first, offset + first + 1, offset + first + 2]
+        weights += [self.yaw_rate_weight * b for b in w]
+        kept = [k for k, w in enumerate(weights) if w > 0]
+        return (
+            np.array([indices[k] for k in kept], dtype=np.intp),
+            np.array([weights[k] for k in kept], dtype=np.float64),
+        )

@@ -111,7 +111,7 @@ class QHebb:
         x_idx, x_val = as_sparse(x)
         y_idx, y_val = as_sparse(y)
         gamma = min(1.0, self.gamma * weight)
-        matrix, dtype = self._matrix, self._matrix.dtype
+        matrix, dtype = self._writable(), self._matrix.dtype
         if gamma >= 1.0:  # total forgetting: C = D
             matrix[...] = 0.0
             self._scale = 1.0
@@ -145,14 +145,22 @@ class QHebb:
         x_idx, x_val = as_sparse(x)
         y_idx, y_val = as_sparse(y)
         factor = np.clip(1.0 - strength * np.outer(y_val, x_val), 0.0, None)
-        self._matrix[np.ix_(y_idx, x_idx)] *= factor
+        self._writable()[np.ix_(y_idx, x_idx)] *= factor
+
+    def _writable(self) -> np.ndarray:
+        """The matrix, copied first if it is a shared read-only one (``load_state_dict``)."""
+        if not self._matrix.flags.writeable:
+            self._matrix = self._matrix.copy()
+        return self._matrix
 
     def state_dict(self) -> dict:
         return {"linkage": self.linkage, "gamma": self.gamma, "q": self.q, "updates": self.updates}
 
     def load_state_dict(self, state: dict, flush: bool = True) -> None:
         """Take a ``state_dict``'s values (the linkage copied); ``flush=False`` skips
-        zeroing the subnormal entries, for a linkage already flushed."""
+        zeroing the subnormal entries, for a linkage already flushed. A read-only linkage
+        of the learner's dtype (one that several learners share) is copied only when this
+        learner first changes it."""
         self.gamma, self.q = float(state["gamma"]), float(state["q"])
         self._decay = (1.0 - self.gamma) ** (1.0 / self.q)
         if flush:
@@ -163,7 +171,9 @@ class QHebb:
                 raise ValueError(
                     f"linkage must have shape {self._matrix.shape}, got {linkage.shape}"
                 )
-            self._matrix, self._scale = linkage.astype(self._matrix.dtype, copy=True), 1.0
+            shared = linkage.dtype == self._matrix.dtype and not linkage.flags.writeable
+            self._matrix = linkage if shared else linkage.astype(self._matrix.dtype, copy=True)
+            self._scale = 1.0
         self.updates = int(state["updates"])
 
 
