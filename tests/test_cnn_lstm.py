@@ -477,6 +477,45 @@ def test_the_whole_factor_area_filter_is_the_interpolating_one():
     assert torch.allclose(pooled["x"], expected, atol=1e-5)
 
 
+@pytest.mark.parametrize("fovea", [(16, 8, 16), (12, 4, 16)], ids=["centred", "off-centre"])
+def test_the_networks_inputs_are_the_same_numbers_whatever_the_images_layout(fovea):
+    from torch.nn import functional as F
+
+    model = CNNLSTM(replace(SMALL_FOVEA, fovea=fovea)).eval()
+    seen = {}
+    model.cnn.register_forward_pre_hook(lambda module, args: seen.__setitem__("image", args[0]))
+    model.fovea_cnn.register_forward_pre_hook(lambda m, args: seen.__setitem__("fovea", args[0]))
+    camera = torch.randint(0, 255, (3, 32, 32, 3), dtype=torch.uint8)  # (N, H, W, 3)
+    layouts = {
+        "camera's": camera.permute(0, 3, 1, 2),  # as the policies pass a view
+        "row-major": camera.permute(0, 3, 1, 2).contiguous(),
+    }
+    inputs = {}
+    with torch.no_grad():
+        for name, images in layouts.items():
+            model.read(images, mirror=True)
+            inputs[name] = {k: v.clone() for k, v in seen.items()}
+    # The reference: each image and its mirror image, area-averaged (exact: sums of four
+    # integers, halved twice) or cropped, normalized as (x / 255 − mean) / std.
+    both = torch.stack([camera, camera.flip(2)], dim=1).reshape(6, 32, 32, 3)
+    both = both.permute(0, 3, 1, 2).float()
+    top, left, side = fovea
+    expected = {
+        "image": F.avg_pool2d(both, 2),
+        "fovea": both[..., top : top + side, left : left + side]
+        if fovea == (16, 8, 16)
+        else torch.stack(
+            [camera.permute(0, 3, 1, 2)[..., top : top + side, left : left + side].float(),
+             camera.permute(0, 3, 1, 2)[..., top : top + side, 32 - left - side : 32 - left]
+             .float().flip(-1)], dim=1,
+        ).reshape(6, 3, side, side),
+    }  # fmt: skip
+    for key, value in expected.items():
+        value = (value / 255.0 - model.image_mean) / model.image_std
+        for name in layouts:
+            assert torch.equal(inputs[name][key], value), (key, name)
+
+
 def _lane_policies(config, tmp_path, kind):
     """Two fresh policies of one model, torch or onnx (``onnx-rows``: the graph run one row
     at a time, as for a file exported for batch 1), mirror-averaged."""

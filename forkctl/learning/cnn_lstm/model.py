@@ -252,9 +252,11 @@ class CNNLSTM(nn.Module):
         config = self.config
         x = images.reshape(-1, *images.shape[-3:])
         scale = 255.0 if x.dtype == torch.uint8 else 1.0
-        x = x.float()
-        # Normalization is per-channel affine: it commutes with the crop and the area
-        # filter, so it is applied after them, to fewer pixels.
+        # The inputs are prepared with the channels last, (N, H, W, 3), as the camera
+        # gives them and the convolutions take them: every step then runs along whole
+        # rows. Normalization is per-channel affine: it commutes with the crop, the flip
+        # and the area filter, so it is applied after them, to fewer pixels, in place.
+        pixels = x.permute(0, 2, 3, 1).contiguous()  # no copy for the camera's images
         if config.fovea is not None:
             if x.shape[-1] != config.input_side or x.shape[-2] != config.input_side:
                 raise ValueError(
@@ -262,34 +264,59 @@ class CNNLSTM(nn.Module):
                     f"got {tuple(x.shape[-2:])}"
                 )
             top, left, side = config.fovea
-            fovea = self._normalized(x[..., top : top + side, left : left + side], scale)
+            fovea = self._normalized(_float(pixels[:, top : top + side, left : left + side]), scale)
             if mirror:  # the mirror image's patch: the mirrored columns' patch, flipped
                 right = x.shape[-1] - left
-                flipped = x[..., top : top + side, right - side : right].flip(-1)
-                fovea = _interleave(fovea, self._normalized(flipped, scale))
-            fovea = self.fovea_head(self.fovea_cnn(_channels_last(fovea)))
+                flipped = (
+                    fovea  # a centred patch is its own mirrored columns
+                    if right - side == left
+                    else self._normalized(
+                        _float(pixels[:, top : top + side, right - side : right]), scale
+                    )
+                )
+                fovea = _with_mirror_images(fovea, flipped)
+            fovea = self.fovea_head(self.fovea_cnn(fovea.permute(0, 3, 1, 2)))
         if x.shape[-1] != config.image_size or x.shape[-2] != config.image_size:
             factor = x.shape[-1] // config.image_size
-            if x.shape[-1] == x.shape[-2] == factor * config.image_size:
+            if x.shape[-1] == x.shape[-2] == factor * config.image_size and scale == 255.0:
+                # The area filter at a whole factor on a uint8 image: the block sums are
+                # integers, summed exactly in int32 (rows, then columns), then the mean.
+                rows = pixels[:, ::factor].to(torch.int32)
+                for i in range(1, factor):
+                    rows += pixels[:, i::factor]
+                total = rows[:, :, ::factor]
+                for j in range(1, factor):
+                    total = total + rows[:, :, j::factor]
+                pixels = _float(total).div_(factor**2)
+            elif x.shape[-1] == x.shape[-2] == factor * config.image_size:
                 # The area filter at a whole factor: the sum of the factor² shifted
-                # subsamplings (integers for a uint8 image: exact), then the mean.
+                # subsamplings, then the mean.
                 shifts = [(i, j) for i in range(factor) for j in range(factor)]
-                total = x[..., ::factor, ::factor]
+                total = _float(pixels[:, ::factor, ::factor])
                 for i, j in shifts[1:]:
-                    total = total + x[..., i::factor, j::factor]
-                x = total / factor**2
+                    total += pixels[:, i::factor, j::factor]
+                pixels = total.div_(factor**2)
             else:
-                x = F.interpolate(x, size=(config.image_size,) * 2, mode="area")
-        x = self._normalized(x, scale)
+                pooled = F.interpolate(x.float(), size=(config.image_size,) * 2, mode="area")
+                pixels = pooled.permute(0, 2, 3, 1).contiguous()
+        else:
+            pixels = _float(pixels)
+        pixels = self._normalized(pixels, scale)
         if mirror:  # the area filter's blocks are symmetric: pooled then flipped
-            x = _interleave(x, x.flip(-1))
-        features = self.image_head(self.cnn(_channels_last(x)))
+            pixels = _with_mirror_images(pixels, pixels)
+        features = self.image_head(self.cnn(pixels.permute(0, 3, 1, 2)))
         if config.fovea is not None:
             features = torch.cat([features, fovea], dim=-1)
         return features, None if self.pose_head is None else self.pose_head(features)
 
-    def _normalized(self, x: torch.Tensor, scale: float) -> torch.Tensor:
-        return (x / scale - self.image_mean) / self.image_std
+    def _normalized(self, pixels: torch.Tensor, scale: float) -> torch.Tensor:
+        """``(pixels / scale − mean) / std`` in place on a float ``(N, H, W, 3)`` tensor
+        of the caller's own, along whole rows (the per-channel statistics tiled)."""
+        n, height, width, channels = pixels.shape
+        mean = self.image_mean.flatten().repeat(width)
+        std = self.image_std.flatten().repeat(width)
+        rows = pixels.view(n, height, width * channels).div_(scale).sub_(mean).div_(std)
+        return rows.view(n, height, width, channels)  # (what a traced graph follows)
 
     def _inputs(
         self, features: torch.Tensor | None, pose: torch.Tensor | None, twists: torch.Tensor
@@ -359,10 +386,19 @@ class CNNLSTM(nn.Module):
         return commands[:, 0], h, c
 
 
-def _channels_last(x: torch.Tensor) -> torch.Tensor:
-    """``x (N, C, H, W)`` laid out channels-last: the convolutions run faster on CPU so
-    (about a sixth, measured at batch 10); the same numbers to round-off."""
-    return x.contiguous(memory_format=torch.channels_last)
+def _float(x: torch.Tensor) -> torch.Tensor:
+    """A float copy of ``x``, row-major."""
+    return x.to(torch.float32, memory_format=torch.contiguous_format, copy=True)
+
+
+def _with_mirror_images(direct: torch.Tensor, mirrored: torch.Tensor) -> torch.Tensor:
+    """``(2N, H, W, C)``: row ``2i`` image ``i`` of ``direct``, row ``2i + 1`` image ``i``
+    of ``mirrored`` flipped left-right (both ``(N, H, W, C)``; written in place, not
+    stacked)."""
+    rows = direct.new_empty((2 * direct.shape[0], *direct.shape[1:]))
+    rows[0::2] = direct
+    rows[1::2] = mirrored.flip(2)
+    return rows
 
 
 def _interleave(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
