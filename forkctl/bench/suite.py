@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 from forkctl.bench.evaluate import EvaluationResult, _run_situations, situation_tasks
 from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
 from forkctl.bench.registry import policy_factory, with_vehicle_camera
-from forkctl.rollout import Episode, RunRecord, run_batches
+from forkctl.rollout import Episode, RunRecord, process_pool, run_batches, stop_executor
 from forkctl.sim.registry import vehicle_factory
 from forkctl.world.situations import DOMAIN, GRIDS, Situation
 
@@ -316,7 +316,8 @@ def run_bench(
         attempts: runs per situation (seeds ``0 … attempts − 1``).
         checkpoints: policy → checkpoint file (default: the shipped one where it exists).
         out: where finished pairs are written (``cells/``) and picked up again.
-        executor: where runs go (``None``: a process pool over all cores).
+        executor: where runs go (``None``: a process pool over all cores, one for the
+            whole bench).
         progress: one progress bar over every run of the bench.
         rate_steps: steps of the single-step inference measurement (0: none).
         announce: where one-line notes go (which checkpoint a policy loads, resumed pairs).
@@ -338,6 +339,40 @@ def run_bench(
         [],
         {k: v for k, v in config.items() if k != "situations"} | {"held_out_seed": HELD_OUT_SEED},
     )
+    own = executor is None  # one pool for every pair: its workers keep what they loaded
+    if own:
+        executor = process_pool()
+    try:
+        _run_pairs(
+            bench, policies, vehicles, sets, attempts, checkpoints, config, cells_dir,
+            runs, total, executor, progress, rate_steps, announce,
+        )  # fmt: skip
+    except BaseException:
+        if own:
+            stop_executor(executor)
+        raise
+    if own:
+        executor.shutdown()
+    return bench
+
+
+def _run_pairs(
+    bench: Bench,
+    policies: Sequence[str],
+    vehicles: Sequence[str],
+    sets: Mapping[str, Sequence[Situation]],
+    attempts: int,
+    checkpoints: Mapping[str, str],
+    config: dict,
+    cells_dir: Path | None,
+    runs: int,
+    total: int,
+    executor: Executor,
+    progress: bool,
+    rate_steps: int,
+    announce: Callable[[str], None],
+) -> None:
+    """``run_bench``'s pairs, one after another, into ``bench``."""
     with tqdm(total=total, disable=not progress, unit="run", desc="bench") as bar:
         for vehicle_name in vehicles:
             for policy_name in policies:
@@ -383,7 +418,6 @@ def run_bench(
                 bench.cells.append(cell)
                 if saved is not None:
                     _write_atomic(saved, json.dumps(cell.to_dict(config)))
-    return bench
 
 
 def _one_line(error: BaseException) -> str:
