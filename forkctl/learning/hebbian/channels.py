@@ -144,16 +144,18 @@ class ChannelBasis:
     def _decode_one(self, y: list[float]) -> tuple[float, float, float]:
         """``decode`` of one vector with Python floats: ``(value, r1, r2)``. The same
         operations in the same order as numpy's path (the window's complex sum term by
-        term, ``hypot``, ``atan2``, the floored modulo, the first of equal scores), so the
-        same numbers bit for bit, at a twelfth of the cost."""
+        term, numpy's ``arctan2`` and ``abs``, the floored modulo, the first of equal
+        scores), so the same numbers bit for bit, at a fraction of the cost. The angles and
+        the modulus come from numpy, not from ``math``: where numpy has SIMD kernels for
+        them (AVX-512 CPUs) they differ from the C library's in the last bit."""
         w0, w1, w2 = _W_FLOATS
+        zs = [a * w0 + b * w1 + c * w2 for a, b, c in zip(y, y[1:], y[2:])]
+        angles = np.arctan2([z.imag for z in zs], [z.real for z in zs]).tolist()
         best, best_score, best_local, best_z, best_r2 = 0, -math.inf, math.nan, 0j, 0.0
         best_valid = False
-        for start in range(len(y) - 2):
-            a, b, c = y[start], y[start + 1], y[start + 2]
-            z = a * w0 + b * w1 + c * w2
-            r2 = a + b + c
-            local = 3.0 * (math.atan2(z.imag, z.real) % _TWO_PI) / _TWO_PI
+        for start, (z, angle) in enumerate(zip(zs, angles)):
+            r2 = y[start] + y[start + 1] + y[start + 2]
+            local = 3.0 * (angle % _TWO_PI) / _TWO_PI
             valid = local >= 0.5 - 1e-12 and local <= 1.5 + 1e-12 and r2 > 0
             score = r2 if valid else -math.inf
             if score > best_score or (start == 0 and score == best_score):
