@@ -229,7 +229,8 @@ def write_report(
     packages = ", ".join(f"{name} {version}" for name, version in env["packages"].items())
     lines += [
         f"Environment: Python {env['python']}, {packages}; {env['cpus']} CPU cores. Round-off "
-        "differs between library versions and can tip a run at the clean-success margin.",
+        "differs between library versions and between CPUs (numpy's SIMD kernels) and can "
+        "tip a run at the clean-success margin.",
         "",
     ]
     lines += [
