@@ -24,7 +24,8 @@ from _timing import pin_one_core
 
 from forkctl import KNOWN
 from forkctl.bench.registry import policy_factory, with_vehicle_camera
-from forkctl.rollout import one_thread_per_process, run_attempts, run_episode
+from forkctl.pool import one_thread_per_process
+from forkctl.rollout import run_attempts, run_episode
 from forkctl.sim.registry import vehicle_factory
 
 ATTEMPTS = 5

@@ -17,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from forkctl.types import Command, Observation, StepResult
+from forkctl.types import CONTROL_PERIOD, Command, Observation, StepResult
 
 if TYPE_CHECKING:
     import numpy as np
@@ -52,9 +52,15 @@ class Vehicle(Protocol):
     - Non-finite commands never get this far (``Command`` refuses them); out-of-range
       ones are clipped by the vehicle's controller layer.
 
-    Optional capability: ``top_view_camera(resolution) -> TopViewRenderer``, the
-    vehicle's own rendering of any relative pose (learning parts that render views off
-    the demonstrations' paths ask the vehicle for it).
+    Optional capabilities (declared in ``CAPABILITIES``, read with ``capability``):
+
+    - ``top_view_camera(resolution) -> TopViewRenderer``, the vehicle's own rendering of
+      any relative pose (learning parts that render views off the demonstrations' paths
+      ask the vehicle for it);
+    - ``control_period``, s per step (default ``forkctl.types.CONTROL_PERIOD``);
+    - ``close()``, releasing what the vehicle holds (a physics server);
+    - ``reset(situation, seed, start=pose)``: the truck starts at ``pose`` instead of the
+      situation's start (the registered simulators take it; the aisle study needs it).
     """
 
     def reset(self, situation: Situation, seed: int = 0) -> Observation: ...
@@ -81,13 +87,46 @@ class TopViewRenderer(Protocol):
     def pallet_fully_visible(self, truck: Pose2D, pallet: Pose2D) -> bool: ...
 
 
+CAPABILITIES: dict[str, object] = {
+    # policies
+    "uses_privileged": False,  # reads the ground truth (observations keep ``privileged``)
+    "label": None,  # a wrapper's teacher command for the last ``act`` (``MixedPolicy``)
+    "executed": None,  # expert method ``executed(command)``: another policy's command ran
+    "stats": None,  # an expert's counters (``MPCExpert.stats``: stops, fallback steps)
+    "lanes": None,  # batching: ``lanes(n)``, ``act_lanes``, ``reset_lane`` (see ``Policy``)
+    "act_lanes": None,
+    # policy factories (a class or a function that builds a policy)
+    "uses_image": True,  # False: the policy never reads the image (the vehicle skips it)
+    "takes_camera": False,  # True: the factory takes ``camera=`` (the vehicle's top view)
+    # vehicles
+    "top_view_camera": None,  # ``top_view_camera(resolution) -> TopViewRenderer``
+    "control_period": CONTROL_PERIOD,  # s per step
+    "close": None,  # ``close()``: release what the vehicle holds
+}
+"""Every optional capability a policy, a policy factory or a vehicle may declare, with the
+value that holds where it declares nothing. A capability is an attribute (or method) of
+that name; ``capability`` is the one way to read it."""
+
+
+def capability(thing: object, name: str) -> object:
+    """The capability ``name`` (a key of ``CAPABILITIES``) that ``thing`` declares, or its
+    default there; a ``KeyError`` for a name that is not a declared capability.
+
+    >>> capability(object(), "uses_image"), capability(object(), "control_period")
+    (True, 0.1)
+    """
+    default = CAPABILITIES[name]
+    # The one place optional capabilities are read: a declared attribute or its default.
+    return getattr(thing, name, default)
+
+
 class NoRendererError(TypeError):
     """The vehicle offers no ``top_view_camera`` (the optional rendering capability)."""
 
 
 def top_view_camera(vehicle: object, resolution: int) -> TopViewRenderer:
     """``vehicle.top_view_camera(resolution)``, or a ``NoRendererError`` naming what is missing."""
-    method = getattr(vehicle, "top_view_camera", None)
+    method = capability(vehicle, "top_view_camera")
     if method is None:
         raise NoRendererError(
             f"{type(vehicle).__name__} offers no top_view_camera(resolution); the rendered "
@@ -127,12 +166,12 @@ class Policy(Protocol):
 
 def uses_privileged(policy: Policy) -> bool:
     """Whether ``policy`` declared that it reads the privileged ground truth."""
-    return bool(getattr(policy, "uses_privileged", False))
+    return bool(capability(policy, "uses_privileged"))
 
 
 def batches(policy: object) -> bool:
     """Whether ``policy`` offers the batching capability (``lanes``, ``act_lanes``)."""
-    return all(callable(getattr(policy, name, None)) for name in ("lanes", "act_lanes"))
+    return all(callable(capability(policy, name)) for name in ("lanes", "act_lanes"))
 
 
 class Lane:
@@ -214,3 +253,51 @@ class LaneBatch:
 
     def _clear_rows(self, rows: list[int]) -> None:
         raise NotImplementedError
+
+
+class OnlineLearner:
+    """A policy that learns while a protocol runs: what the aisle study's supervisor calls.
+
+    ``learn(observation, command)`` learns one frame of the teacher's driving; the rest
+    are hooks with defaults that do nothing, which a learner overrides where it has the
+    ability: ``calibrate(images)`` fixes its input coding's ranges from unlabelled views
+    beforehand, ``end_demonstration()`` is called once the demonstration phase ends (a
+    batch learner trains then), ``feedback(reward)`` takes the supervisor's reward (> 0)
+    or punishment (< 0) of its last command, and ``enter_phase(speed_bias,
+    self_feedback)`` sets SOLAR's relative speed prior and predictive-coding
+    self-feedback for the phase that begins. ``turn_prior`` is the absolute steer prior
+    the supervisor sets before each ``act`` (``'left'``, ``'straight'``, ``'right'`` or
+    ``None``); ``feedback_steps`` counts the steps whose feedback changed the learner;
+    ``progress`` says whether long learning steps show a progress bar; ``settings()``
+    is what a run's record keeps of the learner's configuration.
+    """
+
+    uses_privileged = False
+    turn_prior: str | None = None
+    feedback_steps: int = 0
+    progress: bool = True
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def act(self, observation: Observation) -> Command:
+        raise NotImplementedError
+
+    def learn(self, observation: Observation, command: Command) -> None:
+        raise NotImplementedError
+
+    def calibrate(self, images: Sequence[np.ndarray]) -> None:
+        """Fix the input coding from unlabelled views (default: nothing to fix)."""
+
+    def end_demonstration(self) -> None:
+        """The demonstration phase has ended (default: nothing to do)."""
+
+    def feedback(self, reward: float) -> None:
+        """The supervisor's feedback on the last command (default: ignored)."""
+
+    def enter_phase(self, speed_bias: float, self_feedback: bool) -> None:
+        """SOLAR's priors for the phase that begins (default: a learner without them)."""
+
+    def settings(self) -> dict | None:
+        """The learner's configuration, for the run's record (default: none)."""
+        return None

@@ -1,5 +1,5 @@
-"""Rollouts: the one episode loop, its record, the wrappers composed around it, and the
-executor helper that spreads batches of episodes over workers.
+"""Rollouts: the one episode loop, its record and the wrappers composed around it (the
+executor helper that spreads batches of episodes over workers is ``forkctl.pool``).
 
 Every command that drives (``eval``, ``demos``, ``dagger``, ``learn-online``, ``train``'s
 validation rollouts, ``teleop``) runs on ``Episode``; what the copies of the loop used to
@@ -22,22 +22,15 @@ do by hand are small parts composed around it:
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import pickle
-import signal
-import sys
-import threading
 import zlib
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from tqdm.auto import tqdm
 
-from forkctl.interface import Policy, Vehicle, batches, uses_privileged
+from forkctl.interface import Policy, Vehicle, batches, capability, uses_privileged
+from forkctl.pool import interrupted
 from forkctl.types import Command, Observation, Outcome, StepResult
 from forkctl.world.situations import Situation
 
@@ -212,10 +205,10 @@ class Episode:
         ``run_lockstep`` does): ``command`` answers ``seen()``."""
         if self.done:
             raise EpisodeEndedError("Episode.step: the run has ended; start a new Episode")
-        if _INTERRUPTED.is_set():
+        if interrupted():
             raise KeyboardInterrupt("interrupted")
         observation = self.observation
-        label = getattr(self.policy, "label", None) or command
+        label = capability(self.policy, "label") or command
         if self.on_step:
             step = EpisodeStep(observation, command, label)
             for callback in self.on_step:
@@ -389,8 +382,9 @@ class MixedPolicy:
         if own is None:
             own = self.learner.act(stripped)
         self.learner_steps += 1
-        if hasattr(self.expert, "executed"):
-            self.expert.executed(own)
+        executed = capability(self.expert, "executed")
+        if executed is not None:
+            executed(own)
         return own
 
 
@@ -441,164 +435,3 @@ def noise_envelope(observation: Observation) -> float:
 def episode_rng(situation: Situation, seed: int, stream: int) -> np.random.Generator:
     """A generator for one episode's own draws, from its situation, seed and a stream id."""
     return np.random.default_rng([seed, stream, zlib.crc32(repr(situation).encode())])
-
-
-_INTERRUPTED = threading.Event()
-
-
-def interrupted() -> bool:
-    """Whether Ctrl-C or SIGTERM arrived inside the current ``interruptible`` block."""
-    return _INTERRUPTED.is_set()
-
-
-@contextlib.contextmanager
-def interruptible() -> Iterator[None]:
-    """Make Ctrl-C and SIGTERM stop the block promptly, whatever library code is running.
-
-    Inside the block, SIGINT and SIGTERM raise ``KeyboardInterrupt`` and are also
-    remembered; every episode step checks the memory. That matters because CasADi's
-    solvers catch the ``KeyboardInterrupt`` raised inside a solve and report it as a
-    failed solve, after which a plain loop would simply drive on; an interrupt that lands
-    inside a C call may instead surface as another exception (``SystemError``), which
-    is turned back into ``KeyboardInterrupt``. Only the main thread can install signal
-    handlers; elsewhere the block runs unchanged.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        _INTERRUPTED.set()
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    _INTERRUPTED.clear()
-    try:
-        yield
-    except Exception as error:  # e.g. SystemError: raised inside a C call of CasADi's
-        if _INTERRUPTED.is_set():
-            raise KeyboardInterrupt("interrupted") from error
-        raise
-    finally:
-        for signum, old in previous.items():
-            signal.signal(signum, old)
-        _INTERRUPTED.clear()
-
-
-class InProcessExecutor(Executor):
-    """Runs every call in the calling thread (``--workers 0``): no pickling, and Ctrl-C
-    stops the work at once. ``run_batches`` runs its batches one by one on it; any other
-    caller gets each call run (to its end) inside ``submit``."""
-
-    def submit(self, fn, /, *args, **kwargs) -> Future:
-        future: Future = Future()
-        try:
-            future.set_result(fn(*args, **kwargs))
-        except Exception as error:  # KeyboardInterrupt and SystemExit propagate
-            future.set_exception(error)
-        return future
-
-
-def process_pool(workers: int | None = None) -> ProcessPoolExecutor:
-    """A process pool of ``workers`` (default: one per core) that compute on one thread
-    each (``one_thread_per_process``): otherwise every worker's BLAS and torch start a
-    thread per core, and N workers on N cores run N² threads that slow each other
-    down (measured: a SOLAR bench 4× slower on 2 cores)."""
-    return ProcessPoolExecutor(
-        max_workers=max(1, workers or os.cpu_count() or 1), initializer=one_thread_per_process
-    )
-
-
-def one_thread_per_process() -> None:
-    """Limit this process's numerical libraries to one thread: BLAS and OpenMP through
-    threadpoolctl, torch if loaded, and the environment for libraries loaded later."""
-    from threadpoolctl import threadpool_limits
-
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[name] = "1"
-    threadpool_limits(1)
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(1)
-
-
-def stop_executor(executor: Executor) -> None:
-    """Shut ``executor`` down without waiting: pending calls cancelled and, for a process
-    pool, its workers terminated, so that an interrupt stops the command promptly."""
-    executor.shutdown(wait=False, cancel_futures=True)
-    processes = getattr(executor, "_processes", None) or {}  # ProcessPoolExecutor's own
-    for process in list(processes.values()):
-        process.terminate()
-
-
-def run_batches(
-    function: Callable[..., list],
-    batches: Sequence[tuple],
-    executor: Executor | None = None,
-    progress: bool | tqdm = True,
-    desc: str = "run",
-    total: int | None = None,
-    on_result: Callable[[int, list], None] | None = None,
-) -> list[list]:
-    """``[function(*batch) for batch in batches]`` on ``executor``, in the batches' order.
-
-    ``function`` returns a list per batch (one item per run); the progress bar counts
-    items as batches finish (``total``: the expected count; ``progress`` may be a
-    ``tqdm`` bar of the caller's, which then counts on). ``on_result(i, result)`` is
-    called in this process as each batch finishes, so that a caller can keep what is
-    done before an interrupt. ``executor=None`` makes a process pool over
-    ``min(len(batches), cores)`` workers, shut down afterwards; with a process pool
-    ``function`` and the batches must be picklable (checked up front, with an error
-    that names what is not). Any executor works: ``InProcessExecutor`` (in this
-    thread), a thread pool, Dask's ``client.get_executor()``. On an interrupt or an
-    error the pending batches are cancelled before the exception propagates.
-    """
-    own = executor is None
-    if own:
-        executor = process_pool(min(len(batches), os.cpu_count() or 1))
-    results: list[list | None] = [None] * len(batches)
-    shared = isinstance(progress, tqdm)
-    bar = progress if shared else tqdm(total=total, disable=not progress, unit="run", desc=desc)
-
-    def finished(i: int, batch: list) -> None:
-        results[i] = batch
-        bar.update(len(batch))
-        if on_result is not None:
-            on_result(i, batch)
-
-    futures: dict[Future, int] = {}
-    try:
-        if isinstance(executor, InProcessExecutor):
-            for i, batch in enumerate(batches):
-                finished(i, function(*batch))
-        else:
-            if isinstance(executor, ProcessPoolExecutor) and batches:
-                _check_picklable(function, batches[0])
-            futures = {executor.submit(function, *batch): i for i, batch in enumerate(batches)}
-            for future in as_completed(futures):
-                finished(futures[future], future.result())
-    except BaseException:
-        for future in futures:
-            future.cancel()
-        if own:
-            stop_executor(executor)
-        raise
-    finally:
-        if not shared:
-            bar.close()
-    if own:
-        executor.shutdown(cancel_futures=True)
-    return results  # type: ignore[return-value]
-
-
-def _check_picklable(function: Callable, batch: tuple) -> None:
-    for value in (function, *batch):
-        if not callable(value):
-            continue
-        try:
-            pickle.dumps(value)
-        except (pickle.PicklingError, AttributeError, TypeError) as error:
-            raise TypeError(
-                f"{value!r} must be picklable for a process pool (a class, a module-level "
-                f"function or a functools.partial of one): {error}"
-            ) from error

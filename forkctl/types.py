@@ -14,6 +14,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+CONTROL_RATE_HZ = 10.0
+"""The protocol's command rate, Hz: one ``Command`` per control period."""
+CONTROL_PERIOD = 1.0 / CONTROL_RATE_HZ
+"""The control period, s."""
+IMAGE_RESOLUTION = 160
+"""The side of the camera images the learners read, px (square images)."""
+TIMEOUT = 60.0
+"""The protocol's run length limit, s of simulated time."""
+
+
 class UserError(Exception):
     """A problem with what the user asked for (a missing or damaged file, an impossible
     number, an unknown name), not a bug: the message names the thing and the fix, and

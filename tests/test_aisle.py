@@ -9,14 +9,15 @@ import math
 import numpy as np
 import pytest
 
-from forkctl.bench.aisle import AisleLog, SupervisedDrive, Supervisor, phase_table, run_aisle
 from forkctl.cli import main
+from forkctl.experiments.aisle import AisleLog, SupervisedDrive, Supervisor, phase_table, run_aisle
+from forkctl.experiments.aisle.teacher import PurePursuit
+from forkctl.experiments.aisle.truck import AisleTruck
+from forkctl.interface import OnlineLearner
 from forkctl.learning.hebbian.policy import CommandChannels, aisle_policy
-from forkctl.planning.pursuit import PurePursuit
 from forkctl.rollout import Episode
-from forkctl.sim.aisle import AisleSim
 from forkctl.types import Command, Pose2D
-from forkctl.world.aisles import (
+from forkctl.experiments.aisle.warehouse import (
     CycleRoute,
     Navigator,
     RandomRoute,
@@ -108,7 +109,7 @@ def test_a_balanced_random_route_takes_every_branch(layout):
 def test_the_teacher_follows_a_lap_within_a_few_centimetres(layout):
     route = CycleRoute(layout, LAP)
     nav = Navigator(layout, route, route.start)
-    sim = AisleSim(layout=layout, render=False, noise=False, duration=130.0)
+    sim = AisleTruck(layout=layout, render=False, noise=False, duration=130.0)
     teacher = PurePursuit(nav, speed=0.35)
     observation = sim.reset(nav.start_pose)
     deviations = []
@@ -122,7 +123,7 @@ def test_the_teacher_follows_a_lap_within_a_few_centimetres(layout):
 
 
 def test_driving_into_the_racks_is_counted_and_the_camera_sees_the_aisle(layout):
-    sim = AisleSim(layout=layout, noise=False, duration=30.0)
+    sim = AisleTruck(layout=layout, noise=False, duration=30.0)
     observation = sim.reset(Pose2D(-5.0, -5.0, 0.0))
     assert observation.image.shape == (160, 160, 3)
     view = observation.image.astype(int)
@@ -141,7 +142,7 @@ def test_driving_into_the_racks_is_counted_and_the_camera_sees_the_aisle(layout)
         sim.reset(object())
 
 
-class _VeersLeft:
+class _VeersLeft(OnlineLearner):
     """A learner that always steers left and counts what it is taught."""
 
     def __init__(self):
@@ -160,7 +161,7 @@ class _VeersLeft:
 def test_the_supervisor_takes_over_and_hands_back(layout):
     route = CycleRoute(layout, LAP)
     nav = Navigator(layout, route, route.start)
-    sim = AisleSim(layout=layout, render=False, noise=False, duration=40.0)
+    sim = AisleTruck(layout=layout, render=False, noise=False, duration=40.0)
     learner = _VeersLeft()
     drive = SupervisedDrive(
         learner,
@@ -168,7 +169,7 @@ def test_the_supervisor_takes_over_and_hands_back(layout):
         nav,
         [("demonstration", 5.0), ("autonomous", 35.0)],
         Supervisor(takeover=0.4, release=0.15, hold=1.0),
-        sim.inner.control_period,
+        sim.control_period,
     )
     episode = Episode(drive, sim, nav.start_pose, 0)
     while not episode.done:

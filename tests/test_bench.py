@@ -214,6 +214,8 @@ def test_policies_that_take_a_camera_get_the_driven_vehicle_s():
     def perceiving(camera=None):
         return camera
 
+    perceiving.takes_camera = True  # the declared capability (forkctl.interface.CAPABILITIES)
+
     bound = with_vehicle_camera(perceiving, partial(KinematicSim, render=False), resolution=64)
     camera = bound()
     assert isinstance(camera, TopViewCamera) and camera.resolution == 64
@@ -244,7 +246,7 @@ class EpisodeCounter:
 
 
 def test_every_situation_is_driven_by_a_fresh_policy_whatever_the_task_grouping():
-    from forkctl.rollout import InProcessExecutor
+    from forkctl.pool import InProcessExecutor
 
     vehicle = partial(KinematicSim, render=False, timeout=1.0)
     result = evaluate(

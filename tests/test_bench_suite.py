@@ -197,7 +197,7 @@ def _thread_counts(_=None) -> tuple[int, int]:
 
 def test_pool_workers_compute_on_one_thread_each():
     """N workers on N cores must not each start a BLAS and a torch thread per core."""
-    from forkctl.rollout import process_pool
+    from forkctl.pool import process_pool
 
     with process_pool(2) as pool:
         assert list(pool.map(_thread_counts, range(2))) == [(1, 1), (1, 1)]

@@ -116,7 +116,7 @@ def test_the_policy_never_reads_the_ground_truth():
 def test_validation_rollouts_on_a_process_pool_drive_as_in_this_process():
     """``make_rollout`` with an executor: the same runs, shared out to the workers."""
     from forkctl.learning.cnn_lstm.train import make_rollout
-    from forkctl.rollout import process_pool
+    from forkctl.pool import process_pool
 
     torch.manual_seed(0)
     model = CNNLSTM(SMALL)
@@ -312,7 +312,8 @@ def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, 
     from argparse import Namespace
 
     import forkctl.learning.cnn_lstm.train as training
-    from forkctl.cli import _placements, _rollout
+    from forkctl.cli.training import placements as _placements
+    from forkctl.cli.training import validation_rollout as _rollout
 
     placements = _placements([tiny_cache])
     assert placements == [KNOWN[0], KNOWN[10], KNOWN[20], KNOWN[30]]

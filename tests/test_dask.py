@@ -62,7 +62,7 @@ def test_dagger_rollouts_on_dask_equal_those_run_here(scheduler, tmp_path):
     from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
     from forkctl.learning.dagger import collect_round_parallel
     from forkctl.planning.expert import MPCExpert
-    from forkctl.rollout import InProcessExecutor
+    from forkctl.pool import InProcessExecutor
 
     checkpoint = Path(__file__).resolve().parents[1] / "forkctl" / "zoo" / "cnn_lstm.pt"
     learner = partial(CNNLSTMPolicy, str(checkpoint), device="cpu")

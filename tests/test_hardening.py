@@ -33,7 +33,7 @@ from forkctl.data.reader import TYPESTORE
 from forkctl.data.recorder import DatasetError, DatasetLockedError
 from forkctl.kinematics.actuators import ControllerLayer
 from forkctl.kinematics.params import ForkliftParams
-from forkctl.rollout import InProcessExecutor
+from forkctl.pool import InProcessExecutor
 from forkctl.types import CheckpointError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -206,15 +206,15 @@ class _no_warning:
 
 def test_2_an_interrupt_that_surfaces_as_another_error_still_says_what_was_kept(capsys):
     """A signal that lands inside a C call may come out as, e.g., ``SystemError``."""
-    from forkctl import rollout
-    from forkctl.cli import _on_interrupt
+    from forkctl import pool
+    from forkctl.cli.options import on_interrupt as _on_interrupt
 
     with pytest.raises(ValueError):  # no interrupt: an error stays the error
         with _on_interrupt(lambda: "kept the 3 runs"):
             raise ValueError("a bug")
     assert "kept" not in capsys.readouterr().err
-    with pytest.raises(KeyboardInterrupt), rollout.interruptible():
-        rollout._INTERRUPTED.set()  # what the signal handler does first
+    with pytest.raises(KeyboardInterrupt), pool.interruptible():
+        pool._INTERRUPTED.set()  # what the signal handler does first
         with _on_interrupt(lambda: "kept the 3 runs"):
             raise SystemError("error return without exception set")
     assert "interrupted: kept the 3 runs" in capsys.readouterr().err
@@ -549,7 +549,7 @@ def test_10_a_staging_lead_without_state_feedback_is_one_line(tmp_path, argv, sa
 def test_the_staging_lead_reaches_the_expert():
     from argparse import Namespace
 
-    from forkctl.cli import _expert_options
+    from forkctl.cli.options import expert_options as _expert_options
 
     options = _expert_options(Namespace(state_feedback=True, staging_lead=0.25))
     assert options == {"state_feedback": True, "staging_lead": 0.25}

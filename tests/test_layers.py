@@ -8,11 +8,14 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "forkctl"
 ORDER = [
     "types",
+    "lazy",
+    "files",
     "registry",
     "imaging",
     "interface",
     "kinematics",
     "world",
+    "pool",
     "rollout",
     "sim",
     "envs",
@@ -21,27 +24,33 @@ ORDER = [
     "learning",
     "zoo",
     "bench",
+    "experiments",
     "testing",
     "cli",
     "__main__",
 ]
-BASE = {"types", "registry", "imaging", "interface"}
+BASE = {"types", "lazy", "files", "registry", "imaging", "interface"}
 ALLOWED = {
     "types": set(),
+    "lazy": set(),
+    "files": {"types"},  # UserError
     "registry": {"types"},  # UserError
     "imaging": set(),
     "interface": {"types", "world"},  # world only for type hints (TYPE_CHECKING)
-    "kinematics": {"types"},
-    "world": {"types", "kinematics"},
-    "rollout": BASE | {"world"},
+    "kinematics": {"types", "lazy"},
+    "world": {"types", "lazy", "kinematics"},
+    "pool": set(),  # executors and interrupts: the standard library's concurrency
+    "rollout": BASE | {"world", "pool"},
     "sim": BASE | {"kinematics", "world"},
     "envs": BASE | {"kinematics", "world", "sim"},
     "planning": BASE | {"kinematics", "world"},
-    "data": BASE | {"kinematics", "world", "rollout", "sim"},
-    "learning": BASE | {"kinematics", "world", "rollout", "sim", "data"},  # sim: the camera
-    "zoo": set(),  # the shipped files and the rebuild's plan: plain data
-    "bench": BASE | {"kinematics", "world", "rollout", "sim", "zoo"},  # policies by name only
-    "testing": BASE | {"kinematics", "world", "rollout", "sim"},
+    "data": BASE | {"kinematics", "world", "pool", "rollout", "sim"},
+    "learning": BASE | {"kinematics", "world", "pool", "rollout", "sim", "data"},  # sim: camera
+    "zoo": {"files"},  # the shipped files, the rebuild's plan and its replay
+    "bench": BASE | {"kinematics", "world", "pool", "rollout", "sim", "zoo"},  # policies by name
+    # studies over the public protocols; learners and teachers by name only
+    "experiments": BASE | {"kinematics", "world", "pool", "rollout", "sim"},
+    "testing": BASE | {"kinematics", "world", "pool", "rollout", "sim"},
     "cli": set(ORDER) - {"__main__"},
     "__main__": {"cli"},  # python -m forkctl
 }

@@ -1,18 +1,18 @@
 """The evaluation protocol, result tables in the paper's layout, and the policy registry."""
 
-from forkctl.bench.evaluate import EvaluationResult, RunRecord, evaluate
-from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
-from forkctl.bench.registry import POLICIES, UnknownPolicyError, resolve_factory
-from forkctl.rollout import run_episode
+from forkctl.lazy import lazy_exports
 
-__all__ = [
-    "PAPER_CNN_LSTM",
-    "POLICIES",
-    "EvaluationResult",
-    "RunRecord",
-    "UnknownPolicyError",
-    "evaluate",
-    "paper_success_rate",
-    "resolve_factory",
-    "run_episode",
-]
+_EXPORTS = {
+    "PAPER_CNN_LSTM": "forkctl.bench.paper",
+    "POLICIES": "forkctl.bench.registry",
+    "EvaluationResult": "forkctl.bench.evaluate",
+    "RunRecord": "forkctl.bench.evaluate",
+    "UnknownPolicyError": "forkctl.bench.registry",
+    "evaluate": "forkctl.bench.evaluate",
+    "paper_success_rate": "forkctl.bench.paper",
+    "resolve_factory": "forkctl.bench.registry",
+    "run_episode": "forkctl.rollout",
+}
+
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

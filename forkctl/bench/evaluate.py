@@ -26,8 +26,10 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from forkctl.files import atomic_write
 from forkctl.interface import Policy, Vehicle, batches
-from forkctl.rollout import RunRecord, run_attempts, run_batches
+from forkctl.pool import run_batches
+from forkctl.rollout import RunRecord, run_attempts
 from forkctl.world.situations import Situation
 
 PolicyFactory = Callable[[], Policy]
@@ -132,7 +134,8 @@ class EvaluationResult:
         cells: dict[tuple[float, float], dict[float, list[bool]]] = {}
         for record in self.records:
             row = cells.setdefault(record.situation.position, {})
-            row.setdefault(record.situation.yaw_deg, []).append(getattr(record, metric))
+            won = record.success if metric == "success" else record.clean_success
+            row.setdefault(record.situation.yaw_deg, []).append(won)
         return {pos: {t: float(np.mean(v)) for t, v in row.items()} for pos, row in cells.items()}
 
     def table(self, metric: str = "success", reference: dict | None = None) -> str:
@@ -166,6 +169,31 @@ class EvaluationResult:
             f"clean success {100 * self.clean_success_rate:.1f} % ({counts})"
         )
 
+    def report(self, policy: str, domain: str | None = None) -> str:
+        """What ``forkctl eval`` prints: the per-situation tables in the paper's appendix
+        layout with the paper's CNN-LSTM beside ours (for a paper grid), or the runs that
+        were not clean successes (for a sample of the domain, described by ``domain``),
+        then the summary."""
+        from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
+
+        grid = self.grid_name
+        lines = [f"policy {policy} on {grid} × {self.attempts} attempts"]
+        if grid in PAPER_CNN_LSTM:
+            lines += [self.table("success", reference=PAPER_CNN_LSTM[grid]), ""]
+            lines += [self.table("clean_success")]
+        else:
+            lines += [domain] if domain else []
+            lines += [
+                f"  {record.situation} attempt {record.attempt}: {record.outcome.value}, "
+                f"contact {record.max_contact_area:.4f} m²"
+                for record in self.records
+                if not record.clean_success
+            ]
+        lines += ["", self.summary()]
+        if grid in PAPER_CNN_LSTM:
+            lines += [f"paper's CNN-LSTM on {grid}: success {100 * paper_success_rate(grid):.1f} %"]
+        return "\n".join(lines)
+
     def to_json(self, path: str | Path, with_paths: bool = True) -> None:
         """Write the records and aggregates as JSON."""
         document = {
@@ -176,7 +204,7 @@ class EvaluationResult:
             "outcomes": self.outcome_counts(),
             "runs": [r.to_dict(with_paths) for r in self.records],
         }
-        Path(path).write_text(json.dumps(document, indent=1))
+        atomic_write(path, json.dumps(document, indent=1))
 
 
 def _cell(value: float | None) -> str:

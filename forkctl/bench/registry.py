@@ -2,23 +2,25 @@
 
 A policy is named either by a registered name (``stop``) or as ``module:factory``
 (any callable that returns a ``Policy``, imported with the working directory on the
-path). A factory may take ``checkpoint=FILE`` (``--checkpoint``) and ``camera=`` (the
-driven vehicle's top-view renderer, for perception that compares what it sees with
-what the vehicle would render), and may declare ``uses_image = False`` (the evaluation
-then skips the camera). The learned policies ship pretrained (``forkctl.zoo``): named
-without a checkpoint, they load the shipped one (``policy_factory``).
+path). A factory may take ``checkpoint=FILE`` (``--checkpoint``), and it may declare
+two capabilities (``forkctl.interface.CAPABILITIES``): ``uses_image = False`` (the
+vehicle then renders no camera image) and ``takes_camera = True`` (it is given
+``camera=``, the driven vehicle's top-view renderer, for perception that compares what
+it sees with what the vehicle would render). The learned policies ship pretrained
+(``forkctl.zoo``): named without a checkpoint, they load the shipped one.
+``policy_for`` does all of it: the policy and vehicle factories, ready to drive.
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from forkctl.interface import NoRendererError, top_view_camera
+from forkctl.interface import NoRendererError, capability, top_view_camera
 from forkctl.registry import Registry, UnknownNameError
-from forkctl.types import UserError
+from forkctl.types import IMAGE_RESOLUTION, UserError
 from forkctl.zoo import SHIPPED, shipped
 
 POLICIES = Registry(
@@ -35,20 +37,6 @@ POLICIES = Registry(
     },
 )
 """Registered policy names → ``module:factory``."""
-
-AISLE_LEARNERS = Registry(
-    "aisle learner",
-    {
-        "solar": "forkctl.learning.hebbian.policy:solar_aisle_policy",
-        "qhebb": "forkctl.learning.hebbian.policy:qhebb_aisle_policy",
-        "cnn-lstm": "forkctl.learning.cnn_lstm.offline:aisle_cnn_learner",
-    },
-)
-"""Learners of the aisle protocol (``forkctl aisle``): fresh, untrained; they learn while
-the protocol runs."""
-
-AISLE_TEACHERS = Registry("aisle teacher", {"pursuit": "forkctl.planning.pursuit:PurePursuit"})
-"""Teachers of the aisle protocol: ``factory(navigator, speed=…)`` → a ``Policy``."""
 
 UnknownPolicyError = UnknownNameError
 """The policy name is neither registered nor an importable ``module:factory``."""
@@ -88,18 +76,61 @@ def policy_factory(
 
 
 def with_vehicle_camera(
-    factory: Callable[..., object], vehicle_factory: Callable[[], object], resolution: int = 160
+    factory: Callable[..., object],
+    vehicle_factory: Callable[[], object],
+    resolution: int = IMAGE_RESOLUTION,
 ) -> Callable[..., object]:
     """``factory`` with ``camera=`` the vehicle's top view at ``resolution`` bound, where the
-    factory takes a ``camera`` and the vehicle offers one; ``factory`` unchanged otherwise."""
-    try:
-        takes_camera = "camera" in inspect.signature(factory).parameters
-    except (TypeError, ValueError):
-        return factory
-    if not takes_camera:
+    factory declares ``takes_camera`` and the vehicle offers one; ``factory`` unchanged
+    otherwise."""
+    if not capability(factory, "takes_camera"):
         return factory
     try:
         camera = top_view_camera(vehicle_factory(), resolution)
     except NoRendererError:
         return factory
     return partial(factory, camera=camera)
+
+
+@dataclass(frozen=True)
+class ReadyPolicy:
+    """A policy ready to drive: its ``factory`` (checkpoint and camera bound), the
+    ``vehicle`` factory it drives (rendering only if the policy reads images) and the
+    ``checkpoint`` it loads (``None`` for a policy without one)."""
+
+    factory: Callable[..., object]
+    vehicle: Callable[[], object]
+    checkpoint: str | None
+
+
+def policy_for(
+    spec: str,
+    checkpoint: str | None = None,
+    vehicle: str = "kinematic",
+    noise: bool = True,
+    render: bool = True,
+    check: bool = False,
+    announce: Callable[[str], None] = print,
+) -> ReadyPolicy:
+    """The policy ``spec`` names (its shipped checkpoint unless ``checkpoint`` is given) and
+    the ``vehicle`` (a registered name or ``module:factory``) it drives, with ``noise``;
+    images are rendered where ``render`` and the policy reads them, and the policy gets
+    the vehicle's camera where it takes one. With ``check`` the policy is built once
+    here, so that a damaged or foreign checkpoint is refused before any run. Raises
+    ``UserError`` for an unknown name, a missing checkpoint or a vehicle option the
+    vehicle cannot take.
+
+    >>> ready = policy_for("mpc", vehicle="kinematic", noise=False)
+    >>> ready.checkpoint is None, type(ready.vehicle()).__name__
+    (True, 'KinematicSim')
+    """
+    from forkctl.sim.registry import vehicle_factory
+
+    factory, checkpoint = policy_factory(spec, checkpoint, announce=announce)
+    if check and checkpoint is not None:
+        factory()
+    render = render and bool(capability(factory, "uses_image"))
+    vehicles = vehicle_factory(vehicle, noise=noise, render=render)
+    if render:
+        factory = with_vehicle_camera(factory, vehicles)
+    return ReadyPolicy(factory, vehicles, checkpoint)

@@ -32,9 +32,11 @@ from tqdm.auto import tqdm
 
 from forkctl.bench.evaluate import EvaluationResult, _run_situations, situation_tasks
 from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
-from forkctl.bench.registry import policy_factory, with_vehicle_camera
-from forkctl.rollout import Episode, RunRecord, process_pool, run_batches, stop_executor
-from forkctl.sim.registry import vehicle_factory
+from forkctl.bench.registry import ReadyPolicy, policy_for
+from forkctl.files import atomic_write, one_line
+from forkctl.interface import uses_privileged
+from forkctl.pool import process_pool, run_batches, stop_executor
+from forkctl.rollout import Episode, RunRecord
 from forkctl.world.situations import DOMAIN, GRIDS, Situation
 
 HELD_OUT_SEED = 20261217
@@ -113,6 +115,14 @@ class BenchCell:
         )
 
 
+def subsample(situations: Sequence[Situation], count: int | None) -> Sequence[Situation]:
+    """``count`` situations spread evenly over ``situations`` (all of them for ``None``)."""
+    if not count or count >= len(situations):
+        return situations
+    step = len(situations) / count
+    return tuple(situations[int(i * step)] for i in range(count))
+
+
 def path_length(path: np.ndarray) -> float:
     """Length of a ``(N, 3)`` pose path in the plane, m."""
     if len(path) < 2:
@@ -144,7 +154,7 @@ class _TimedPolicy:
 
     def __init__(self, policy) -> None:
         self.policy = policy
-        self.uses_privileged = getattr(policy, "uses_privileged", False)
+        self.uses_privileged = uses_privileged(policy)
         self.seconds: list[float] = []
 
     def reset(self) -> None:
@@ -283,9 +293,7 @@ def _without_paths(cell: dict) -> dict:
 
 def _write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial_path = path.with_name(path.name + ".partial")
-    partial_path.write_text(text)
-    os.replace(partial_path, path)
+    atomic_write(path, text)
 
 
 def _checkpoint_size(checkpoint: str | None) -> int | None:
@@ -379,11 +387,11 @@ def _run_pairs(
                 key = f"{policy_name}@{vehicle_name}"
                 saved = cells_dir / f"{key}.json" if cells_dir is not None else None
                 try:
-                    factory, checkpoint = policy_factory(
-                        policy_name, checkpoints.get(policy_name), announce=announce
+                    ready = policy_for(
+                        policy_name, checkpoints.get(policy_name), vehicle_name, announce=announce
                     )
                 except (ValueError, LookupError, OSError, ImportError) as error:
-                    bench.failures[key] = _one_line(error)
+                    bench.failures[key] = one_line(error, kind=True)
                     announce(f"{key}: {bench.failures[key]}")
                     bar.update(runs)
                     continue
@@ -391,7 +399,7 @@ def _run_pairs(
                     document = json.loads(saved.read_text())
                     if (
                         document.get("config") == config
-                        and document.get("checkpoint") == checkpoint
+                        and document.get("checkpoint") == ready.checkpoint
                     ):
                         bench.cells.append(BenchCell.from_dict(document))
                         announce(f"{key}: finished in an earlier run, read from {saved}")
@@ -401,8 +409,7 @@ def _run_pairs(
                     cell = _run_cell(
                         policy_name,
                         vehicle_name,
-                        factory,
-                        checkpoint,
+                        ready,
                         sets,
                         attempts,
                         executor,
@@ -412,7 +419,7 @@ def _run_pairs(
                 except KeyboardInterrupt:
                     raise
                 except Exception as error:  # one pair's failure does not end the bench
-                    bench.failures[key] = _one_line(error)
+                    bench.failures[key] = one_line(error, kind=True)
                     announce(f"{key}: failed: {bench.failures[key]}")
                     continue
                 bench.cells.append(cell)
@@ -420,26 +427,17 @@ def _run_pairs(
                     _write_atomic(saved, json.dumps(cell.to_dict(config)))
 
 
-def _one_line(error: BaseException) -> str:
-    text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
 def _run_cell(
     policy_name: str,
     vehicle_name: str,
-    factory: Callable[..., object],
-    checkpoint: str | None,
+    ready: ReadyPolicy,
     sets: Mapping[str, Sequence[Situation]],
     attempts: int,
     executor: Executor | None,
     bar: tqdm,
     rate_steps: int,
 ) -> BenchCell:
-    render = getattr(factory, "uses_image", True)
-    vehicle = vehicle_factory(vehicle_name, render=render)
-    if render:
-        factory = with_vehicle_camera(factory, vehicle)
+    factory, vehicle, checkpoint = ready.factory, ready.vehicle, ready.checkpoint
     start = time.perf_counter()
     rate = inference_rate(factory, vehicle, rate_steps) if rate_steps else None
     bar.set_postfix_str(f"{policy_name} on {vehicle_name}")

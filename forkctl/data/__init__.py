@@ -1,30 +1,28 @@
 """Recording runs as ROS 2 bags, reading them back, the parse-once cache, imports.
 
 The torch datasets live in ``forkctl.data.datasets`` (needs torch) and teleoperation in
-``forkctl.data.teleop`` (needs pygame).
-"""
+``forkctl.data.teleop`` (needs pygame)."""
 
-from forkctl.data.cache import Cache, CachedRun, Preprocess, open_cache
-from forkctl.data.demos import record_demonstrations
-from forkctl.data.importer import BagMapping, ImportReport, import_bag
-from forkctl.data.reader import BagError, MissingTopicError, RunData, decode_image, read_run
-from forkctl.data.recorder import DatasetRecorder, RunRecorder, Topics
+from forkctl.lazy import lazy_exports
 
-__all__ = [
-    "BagError",
-    "BagMapping",
-    "Cache",
-    "CachedRun",
-    "DatasetRecorder",
-    "ImportReport",
-    "MissingTopicError",
-    "Preprocess",
-    "RunData",
-    "RunRecorder",
-    "Topics",
-    "decode_image",
-    "import_bag",
-    "open_cache",
-    "read_run",
-    "record_demonstrations",
-]
+_EXPORTS = {
+    "BagError": "forkctl.data.reader",
+    "BagMapping": "forkctl.data.importer",
+    "Cache": "forkctl.data.cache",
+    "CachedRun": "forkctl.data.cache",
+    "DatasetRecorder": "forkctl.data.recorder",
+    "ImportReport": "forkctl.data.importer",
+    "MissingTopicError": "forkctl.data.reader",
+    "Preprocess": "forkctl.data.cache",
+    "RunData": "forkctl.data.reader",
+    "RunRecorder": "forkctl.data.recorder",
+    "Topics": "forkctl.data.recorder",
+    "decode_image": "forkctl.data.reader",
+    "import_bag": "forkctl.data.importer",
+    "open_cache": "forkctl.data.cache",
+    "read_run": "forkctl.data.reader",
+    "record_demonstrations": "forkctl.data.demos",
+}
+
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -46,7 +46,7 @@ from forkctl.data.recorder import (
     run_files,
 )
 from forkctl.imaging import resize_area
-from forkctl.rollout import process_pool
+from forkctl.pool import process_pool
 
 CACHE_FORMAT = "forkctl-cache-2"  # bump when preprocessing changes its output
 _ARRAYS = {"twists": ("f32", 2), "commands": ("f32", 2), "poses": ("f32", 3), "times": ("f64", 0)}

@@ -30,7 +30,8 @@ from pathlib import Path
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle
-from forkctl.rollout import NoisyPolicy, episode_rng, run_batches, run_episode
+from forkctl.pool import run_batches
+from forkctl.rollout import NoisyPolicy, episode_rng, run_episode
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 

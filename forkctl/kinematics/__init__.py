@@ -1,30 +1,24 @@
 """Rear-steered forklift: parameters, the one model, integrators, actuators, footprints."""
 
-from forkctl.kinematics.actuators import ActuatorLags, ControllerLayer, DriveTrain, SetpointShaper
-from forkctl.kinematics.footprint import TruckFootprint, rectangle, transform_points
-from forkctl.kinematics.integration import exact_arc, midpoint, rk4
-from forkctl.kinematics.model import (
-    body_rates,
-    pose_derivative,
-    state_derivative,
-    wheel_from_body_rates,
-)
-from forkctl.kinematics.params import ForkliftParams
+from forkctl.lazy import lazy_exports
 
-__all__ = [
-    "ActuatorLags",
-    "ControllerLayer",
-    "DriveTrain",
-    "ForkliftParams",
-    "SetpointShaper",
-    "TruckFootprint",
-    "body_rates",
-    "exact_arc",
-    "pose_derivative",
-    "midpoint",
-    "rectangle",
-    "rk4",
-    "state_derivative",
-    "transform_points",
-    "wheel_from_body_rates",
-]
+_EXPORTS = {
+    "ActuatorLags": "forkctl.kinematics.actuators",
+    "ControllerLayer": "forkctl.kinematics.actuators",
+    "DriveTrain": "forkctl.kinematics.actuators",
+    "ForkliftParams": "forkctl.kinematics.params",
+    "SetpointShaper": "forkctl.kinematics.actuators",
+    "TruckFootprint": "forkctl.kinematics.footprint",
+    "body_rates": "forkctl.kinematics.model",
+    "exact_arc": "forkctl.kinematics.integration",
+    "pose_derivative": "forkctl.kinematics.model",
+    "midpoint": "forkctl.kinematics.integration",
+    "rectangle": "forkctl.kinematics.footprint",
+    "rk4": "forkctl.kinematics.integration",
+    "state_derivative": "forkctl.kinematics.model",
+    "transform_points": "forkctl.kinematics.footprint",
+    "wheel_from_body_rates": "forkctl.kinematics.model",
+}
+
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

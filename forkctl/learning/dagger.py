@@ -46,7 +46,8 @@ from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
 from forkctl.interface import Policy, Vehicle
-from forkctl.rollout import MixedPolicy, run_batches, run_episode
+from forkctl.pool import run_batches
+from forkctl.rollout import MixedPolicy, run_episode
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 

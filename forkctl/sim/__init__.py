@@ -1,13 +1,15 @@
 """Things that step time: the kinematic simulator and its top-view camera."""
 
-from forkctl.sim.camera import CameraColours, TopViewCamera
-from forkctl.sim.kinematic import KinematicSim, NoiseConfig, RunEndedError, Workspace
+from forkctl.lazy import lazy_exports
 
-__all__ = [
-    "CameraColours",
-    "KinematicSim",
-    "NoiseConfig",
-    "RunEndedError",
-    "TopViewCamera",
-    "Workspace",
-]
+_EXPORTS = {
+    "CameraColours": "forkctl.sim.camera",
+    "KinematicSim": "forkctl.sim.kinematic",
+    "NoiseConfig": "forkctl.sim.kinematic",
+    "RunEndedError": "forkctl.sim.kinematic",
+    "TopViewCamera": "forkctl.sim.camera",
+    "Workspace": "forkctl.sim.kinematic",
+}
+
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

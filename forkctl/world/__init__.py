@@ -1,47 +1,28 @@
 """The task's world: the Euro pallet, the paper's situations and grids, success and contact."""
 
-from forkctl.world.pallet import EuroPallet
-from forkctl.world.situations import (
-    DOMAIN,
-    GRIDS,
-    KNOWN,
-    START_POSE,
-    UNKNOWN_BOTH,
-    UNKNOWN_POSITION,
-    Domain,
-    Situation,
-    StartPerturbation,
-)
-from forkctl.world.success import (
-    MIN_INSERTION_DEPTH,
-    STOP_SPEED,
-    ContactCheck,
-    SuccessCheck,
-    check_contact,
-    check_success,
-    overlaps_pallet,
-    relative_pose,
-    wrap_angle,
-)
+from forkctl.lazy import lazy_exports
 
-__all__ = [
-    "DOMAIN",
-    "GRIDS",
-    "KNOWN",
-    "MIN_INSERTION_DEPTH",
-    "START_POSE",
-    "STOP_SPEED",
-    "UNKNOWN_BOTH",
-    "UNKNOWN_POSITION",
-    "ContactCheck",
-    "Domain",
-    "EuroPallet",
-    "Situation",
-    "StartPerturbation",
-    "SuccessCheck",
-    "check_contact",
-    "check_success",
-    "overlaps_pallet",
-    "relative_pose",
-    "wrap_angle",
-]
+_EXPORTS = {
+    "DOMAIN": "forkctl.world.situations",
+    "GRIDS": "forkctl.world.situations",
+    "KNOWN": "forkctl.world.situations",
+    "MIN_INSERTION_DEPTH": "forkctl.world.success",
+    "START_POSE": "forkctl.world.situations",
+    "STOP_SPEED": "forkctl.world.success",
+    "UNKNOWN_BOTH": "forkctl.world.situations",
+    "UNKNOWN_POSITION": "forkctl.world.situations",
+    "ContactCheck": "forkctl.world.success",
+    "Domain": "forkctl.world.situations",
+    "EuroPallet": "forkctl.world.pallet",
+    "Situation": "forkctl.world.situations",
+    "StartPerturbation": "forkctl.world.situations",
+    "SuccessCheck": "forkctl.world.success",
+    "check_contact": "forkctl.world.success",
+    "check_success": "forkctl.world.success",
+    "overlaps_pallet": "forkctl.world.success",
+    "relative_pose": "forkctl.world.success",
+    "wrap_angle": "forkctl.world.success",
+}
+
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

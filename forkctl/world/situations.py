@@ -30,7 +30,7 @@ class Situation:
 
     def __post_init__(self) -> None:
         for name in ("x", "y", "yaw_deg"):
-            if not math.isfinite(getattr(self, name)):
+            if not math.isfinite(getattr(self, name)):  # the fields by name
                 raise ValueError(f"Situation.{name} must be finite")
 
     @property
@@ -107,6 +107,22 @@ class Domain:
             raise ValueError("Domain.around: no situations")
         xs, ys, yaws = zip(*((s.x, s.y, s.yaw_deg) for s in situations))
         return cls((min(xs), max(xs)), (min(ys), max(ys)), (min(yaws), max(yaws)))
+
+    def __str__(self) -> str:
+        """The domain as the docs write it.
+
+        >>> str(DOMAIN)
+        '|x| ≤ 6, −12 ≤ y ≤ −8, |θ| ≤ 45°'
+        """
+
+        def bound(name: str, low: float, high: float, unit: str = "") -> str:
+            if low == -high:
+                return f"|{name}| ≤ {high:g}{unit}"
+            return f"{low:g} ≤ {name} ≤ {high:g}{unit}".replace("-", "−")
+
+        return ", ".join(
+            (bound("x", *self.x), bound("y", *self.y), bound("θ", *self.yaw_deg, unit="°"))
+        )
 
     def corners(self) -> tuple[Situation, ...]:
         """The 8 extreme placements of the domain."""

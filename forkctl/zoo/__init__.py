@@ -24,8 +24,8 @@ mirror-averaged rollouts (``DOMAIN.stratified(200, seed=7)``), as the registered
 drives. The 900 demonstrations
 and the labels come from the state-feedback expert with a 0.25 m staging lead
 (``--staging-lead 0.25``), which straightens the truck before the tines enter: with the
-default 0.5 m and the driving style drawn per run, the demonstrations touch the pallet in
-about one run in six (``benchmarks/staging_lead.py``).
+default 0.5 m and the driving style drawn per run, the demonstrations touch the pallet
+more often (the figures are on the MPC result page).
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
+
+from forkctl.files import sha256
 
 ZOO_DIR = Path(__file__).resolve().parent
 """Where the shipped files lie (package data)."""
@@ -154,8 +156,7 @@ def _demos(name: str, samples: int, folder: str, expert: tuple[str, ...] = ()) -
 _TRAIN_COMMON = ("--epochs", "20", "--rollout-domain", "full", "--seed", "0")
 _LABELLER = ("--staging-lead", "0.25")
 """The state-feedback expert that teaches the CNN-LSTM's controller: it straightens the
-truck before the tines enter (clean in 91.5–92.2 % of its runs with styles drawn per run,
-against 82.5–85.0 % with the default 0.5 m lead)."""
+truck before the tines enter (its clean share is on the MPC result page)."""
 _DAGGER_BEST = "{work}/cnn_lstm_dagger/best.pt"  # the round kept for its clean success
 _AVERAGED_BEST = "{work}/cnn_lstm_averaged/best.pt"  # what ships as cnn_lstm.pt
 
@@ -287,15 +288,6 @@ def step_argv(step: Step, work: str | Path, small: bool = False) -> list[str]:
             else:
                 argv += [flag, value]
     return [a.replace("{work}", str(work)) for a in argv]
-
-
-def sha256(path: str | Path) -> str:
-    """The SHA-256 of a file, hex."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        for block in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def dataset_checksum(root: str | Path) -> str:

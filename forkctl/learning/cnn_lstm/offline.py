@@ -14,19 +14,23 @@ fraction of the steps; the choice is the baseline's, not the protocol's.
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from forkctl.imaging import resize_area
+from forkctl.interface import OnlineLearner
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig, Normalization
 from forkctl.learning.cnn_lstm.model import CNNLSTM, default_device
 from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 from forkctl.types import Command, Observation
 
 
-class OfflineCNNLearner:
-    """Stores demonstrations, trains a CNN-LSTM on them in batch, then drives.
+class OfflineCNNLearner(OnlineLearner):
+    """Stores demonstrations, trains a CNN-LSTM on them in batch, then drives (an
+    ``OnlineLearner`` whose learning happens at ``end_demonstration``).
 
     Args:
         config: the network (default: the paper's CNN + two-layer LSTM at 80² input).
@@ -105,6 +109,9 @@ class OfflineCNNLearner:
             self.losses.append(loss.item())
         self.model = model.eval()
         self._driver = CNNLSTMPolicy(model=self.model, device=self.device, threads=None)
+
+    def settings(self) -> dict:
+        return asdict(self.config)
 
     # -- Policy protocol: the trained model drives as a ``CNNLSTMPolicy`` ------------------------
     def reset(self) -> None:

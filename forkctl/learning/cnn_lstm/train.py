@@ -57,7 +57,8 @@ from forkctl.learning.cnn_lstm.objectives import objective_for
 from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 from forkctl.learning.cnn_lstm.recipes import Recipe, recipe_dict
 from forkctl.learning.cnn_lstm.views import PoseViews, pallet_frame_poses
-from forkctl.rollout import run_batches, run_episode
+from forkctl.pool import run_batches
+from forkctl.rollout import run_episode
 
 
 @dataclass
@@ -69,6 +70,19 @@ class TrainResult:
     best_epoch: int
     best: dict
     seconds: float
+
+    def describe(self, out: str | Path | None = None) -> str:
+        """One line: the epochs, the kept epoch and what chose it, where the files are."""
+        out = Path(out if out is not None else self.out)
+        success, clean = self.best["success"], self.best.get("clean", -1.0)
+        picked = f"rollout success {100 * success:.0f} %, " if success >= 0 else "no rollouts, "
+        if success >= 0 and clean >= 0:
+            picked += f"clean {100 * clean:.0f} %, "
+        return (
+            f"trained {len(self.history)} epochs in {self.seconds / 60:.1f} min; best epoch "
+            f"{self.best_epoch} ({picked}val loss {self.best['val_loss']:.5f}) → "
+            f"{out / 'best.pt'}; log {out / 'log.csv'}"
+        )
 
 
 def _optimizer(recipe: Recipe, model: nn.Module) -> torch.optim.Optimizer:

@@ -21,13 +21,13 @@ from __future__ import annotations
 import json
 import math
 import zipfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from forkctl.interface import TopViewRenderer
+from forkctl.interface import OnlineLearner, TopViewRenderer
 from forkctl.learning.hebbian.channels import ChannelBasis
 from forkctl.learning.hebbian.features import (
     ChannelEncodedFeatures,
@@ -205,8 +205,9 @@ class HebbianConfig:
             )
 
 
-class HebbianPolicy:
-    """A channel-representation associative policy on the image and the twist.
+class HebbianPolicy(OnlineLearner):
+    """A channel-representation associative policy on the image and the twist; an
+    ``OnlineLearner`` (it learns while it drives, SOLAR's priors and feedback included).
 
     >>> policy = HebbianPolicy()
     >>> policy.linkage.shape
@@ -293,6 +294,13 @@ class HebbianPolicy:
             self.learner.learn(x, mode, weight=min(float(reward), 1.0 / self.config.gamma))
         else:
             self.learner.inhibit(x, mode, min(self.config.punish_strength * -reward, 2.25))
+
+    def enter_phase(self, speed_bias: float, self_feedback: bool) -> None:
+        """SOLAR's relative speed prior and self-feedback for the phase that begins."""
+        self.config = replace(self.config, speed_bias=speed_bias, self_feedback=self_feedback)
+
+    def settings(self) -> dict:
+        return asdict(self.config)
 
     def _self_feedback(self, x: tuple[np.ndarray, np.ndarray], command: Command) -> None:
         """SOLAR III-B/C: reinforce (or inhibit) the decoded mode by the predictability offset."""
@@ -410,6 +418,10 @@ def solar_policy(
     if checkpoint is None:
         raise ValueError(_NEEDS_CHECKPOINT.format("solar"))
     return HebbianPolicy.load(checkpoint, camera=camera, variant="solar", **overrides)
+
+
+qhebb_policy.takes_camera = True  # type: ignore[attr-defined]  # see CAPABILITIES
+solar_policy.takes_camera = True  # type: ignore[attr-defined]
 
 
 def aisle_policy(variant: str = "solar", **overrides) -> HebbianPolicy:

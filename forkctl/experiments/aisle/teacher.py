@@ -22,7 +22,7 @@ import numpy as np
 from forkctl.kinematics.actuators import setpoint_command
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.types import Command, Observation
-from forkctl.world.aisles import SAMPLE_SPACING, Navigator
+from forkctl.experiments.aisle.warehouse import SAMPLE_SPACING, Navigator
 
 
 class PurePursuit:

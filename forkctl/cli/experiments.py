@@ -1,0 +1,103 @@
+"""``forkctl aisle``: SOLAR's experiment in a warehouse (``forkctl.experiments.aisle``)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from forkctl.cli import options
+from forkctl.cli.options import SEED, number
+from forkctl.types import UserError
+
+
+def _phases(text: str) -> tuple[tuple[str, float], ...]:
+    """An argparse type: ``NAME:SECONDS,…`` phases of the aisle protocol."""
+    from forkctl.experiments.aisle import PHASES
+
+    phases = []
+    for part in text.split(","):
+        name, _, seconds = part.partition(":")
+        try:
+            duration = float(seconds)
+        except ValueError:
+            duration = math.nan
+        if name not in PHASES or not (math.isfinite(duration) and duration > 0):
+            raise argparse.ArgumentTypeError(
+                f"{part!r}: a phase is NAME:SECONDS with NAME one of {', '.join(PHASES)}"
+            )
+        phases.append((name, duration))
+    return tuple(phases)
+
+
+def add_aisle(commands, name: str, help: str) -> None:
+    from forkctl.experiments.aisle import EXPERIMENTS, LEARNERS
+
+    parser = commands.add_parser(
+        name,
+        help=help,
+        description="One continuous drive per learner through the protocol's phases "
+        "(demonstration by a pure-pursuit teacher, autonomous driving under a supervisor "
+        "that takes over, feedback or self-feedback, or turn commands at crossings); writes "
+        "OUT/LEARNER/{run.json,log.npz,fig7.png,paths.png} and OUT/report.md.",
+        parents=[
+            options.vehicle(),
+            options.out(what="the runs and report.md"),
+            options.progress(),
+        ],
+    )
+    parser.add_argument(
+        "--learner",
+        default="solar",
+        help=f"comma-separated learners: {', '.join(LEARNERS)} (default solar)",
+    )
+    parser.add_argument("--experiment", choices=list(EXPERIMENTS), default="feedback")
+    parser.add_argument(
+        "--phases",
+        type=_phases,
+        help="override the experiment's phases: NAME:SECONDS,… "
+        "(e.g. demonstration:60,autonomous:120)",
+    )
+    parser.add_argument(
+        "--teacher-speed",
+        type=number(float, 0.0, 1.0, above=True),
+        default=0.35,
+        help="the teacher's set speed, normalized (default 0.35: 0.56 m/s)",
+    )
+    parser.add_argument("--seed", type=SEED, default=0)
+    parser.set_defaults(run=run_aisle)
+
+
+def run_aisle(args: argparse.Namespace) -> None:
+    from forkctl.experiments.aisle import LEARNERS, StudyReport, format_table, run_aisle, turn_summary
+    from forkctl.experiments.aisle.report import turn_line
+    from forkctl.sim.registry import VEHICLES
+
+    learners = options.names(args.learner)
+    for name in learners:
+        if name not in LEARNERS:
+            raise UserError(f"unknown learner {name!r}; the aisle learners are {', '.join(LEARNERS)}")
+    VEHICLES.resolve(args.vehicle)  # an unknown vehicle fails before the work
+    out = Path(args.out)
+    options.writable(out / "report.md", what="report")
+    report = StudyReport(out, args.experiment, ["forkctl", *args.argv])
+    for name in learners:
+        run = run_aisle(
+            name,
+            args.experiment,
+            phases=args.phases,
+            vehicle=args.vehicle,
+            teacher_speed=args.teacher_speed,
+            seed=args.seed,
+            progress=not args.no_progress,
+        )
+        report.add(run)
+        print(f"{name} ({args.experiment}, {args.vehicle}); rack contacts: {run.departures}")
+        print(format_table(run))
+        turns = turn_summary(run)
+        if turns is not None:
+            print(turn_line(turns))
+    print(f"report: {report.path}")
+
+
+PARSERS = {"aisle": add_aisle}

@@ -1,0 +1,467 @@
+"""The learning commands: ``train``, ``dagger``, ``export-onnx`` and ``learn-online``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from collections.abc import Sequence
+from concurrent.futures import Executor
+from functools import partial
+from pathlib import Path
+
+from forkctl.cli import options
+from forkctl.cli.options import COUNT, FRACTION, POSITIVE, SEED, existing, number
+from forkctl.types import UserError
+
+
+# -- train ------------------------------------------------------------------------------------
+def add_train(commands, name: str, help: str) -> None:
+    from forkctl.learning.cnn_lstm.recipes import DEFAULT_RECIPE, RECIPES
+
+    parser = commands.add_parser(
+        name,
+        help=help,
+        description="Train the CNN-LSTM (MSE on normalized speed and steer) on the caches of "
+        "DATASET folders (built on first use). best.pt is chosen by closed-loop rollout "
+        "success on --rollouts situations spread over the training placements' box; last.pt "
+        "resumes; log.csv has the curve.",
+        parents=[
+            options.out(what="best.pt, last.pt, log.csv and the learning curve"),
+            options.vehicle(),
+            options.rollouts(every=1),
+            options.workers(default="this process (for the validation rollouts)"),
+            options.keep_controller(),
+            options.ema(),
+            options.force("a training run already in --out"),
+            options.progress(),
+        ],
+    )
+    parser.add_argument("datasets", nargs="+", type=existing, metavar="DATASET")
+    parser.add_argument(
+        "--recipe",
+        choices=list(RECIPES),
+        default=DEFAULT_RECIPE,
+        help=f"default {DEFAULT_RECIPE} (needs the recorded ground truth: forkctl demos; "
+        "'bc' trains on any dataset, imported bags included)",
+    )
+    parser.add_argument("--epochs", type=COUNT, help="override the recipe's epochs")
+    parser.add_argument("--lr", type=POSITIVE, help="override the recipe's learning rate")
+    parser.add_argument("--seed", type=SEED, default=0)
+    parser.add_argument("--device", help="cpu or cuda (default: cuda when present)")
+    parser.add_argument(
+        "--nproc",
+        type=COUNT,
+        default=1,
+        help="train with N processes (torchrun, gloo on CPU, NCCL on CUDA); the global batch "
+        "is the recipe's",
+    )
+    parser.add_argument("--threads", type=COUNT, help="torch CPU threads (default: torch's)")
+    parser.add_argument(
+        "--view-pool",
+        type=SEED,
+        default=0,
+        metavar="N",
+        help="render N pose views once and sample batches from them (0: fresh views every "
+        "batch, default); for slow renderers, e.g. 30000 for --vehicle pybullet",
+    )
+    parser.add_argument(
+        "--keep-rollout-checkpoints",
+        action="store_true",
+        help="also keep every rollout epoch's weights as epoch_NNN.pt (to study selection)",
+    )
+    parser.add_argument("--resume", type=existing, metavar="LAST.pt")
+    parser.add_argument("--init", type=existing, metavar="CHECKPOINT", help="start from these weights")
+    parser.set_defaults(run=run_train)
+
+
+def open_caches(folders: Sequence[str], size: int, progress: bool) -> list:
+    """The training caches of ``folders`` at ``size`` px (built where missing)."""
+    from forkctl.data.cache import Preprocess, open_cache
+
+    return [open_cache(f, Preprocess(size=(size, size)), progress=progress) for f in folders]
+
+
+def placements(caches) -> list:
+    """The pallet placements recorded in the caches' runs (runs without one are skipped)."""
+    from forkctl.world.situations import Situation
+
+    found = (run.info.get("situation") for cache in caches for run in cache.runs)
+    return [Situation(**s) for s in found if isinstance(s, dict)]
+
+
+def validation_rollout(
+    args: argparse.Namespace, placed: Sequence, vehicle, executor: Executor | None = None
+):
+    """The validation rollouts of a training: ``--rollouts`` situations stratified over the
+    box of the training placements ``placed`` (or over ``DOMAIN`` with ``--rollout-domain
+    full``), driven on the ``vehicle`` factory (in this process, or spread over
+    ``executor``); ``None`` for ``--rollouts 0``."""
+    from forkctl.learning.cnn_lstm.train import make_rollout
+    from forkctl.world.situations import DOMAIN, Domain
+
+    if not args.rollouts:
+        return None
+    domain = DOMAIN
+    if args.rollout_domain == "data":
+        if placed:
+            domain = Domain.around(placed)
+        else:
+            print("no recorded placements in the datasets: validating on the whole domain")
+    situations = domain.stratified(args.rollouts, seed=args.rollout_seed)
+    episodes = [(s, 10_000 + k) for k, s in enumerate(situations)]
+    return make_rollout(vehicle, episodes, executor=executor, mirror_average=args.mirror_average)
+
+
+def views_camera(vehicle, recipe):
+    """The ``vehicle`` factory's top-view camera at the recipe's input size, for recipes that
+    render pose views (``None`` for the others)."""
+    from forkctl.interface import top_view_camera
+
+    return top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
+    from forkctl.learning.cnn_lstm.recipes import RECIPES
+    from forkctl.learning.cnn_lstm.train import distributed_rank, train
+
+    if args.nproc > 1:
+        return torchrun(args.nproc, args.argv)
+    vehicle = options.vehicle_factory(args)
+    out = Path(args.out)
+    earlier = [n for n in ("best.pt", "last.pt", "log.csv") if (out / n).exists()]
+    if earlier and not (args.force or args.resume):
+        raise UserError(
+            f"{out} holds a training run ({', '.join(earlier)}); pass --resume "
+            f"{out / 'last.pt'} to go on, --force to overwrite, or another --out"
+        )
+    options.writable(out / "log.csv")
+    rank, world = distributed_rank()
+    recipe = RECIPES[args.recipe]
+    if recipe.controller_poses == "estimated" and not (args.init or args.resume):
+        raise UserError(
+            f"the {recipe.name} recipe trains the controller of a trained pose-lstm model on "
+            "what its estimator reads; give that model with --init CHECKPOINT"
+        )
+    if args.lr is not None:
+        recipe = replace(recipe, lr=args.lr)
+    if args.ema is not None:
+        recipe = replace(recipe, ema=args.ema)
+    if rank == 0:  # one process builds a missing cache, the others then open it
+        caches = open_caches(args.datasets, recipe.image_size, not args.no_progress)
+    if world > 1:
+        import torch.distributed
+
+        torch.distributed.barrier()
+        if rank > 0:
+            caches = open_caches(args.datasets, recipe.image_size, False)
+    if not sum(len(cache) for cache in caches):
+        raise UserError(f"{', '.join(args.datasets)}: no usable runs to train on")
+    lead = rank == 0  # the one process that rolls out
+    with options.executor(args.workers if lead else None, args.executor if lead else None) as pool:
+        result = train(
+            caches,
+            recipe,
+            args.out,
+            epochs=args.epochs,
+            seed=args.seed,
+            device=args.device,
+            rollout=validation_rollout(args, placements(caches), vehicle, pool),
+            rollout_every=args.rollout_every,
+            keep_rollout_checkpoints=args.keep_rollout_checkpoints,
+            resume=args.resume,
+            init=args.init,
+            keep_controller=args.keep_controller,
+            threads=args.threads,
+            camera=views_camera(vehicle, recipe),
+            view_pool=args.view_pool,
+            progress=not args.no_progress,
+        )
+    if rank > 0:
+        return 0
+    save_learning_curve(out / "log.csv", out / "learning_curve.png", title=f"CNN-LSTM, {args.recipe} recipe")
+    print(result.describe(out))
+    return 0
+
+
+def torchrun(nproc: int, argv: list[str]) -> int:
+    """``forkctl train --nproc N``: the same command under ``torchrun`` with N processes."""
+    for k, part in enumerate(argv):  # drop --nproc N / --nproc=N
+        if part == "--nproc":
+            argv = argv[:k] + argv[k + 2 :]
+            break
+        if part.startswith("--nproc="):
+            argv = argv[:k] + argv[k + 1 :]
+            break
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+    command += [f"--nproc-per-node={nproc}", "-m", "forkctl", *argv]
+    return subprocess.call(command)
+
+
+# -- dagger -----------------------------------------------------------------------------------
+def add_dagger(commands, name: str, help: str) -> None:
+    parser = commands.add_parser(
+        name,
+        help=help,
+        description="Roll out the CNN-LSTM on the grid's situations (β-mixed with the MPC "
+        "expert), record the expert's label of every visited state, aggregate with the "
+        "demonstrations and retrain from the previous weights (a controller trained on a "
+        "frozen estimator's readings starts afresh each round, unless --keep-controller); "
+        "repeat for ROUNDS rounds.",
+        parents=[
+            options.out(what="the rounds' data and checkpoints"),
+            options.grid("known", sample_seed=6),
+            options.state_feedback(),
+            options.vehicle(),
+            options.keep_controller(),
+            options.ema(),
+            options.rollouts(every=2),
+            options.workers(default="this process"),
+            options.progress(),
+        ],
+    )
+    parser.add_argument("--checkpoint", type=existing, required=True, help="the behaviour-cloned start")
+    parser.add_argument("--demos", nargs="+", type=existing, required=True, metavar="DATASET")
+    parser.add_argument("--rounds", type=COUNT, default=3)
+    parser.add_argument("--beta", type=FRACTION, default=0.5, help="round 1's expert share")
+    parser.add_argument(
+        "--beta-decay", type=FRACTION, default=0.0, help="β of round r: BETA · BETA_DECAY^(r−1)"
+    )
+    parser.add_argument("--episodes-per-round", type=COUNT, default=114)
+    parser.add_argument("--max-steps-per-round", type=COUNT)
+    parser.add_argument("--epochs-per-round", type=COUNT, default=8)
+    parser.add_argument(
+        "--lr",
+        type=POSITIVE,
+        default=3e-4,
+        help="peak rate of each round's fine-tuning (cosine to 0; the recipe's 1e-3 is for "
+        "training from scratch)",
+    )
+    parser.add_argument("--seed", type=SEED, default=0)
+    parser.set_defaults(run=run_dagger)
+
+
+def run_dagger(args: argparse.Namespace) -> None:
+    from dataclasses import replace
+
+    from forkctl.learning.cnn_lstm import load_checkpoint
+    from forkctl.learning.cnn_lstm.recipes import recipe_from_dict
+    from forkctl.learning.cnn_lstm.train import checkpoint_row, round_selection_key, train
+    from forkctl.learning.dagger import DaggerConfig, dagger
+    from forkctl.planning.expert import MPCExpert
+
+    expert = options.expert_options(args)
+    vehicle = options.vehicle_factory(args)
+    _, payload = load_checkpoint(args.checkpoint)
+    recipe = recipe_from_dict(payload["recipe"])
+    recipe = replace(recipe, lr=args.lr, ema=recipe.ema if args.ema is None else args.ema)
+    situations = options.situations(args)
+    camera = views_camera(vehicle, recipe)
+    rollout = None  # the validation rollouts, on the rounds' executor when there is one
+
+    def retrain(datasets, init, out, epochs):
+        caches = open_caches(datasets, recipe.image_size, not args.no_progress)
+        train(
+            caches,
+            recipe,
+            out,
+            epochs=epochs,
+            seed=args.seed,
+            rollout=rollout,
+            rollout_every=args.rollout_every,
+            init=init,
+            keep_controller=args.keep_controller,
+            camera=camera,
+            progress=not args.no_progress,
+        )
+        return out / "best.pt"
+
+    config = DaggerConfig(
+        rounds=args.rounds,
+        beta=args.beta,
+        beta_decay=args.beta_decay,
+        episodes_per_round=args.episodes_per_round,
+        max_steps_per_round=args.max_steps_per_round,
+        epochs_per_round=args.epochs_per_round,
+    )
+    parallel = args.workers is not None or args.executor  # else in this process, one β stream
+    with options.executor(args.workers, args.executor) as pool:
+        rollout = validation_rollout(args, situations, vehicle, pool if parallel else None)
+        history = dagger(
+            args.checkpoint,
+            args.demos,
+            args.out,
+            partial(MPCExpert, style_seed=None, **expert),
+            vehicle,
+            situations,
+            config,
+            retrain=retrain,
+            seed=args.seed,
+            progress=not args.no_progress,
+            executor=pool if parallel else None,
+            score=(lambda path: round_selection_key(checkpoint_row(path)))
+            if rollout is not None
+            else None,
+        )
+    for stats in history:
+        print(stats.summary())
+    record = json.loads((Path(args.out) / "dagger.json").read_text())
+    if "best_round" in record:
+        print(
+            f"kept round {record['best_round']} of {config.rounds} (the best clean success on "
+            f"the validation rollouts): {record['best']}"
+        )
+    else:
+        print(f"final checkpoint: {record['checkpoint']}")
+
+
+# -- export-onnx ------------------------------------------------------------------------------
+def add_export_onnx(commands, name: str, help: str) -> None:
+    parser = commands.add_parser(name, help=help, parents=[options.force("an existing OUT.onnx")])
+    parser.add_argument("checkpoint", type=existing)
+    parser.add_argument("out", metavar="OUT.onnx")
+    parser.set_defaults(run=run_export_onnx)
+
+
+def run_export_onnx(args: argparse.Namespace) -> None:
+    from forkctl.learning.cnn_lstm.onnx import export_onnx
+
+    if Path(args.out).resolve() == Path(args.checkpoint).resolve():
+        raise UserError(f"the ONNX file would overwrite the checkpoint {args.checkpoint}")
+    options.writable(args.out, force=args.force, what="ONNX file")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    path = export_onnx(args.checkpoint, args.out)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+
+
+# -- learn-online -----------------------------------------------------------------------------
+def add_learn_online(commands, name: str, help: str) -> None:
+    from forkctl.learning.hebbian.policy import FEATURES
+
+    parser = commands.add_parser(
+        name,
+        help=help,
+        description="The MPC expert drives every situation of a grid ATTEMPTS times (seeds "
+        "0…); a Hebbian policy learns from each frame (image + twist → the expert's command) "
+        "and is saved to OUT.",
+        parents=[
+            options.state_feedback(),
+            options.vehicle(),
+            options.grid("known", sample_seed=1),
+            options.out(metavar="FILE.npz", what="the learner (and its round's FILE.json)"),
+            options.force("an existing --out"),
+            options.progress(),
+        ],
+    )
+    parser.add_argument("--variant", choices=["qhebb", "solar"], default="solar")
+    parser.add_argument(
+        "--features",
+        choices=list(FEATURES),
+        default="gist",
+        help="the paper's GIST, or the pallet's pose read off the image, coded jointly",
+    )
+    parser.add_argument(
+        "--pose-channels",
+        type=number(int, 2, 1000),
+        nargs=3,
+        metavar=("ALONG", "LATERAL", "HEADING"),
+        help="pallet-pose: channels per pose value",
+    )
+    parser.add_argument("--lateral-scale", type=POSITIVE, help="pallet-pose: asinh scale, m")
+    parser.add_argument(
+        "--heading-scale", dest="heading_scale_deg", type=POSITIVE, help="pallet-pose: deg"
+    )
+    parser.add_argument("--attempts", type=COUNT, default=5)
+    parser.add_argument(
+        "--gamma",
+        type=number(float, 0.0, 1.0, above=True),
+        default=None,
+        help="qHebb learning rate γ (default 0.02; 1e-5 with --features pallet-pose)",
+    )
+    parser.add_argument(
+        "--q", type=POSITIVE, default=None, help="qHebb power q (default 2; 1 with pallet-pose)"
+    )
+    parser.add_argument(
+        "--beta",
+        type=FRACTION,
+        default=1.0,
+        help="share of steps the expert drives (1: it demonstrates; below 1 the learner "
+        "drives the rest and the expert labels the states it reaches)",
+    )
+    parser.add_argument("--init", type=existing, metavar="FILE.npz", help="go on teaching this saved learner")
+    parser.add_argument("--seed", type=SEED, default=0, help="seed of the β draws")
+    parser.add_argument(
+        "--first-seed",
+        type=SEED,
+        default=0,
+        help="run seeds FIRST_SEED … FIRST_SEED + ATTEMPTS − 1 (start perturbation, noise)",
+    )
+    parser.set_defaults(run=run_learn_online)
+
+
+def run_learn_online(args: argparse.Namespace) -> None:
+    from forkctl.interface import top_view_camera
+    from forkctl.learning.hebbian import HebbianConfig, HebbianPolicy, PalletPoseFeatures, learn_online
+    from forkctl.planning.expert import MPCExpert
+
+    expert = options.expert_options(args)
+    options.writable(args.out, force=args.force, what="learner")
+    if args.init and Path(args.init).resolve() == Path(args.out).resolve():
+        raise UserError(f"--init and --out are both {args.out}; write the new round elsewhere")
+    vehicle = options.vehicle_factory(args)()
+    side = PalletPoseFeatures.resolution  # the image side the pose front end reads
+    camera = top_view_camera(vehicle, side) if args.features == "pallet-pose" else None
+    overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
+    if args.features == "pallet-pose" and not args.init:  # see the README's Hebbian section
+        overrides = {"gamma": 1e-5, "q": 1.0, **overrides}
+    if args.init:
+        learner = HebbianPolicy.load(args.init, camera=camera, **overrides)
+    else:
+        pose = {
+            "pose_channels": args.pose_channels,
+            "lateral_scale": args.lateral_scale,
+            "heading_scale_deg": args.heading_scale_deg,
+        }
+        overrides |= {name: value for name, value in pose.items() if value is not None}
+        config = HebbianConfig(variant=args.variant, features=args.features, **overrides)
+        learner = HebbianPolicy(config, camera=camera)
+    seeds = range(args.first_seed, args.first_seed + args.attempts)
+    episodes = [(s, k) for s in options.situations(args) for k in seeds]
+    try:
+        stats = learn_online(
+            learner,
+            MPCExpert(style_seed=0, **expert),
+            vehicle,
+            episodes,
+            progress=not args.no_progress,
+            beta=args.beta,
+            seed=args.seed,
+        )
+    except KeyboardInterrupt:  # keep what was learned, apart from the finished round
+        kept = Path(args.out).with_suffix(".interrupted.npz")
+        learner.save(kept)
+        print(f"\ninterrupted: the learner so far is in {kept}", file=sys.stderr)
+        raise
+    from forkctl.files import atomic_write
+
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    learner.save(args.out)
+    stats_path = Path(args.out).with_suffix(".json")  # what this round did, for provenance
+    atomic_write(stats_path, json.dumps({"beta": args.beta, **stats}, indent=1) + "\n")
+    print(
+        f"learned from {stats['frames']} frames of {stats['episodes']} runs "
+        f"({stats['learner_frames']} frames driven by the learner; {stats['successes']} "
+        f"runs successful); wrote {args.out}"
+    )
+
+
+PARSERS = {
+    "train": add_train,
+    "dagger": add_dagger,
+    "export-onnx": add_export_onnx,
+    "learn-online": add_learn_online,
+}

@@ -1,0 +1,1 @@
+"""Studies built on the library: each one package over the public protocols."""

@@ -1,0 +1,206 @@
+"""SOLAR's own experiment in a warehouse: learn aisle following online from a minute of
+demonstration, drive faster than the teacher through priors and feedback, and choose the
+turn at crossings.
+
+One continuous drive on an ``AisleSim`` through phases (SOLAR IV, Fig. 7, Table II):
+
+- ``demonstration``: the teacher (pure pursuit on the aisle centre, at a set speed)
+  drives; the learner learns from every frame.
+- ``autonomous``: the learner drives. A supervisor watches the deviation from the ideal
+  line and takes over when it exceeds ``takeover`` m (a counted intervention), as the
+  paper's human does; while the teacher drives, the learner learns from it again; the
+  teacher hands back once the truck has been within ``release`` m of the line for
+  ``hold`` s.
+- ``feedback``: as autonomous, with SOLAR's relative prior towards higher speed and the
+  supervisor's performance feedback computed from the deviation: punishment when the
+  truck tends to leave the aisle (deviation above ``warn`` m and growing), reward when it
+  drives along the ideal line (within ``good`` m); the reward re-learns the speed-biased
+  prediction, so the mapping moves towards higher speed.
+- ``self-feedback``: as autonomous, with the speed prior and SOLAR's self-feedback by
+  predictive coding instead of the supervisor's feedback.
+- ``turns``: the route's turn command at the coming crossing is the learner's absolute
+  steer prior (a navigation system's), and each crossing passage is scored.
+- ``control``: the paper's control for turn priors: off the crossings the prior asks
+  for the opposite of the coming corner's turn; the truck must stay in the aisle.
+
+Learners without feedback (qHebb, the CNN) drive the feedback phases unchanged; that is
+the paper's control. The CNN baseline trains in batch when the demonstration ends.
+Everything is logged per control step (``AisleRun.log``); ``phase_table`` gives Table II,
+``plot_run`` Fig. 7.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from forkctl.experiments.aisle import report
+from forkctl.experiments.aisle.supervisor import SupervisedDrive, Supervisor
+from forkctl.experiments.aisle.truck import AisleTruck
+from forkctl.experiments.aisle.warehouse import (
+    AisleLayout,
+    CycleRoute,
+    Navigator,
+    RandomRoute,
+    default_warehouse,
+)
+from forkctl.files import atomic_write
+from forkctl.registry import Registry
+from forkctl.rollout import Episode
+
+LEARNERS = Registry(
+    "aisle learner",
+    {
+        "solar": "forkctl.learning.hebbian.policy:solar_aisle_policy",
+        "qhebb": "forkctl.learning.hebbian.policy:qhebb_aisle_policy",
+        "cnn-lstm": "forkctl.learning.cnn_lstm.offline:aisle_cnn_learner",
+    },
+)
+"""Learners of the aisle protocol (``forkctl aisle``), each an ``OnlineLearner``: fresh,
+untrained; they learn while the protocol runs."""
+
+TEACHERS = Registry("aisle teacher", {"pursuit": "forkctl.experiments.aisle.teacher:PurePursuit"})
+"""Teachers of the aisle protocol: ``factory(navigator, speed=…)`` → a ``Policy``."""
+
+PHASES = ("demonstration", "autonomous", "feedback", "self-feedback", "turns", "control")
+
+EXPERIMENTS: dict[str, tuple[tuple[str, float], ...]] = {
+    "feedback": (("demonstration", 60.0), ("autonomous", 120.0), ("feedback", 300.0)),
+    "self-feedback": (("demonstration", 60.0), ("autonomous", 120.0), ("self-feedback", 480.0)),
+    "turns": (("demonstration", 600.0), ("turns", 600.0), ("control", 300.0)),
+}
+"""The protocols by name: the paper's Fig. 7a/b (``feedback``), Fig. 7c (``self-feedback``)
+and the turn-choice experiment (``turns``); phase names and durations in s."""
+
+LAP = ("SW", "A", "SE", "NE", "B", "NW")
+"""The default circuit: counter-clockwise round the outer aisles, straight at both crossings."""
+
+@dataclass
+class AisleRun:
+    """One protocol run: its settings, per-step log, crossing passages and summary."""
+
+    learner: str
+    experiment: str
+    phases: tuple[tuple[str, float], ...]
+    log: dict[str, np.ndarray]
+    passages: list[dict]
+    lap_length: float
+    settings: dict
+    departures: int
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``log.npz``, ``run.json`` (settings, passages, table) into ``folder``."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(folder / "log.npz", **self.log)
+        summary = {
+            "learner": self.learner,
+            "experiment": self.experiment,
+            "phases": [list(p) for p in self.phases],
+            "lap_length_m": self.lap_length,
+            "settings": self.settings,
+            "departures": self.departures,
+            "table": report.phase_table(self),
+            "turns": report.turn_summary(self),
+            "passages": self.passages,
+        }
+        atomic_write(folder / "run.json", json.dumps(summary, indent=2))
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | Path) -> AisleRun:
+        folder = Path(folder)
+        summary = json.loads((folder / "run.json").read_text())
+        with np.load(folder / "log.npz") as data:
+            log = {k: data[k] for k in data.files}
+        return cls(
+            summary["learner"],
+            summary["experiment"],
+            tuple((name, float(d)) for name, d in summary["phases"]),
+            log,
+            summary["passages"],
+            summary["lap_length_m"],
+            summary["settings"],
+            summary["departures"],
+        )
+
+
+def run_aisle(
+    learner: str = "solar",
+    experiment: str = "feedback",
+    phases: Sequence[tuple[str, float]] | None = None,
+    vehicle: str = "kinematic",
+    teacher: str = "pursuit",
+    teacher_speed: float = 0.35,
+    supervisor: Supervisor = Supervisor(),
+    layout: AisleLayout | None = None,
+    seed: int = 0,
+    learner_options: dict | None = None,
+    calibration_views: int = 300,
+    progress: bool = True,
+    teacher_options: dict | None = None,
+) -> AisleRun:
+    """Run one protocol (``EXPERIMENTS[experiment]`` unless ``phases`` are given) with a
+    fresh ``learner`` (a ``LEARNERS`` name) on ``vehicle``. ``learner_options``
+    and ``teacher_options`` go to their factories (e.g. ``{"gamma": 0.001}``,
+    ``{"lookahead": 0.8}``)."""
+    phases = tuple(phases or EXPERIMENTS[experiment])
+    for name, duration in phases:
+        if name not in PHASES:
+            raise ValueError(f"unknown phase {name!r}; phases are {PHASES}")
+        if not duration > 0:
+            raise ValueError(f"phase {name!r} needs a positive duration, got {duration}")
+    layout = layout or default_warehouse()
+    if any(name in ("turns", "control") for name, _ in phases):
+        route = RandomRoute(layout, seed=seed, balanced=True)
+        start = route.start
+        lap_length = CycleRoute(layout, LAP).lap_length
+    else:
+        route = CycleRoute(layout, LAP)
+        start, lap_length = route.start, route.lap_length
+    navigator = Navigator(layout, route, start)
+    total = float(sum(d for _, d in phases))
+    sim = AisleTruck(vehicle, layout=layout, duration=total)
+    options = dict(learner_options or {})
+    student = LEARNERS.resolve(learner)(**options)
+    student.progress = progress
+    student.calibrate(sim.random_views(calibration_views, seed=seed))  # the input coding's ranges
+    guide = TEACHERS.resolve(teacher)(navigator, speed=teacher_speed, **dict(teacher_options or {}))
+    drive = SupervisedDrive(student, guide, navigator, phases, supervisor, sim.control_period)
+    episode = Episode(drive, sim, navigator.start_pose, seed)
+    steps = int(round(total / sim.control_period))
+    try:
+        with tqdm(
+            total=steps, desc=f"aisle {learner} {experiment}", unit="step", disable=not progress
+        ) as bar:
+            while not episode.done:
+                episode.step()
+                bar.update()
+    finally:
+        sim.close()
+    settings = {
+        "vehicle": vehicle,
+        "teacher": teacher,
+        "teacher_speed": teacher_speed,
+        "teacher_options": dict(teacher_options or {}),
+        "supervisor": asdict(supervisor),
+        "seed": seed,
+        "learner_options": options,
+        "learner_config": student.settings(),
+    }
+    return AisleRun(
+        learner,
+        experiment,
+        phases,
+        drive.log.arrays(),
+        drive.passages,
+        lap_length,
+        settings,
+        sim.departures,
+    )
+

@@ -1,0 +1,232 @@
+"""The aisle protocol's results: Table II (``phase_table``), the turn scores, Fig. 7
+(``plot_run``), the paths over the floor plan, and the report of a study (``write_report``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from forkctl.experiments.aisle.warehouse import AisleLayout, default_warehouse
+from forkctl.files import atomic_write
+
+if TYPE_CHECKING:
+    from forkctl.experiments.aisle.protocol import AisleRun
+
+def window_summary(run: AisleRun, start: float, end: float) -> dict:
+    """Over ``start ≤ t < end`` (s): median speed and deviation, laps, interventions (and
+    per lap) and the teacher's share of the driving."""
+    log = run.log
+    t = log["time"]
+    rows = (t >= start) & (t < end)
+    progress = log["progress"][rows]
+    laps = (progress[-1] - progress[0]) / run.lap_length if rows.any() else 0.0
+    interventions = int(log["intervention"][rows].sum())
+    return {
+        "from_s": start,
+        "to_s": end,
+        "median_speed": float(np.median(log["speed"][rows])) if rows.any() else math.nan,
+        "median_deviation": float(np.median(log["deviation"][rows])) if rows.any() else math.nan,
+        "laps": float(laps),
+        "interventions": interventions,
+        "interventions_per_lap": interventions / laps if laps > 0 else math.nan,
+        "teacher_share": float(np.mean(log["teacher_drives"][rows])) if rows.any() else math.nan,
+    }
+
+
+def phase_table(run: AisleRun, tail: float = 60.0) -> list[dict]:
+    """Table II: per phase (and over the last ``tail`` s of each learning phase after the
+    demonstration) the median speed (m/s) and deviation (m), laps and interventions."""
+    rows, start = [], 0.0
+    for name, duration in run.phases:
+        end = start + duration
+        rows.append({"phase": name, **window_summary(run, start, end)})
+        if name != "demonstration" and duration > tail:
+            last = window_summary(run, end - tail, end)
+            rows.append({"phase": f"{name}, last {tail:g} s", **last})
+        start = end
+    return rows
+
+
+def turn_summary(run: AisleRun) -> dict | None:
+    """Crossings taken as commanded without an intervention (``turns`` phase) and the
+    control's departures (``control`` phase); ``None`` for runs without those phases."""
+    names = [name for name, _ in run.phases]
+    if "turns" not in names and "control" not in names:
+        return None
+    scored = [p for p in run.passages if p["phase"] == "turns"]
+    good = [p for p in scored if p["commanded"] == p["taken"] and not p["intervened"]]
+    by_turn = {}
+    for turn in ("left", "straight", "right"):
+        asked = [p for p in scored if p["commanded_turn"] == turn]
+        by_turn[turn] = {
+            "commanded": len(asked),
+            "taken": sum(p["commanded"] == p["taken"] and not p["intervened"] for p in asked),
+        }
+    summary = {
+        "crossings": len(scored),
+        "as_commanded": len(good),
+        "share": len(good) / len(scored) if scored else math.nan,
+        "by_turn": by_turn,
+    }
+    start = 0.0
+    for name, duration in run.phases:
+        if name == "control":
+            window = window_summary(run, start, start + duration)
+            log = run.log
+            rows = (log["time"] >= start) & (log["time"] < start + duration)
+            summary["control"] = {
+                "interventions": window["interventions"],
+                "laps": window["laps"],
+                "max_deviation": float(log["deviation"][rows].max()) if rows.any() else math.nan,
+            }
+        start += duration
+    return summary
+
+
+def format_table(run: AisleRun) -> str:
+    """Table II as markdown."""
+    lines = [
+        "| phase | time (s) | median speed (m/s) | median deviation (m) | laps | interventions |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for row in phase_table(run):
+        lines.append(
+            f"| {row['phase']} | {row['from_s']:.0f}–{row['to_s']:.0f} | {row['median_speed']:.3f} "
+            f"| {row['median_deviation']:.3f} | {row['laps']:.2f} | {row['interventions']} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_run(run: AisleRun, path: str | Path, title: str | None = None) -> Path:
+    """Fig. 7: deviation and speed over time; below, bands for the driving mode (magenta:
+    the teacher drives, blue: autonomous) and the feedback (green: reward, red:
+    punishment, magenta: self-feedback, white: none)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = run.log
+    t = log["time"]
+    fig, (ax_dev, ax_speed, ax_band) = plt.subplots(
+        3, 1, figsize=(10, 5.2), sharex=True, gridspec_kw={"height_ratios": [3, 3, 1]}
+    )
+    ax_dev.plot(t, log["deviation"], lw=0.7, color="tab:blue")
+    ax_dev.set_ylabel("deviation (m)")
+    ax_speed.plot(t, log["speed"], lw=0.7, color="tab:orange")
+    ax_speed.set_ylabel("speed (m/s)")
+    start = 0.0
+    for name, duration in run.phases:
+        for ax in (ax_dev, ax_speed):
+            ax.axvline(start, color="0.6", lw=0.6, ls=":")
+        ax_dev.text(start + 2, ax_dev.get_ylim()[1] * 0.92, name, fontsize=7, color="0.3")
+        start += duration
+    mode = np.where(log["teacher_drives"], 1, 0)
+    feedback = np.where(
+        log["self_feedback"],
+        3,
+        np.where(log["feedback"] > 0, 1, np.where(log["feedback"] < 0, 2, 0)),
+    )
+    from matplotlib.colors import ListedColormap
+
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.1
+    extent = (t[0], t[-1] + dt, 0, 2)
+    ax_band.imshow(
+        feedback[None, :],
+        aspect="auto",
+        extent=(extent[0], extent[1], 1, 2),
+        cmap=ListedColormap(["white", "green", "red", "magenta"]),
+        vmin=0,
+        vmax=3,
+        interpolation="nearest",
+    )
+    ax_band.imshow(
+        mode[None, :],
+        aspect="auto",
+        extent=(extent[0], extent[1], 0, 1),
+        cmap=ListedColormap(["tab:blue", "magenta"]),
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+    )
+    ax_band.set_ylim(0, 2)
+    ax_band.set_yticks([0.5, 1.5], ["mode", "feedback"])
+    ax_band.set_xlabel("time (s)")
+    ax_dev.set_title(title or f"{run.learner}: {run.experiment}")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_paths(run: AisleRun, path: str | Path, layout: AisleLayout | None = None) -> Path:
+    """The driven path over the floor plan, coloured by phase."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    layout = layout or default_warehouse()
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    racks = layout.racks
+    for polygon in getattr(racks, "geoms", [racks]):  # a MultiPolygon's parts, or one Polygon
+        x, y = polygon.exterior.xy
+        ax.fill(x, y, color="0.35")
+    log = run.log
+    for k, (name, _) in enumerate(run.phases):
+        rows = log["phase"] == k
+        ax.plot(log["x"][rows], log["y"][rows], lw=0.6, label=name)
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(f"{run.learner}: paths by phase")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def turn_line(turns: dict) -> str:
+    """The turn experiment's result as one sentence."""
+    line = (
+        f"Crossings taken as commanded without an intervention: {turns['as_commanded']} "
+        f"of {turns['crossings']} ({100 * turns['share']:.1f} %)"
+    )
+    if "control" in turns:
+        line += (
+            f"; control (opposite prior off the crossings): "
+            f"{turns['control']['interventions']} interventions, max deviation "
+            f"{turns['control']['max_deviation']:.2f} m"
+        )
+    return line
+
+
+class StudyReport:
+    """A study's ``report.md`` in ``folder``, one section per learner's run, rewritten whole
+    (atomically) after each run so that an interrupted study keeps the finished ones."""
+
+    def __init__(self, folder: str | Path, experiment: str, command: Sequence[str]) -> None:
+        self.folder = Path(folder)
+        self.path = self.folder / "report.md"
+        self.sections = [f"# Aisle protocol: {experiment}", "", f"Command: `{' '.join(command)}`", ""]
+
+    def add(self, run: AisleRun) -> Path:
+        """Save ``run`` into ``folder/LEARNER`` with its figures, add its section, rewrite."""
+        name = run.learner
+        saved = run.save(self.folder / name)
+        plot_run(run, saved / "fig7.png")
+        plot_paths(run, saved / "paths.png")
+        self.sections += [f"## {name}", "", format_table(run), "", f"Rack contacts: {run.departures}", ""]
+        turns = turn_summary(run)
+        if turns is not None:
+            self.sections += [turn_line(turns), ""]
+        self.sections += [f"![{name}]({name}/fig7.png)", "", f"![{name} paths]({name}/paths.png)", ""]
+        self.folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(self.path, "\n".join(self.sections))
+        return self.path

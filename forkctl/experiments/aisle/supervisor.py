@@ -1,0 +1,202 @@
+"""The aisle protocol's supervisor: who drives each step, when it takes over, what feedback
+it gives, and the per-step log (SOLAR IV).
+
+While the learner drives, the supervisor watches the deviation from the ideal line and
+takes over when it exceeds ``takeover`` m (a counted intervention), as the paper's human
+does; while the teacher drives, the learner learns from it; the teacher hands back once
+the truck has been within ``release`` m of the line for ``hold`` s. In the feedback
+phase it rewards driving along the line and punishes a growing deviation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from forkctl.experiments.aisle.warehouse import NavigationState, Navigator
+from forkctl.interface import OnlineLearner, Policy
+from forkctl.types import Command, Observation
+
+_OPPOSITE = {"left": "right", "right": "left", "straight": "left"}
+
+
+@dataclass(frozen=True)
+class Supervisor:
+    """The supervisor's rules: when it takes over, when it hands back, what feedback it gives.
+
+    Attributes:
+        takeover: deviation that makes the teacher take over (an intervention), m.
+        release: the teacher hands back once within this deviation ...
+        hold: ... for this long, s.
+        good: deviation below which the feedback is a reward, m.
+        warn: deviation above which a growing deviation is punished, m.
+        reward, punishment: the feedback's strengths.
+        speed_bias: SOLAR's relative speed prior in the feedback phases, normalized speed
+            added to the represented speed (eq. 4).
+    """
+
+    takeover: float = 0.4
+    release: float = 0.15
+    hold: float = 1.0
+    good: float = 0.12
+    warn: float = 0.3
+    reward: float = 1.0
+    punishment: float = 1.0
+    speed_bias: float = 0.05
+
+    def feedback(self, deviation: float, previous: float) -> float:
+        """``+reward``, ``−punishment`` or 0 for a deviation (m) and the last step's."""
+        if deviation > self.warn and deviation > previous:
+            return -self.punishment
+        if deviation < self.good:
+            return self.reward
+        return 0.0
+
+
+@dataclass
+class AisleLog:
+    """Per control step: the drive's record."""
+
+    time: list[float] = field(default_factory=list)
+    phase: list[int] = field(default_factory=list)
+    teacher_drives: list[bool] = field(default_factory=list)
+    speed: list[float] = field(default_factory=list)
+    deviation: list[float] = field(default_factory=list)
+    feedback: list[float] = field(default_factory=list)
+    self_feedback: list[bool] = field(default_factory=list)
+    intervention: list[bool] = field(default_factory=list)
+    on_aisle: list[bool] = field(default_factory=list)
+    progress: list[float] = field(default_factory=list)
+    x: list[float] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: np.asarray(values) for name, values in asdict(self).items()}
+
+
+class SupervisedDrive:
+    """The protocol's driver (a privileged ``Policy``): picks teacher or learner per step,
+    teaches, supervises, gives feedback and logs. Built by ``run_aisle``."""
+
+    uses_privileged = True
+
+    def __init__(
+        self,
+        learner: OnlineLearner,
+        teacher: Policy,
+        navigator: Navigator,
+        phases: Sequence[tuple[str, float]],
+        supervisor: Supervisor,
+        control_period: float,
+    ) -> None:
+        self.learner, self.teacher, self.navigator = learner, teacher, navigator
+        self.phases = list(phases)
+        self.ends = np.cumsum([duration for _, duration in phases])
+        self.supervisor, self.period = supervisor, control_period
+        self.log = AisleLog()
+        self.passages: list[dict] = []
+        self._phase = -1
+        self._teacher_in_control = False
+        self._calm = 0.0
+        self._previous_deviation = 0.0
+        self._previous_pose = None
+        self._piece_intervened = False
+
+    def reset(self) -> None:
+        self.learner.reset()
+        self.teacher.reset()
+
+    def _enter(self, phase: int) -> None:
+        name = self.phases[phase][0]
+        if self._phase >= 0 and self.phases[self._phase][0] == "demonstration":
+            self.learner.end_demonstration()
+            self.learner.reset()
+        self._phase = phase
+        biased = name in ("feedback", "self-feedback")
+        self.learner.enter_phase(
+            speed_bias=self.supervisor.speed_bias if biased else 0.0,
+            self_feedback=name == "self-feedback",
+        )
+
+    def act(self, observation: Observation) -> Command:
+        time = observation.time
+        phase = min(
+            int(np.searchsorted(self.ends, time + 1e-9, side="right")), len(self.phases) - 1
+        )
+        if phase != self._phase:
+            self._enter(phase)
+        name = self.phases[phase][0]
+        truck = observation.privileged.truck
+        state = self.navigator.update(truck)
+        if state.passage is not None:
+            self.passages.append(
+                {
+                    "phase": name,
+                    "time": time,
+                    **asdict(state.passage),
+                    "intervened": self._piece_intervened,
+                }
+            )
+            self._piece_intervened = False
+        deviation = state.deviation
+        intervention = False
+        if name == "demonstration":
+            teacher_drives = True
+        else:
+            if not self._teacher_in_control and deviation > self.supervisor.takeover:
+                self._teacher_in_control, self._calm, intervention = True, 0.0, True
+                self._piece_intervened = True
+            elif self._teacher_in_control:
+                self._calm = (
+                    self._calm + self.period if deviation < self.supervisor.release else 0.0
+                )
+                if self._calm >= self.supervisor.hold:
+                    self._teacher_in_control = False
+                    self.learner.reset()
+            teacher_drives = self._teacher_in_control
+        blind = observation.without_privileged()
+        reward, self_feedback = 0.0, False
+        if teacher_drives:
+            command = self.teacher.act(observation)
+            self.learner.learn(blind, command)
+        else:
+            self.learner.turn_prior = self._prior(name, state)
+            before = self.learner.feedback_steps
+            command = self.learner.act(blind)
+            if name == "feedback":
+                reward = self.supervisor.feedback(deviation, self._previous_deviation)
+                self.learner.feedback(reward)
+            self_feedback = name == "self-feedback" and self.learner.feedback_steps > before
+        speed = 0.0
+        if self._previous_pose is not None:
+            speed = (
+                math.hypot(truck.x - self._previous_pose.x, truck.y - self._previous_pose.y)
+                / self.period
+            )
+        self._previous_pose = truck
+        self._previous_deviation = deviation
+        log = self.log
+        log.time.append(time)
+        log.phase.append(phase)
+        log.teacher_drives.append(teacher_drives)
+        log.speed.append(speed)
+        log.deviation.append(deviation)
+        log.feedback.append(reward)
+        log.self_feedback.append(self_feedback)
+        log.intervention.append(intervention)
+        log.progress.append(state.progress)
+        log.x.append(truck.x)
+        log.y.append(truck.y)
+        return command
+
+    def _prior(self, phase: str, state: NavigationState) -> str | None:
+        if phase == "turns":
+            return state.turn_command
+        if phase == "control":
+            if state.turn_command is not None:
+                return state.turn_command
+            return _OPPOSITE[state.piece.turn]
+        return None

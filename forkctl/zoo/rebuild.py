@@ -1,0 +1,143 @@
+"""``forkctl zoo rebuild``: replay ``REBUILD`` step by step and write the shipped files with
+their provenance.
+
+Each step is a ``forkctl`` command line; ``rebuild`` hands it to ``run`` (the command's
+entry point, ``forkctl.cli.main``) and logs its status and wall time in
+``WORK/rebuild.json``, so that ``resume`` skips the steps that finished with the same
+command line. The provenance names the commands with the scratch folder written as
+``WORK``: what a user runs to reproduce a file, not where it was made.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import subprocess
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from forkctl.files import atomic_write, replacing, sha256
+from forkctl.zoo import OUTPUTS, PRODUCED_BY, REBUILD, ZOO_DIR, dataset_checksum, step_argv
+
+QUIET = ("demos", "train", "dagger", "learn-online")
+"""The commands whose progress bars ``progress=False`` turns off."""
+RERUN = ("train", "export-onnx", "learn-online")
+"""The commands that overwrite their own earlier output in the work folder (``--force``)."""
+
+
+class RebuildError(RuntimeError):
+    """A step failed: its name, exit status and command line."""
+
+    def __init__(self, step: str, status: int, line: str) -> None:
+        super().__init__(f"{step} failed (exit {status}): {line}")
+        self.status = status
+
+
+def rebuild(
+    run: Callable[[list[str]], int],
+    work: str | Path,
+    out: str | Path | None = None,
+    small: bool = False,
+    only: Sequence[str] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    results: Callable[[Path, list[str]], dict] | None = None,
+    say: Callable[[str], None] = print,
+) -> list[Path]:
+    """Run the steps of ``REBUILD`` (those named in ``only``, or all) in ``work``, then copy
+    every output whose steps all succeeded into ``out`` (default: the package's zoo; the
+    small smoke test never writes there: ``WORK/zoo``) with its provenance. ``results(path,
+    argv)`` says what an output scored while it was made. Returns the files written;
+    raises ``RebuildError`` for a step that failed, ``ValueError`` for an unknown name."""
+    work = Path(work)
+    out = Path(out) if out is not None else (work / "zoo" if small else ZOO_DIR)
+    unknown = sorted(set(only or ()) - {s.name for s in REBUILD})
+    if unknown:
+        raise ValueError(
+            f"no rebuild step {', '.join(map(repr, unknown))}; the steps are "
+            + ", ".join(repr(s.name) for s in REBUILD)
+        )
+    work.mkdir(parents=True, exist_ok=True)
+    log_path = work / "rebuild.json"
+    for step in (s for s in REBUILD if not only or s.name in only):
+        argv = step_argv(step, work, small=small)
+        done = _read_log(log_path).get(step.name)
+        if resume and done and done.get("argv") == argv and done.get("rc") == 0:
+            say(f"zoo rebuild: {step.name}: done in an earlier run ({done['seconds'] / 60:.1f} min)")
+            continue
+        line = "forkctl " + shlex.join(argv)
+        say(f"zoo rebuild: {step.name}: {line}")
+        start = time.perf_counter()
+        if argv[0] == "dagger":  # its rounds' datasets would grow on a rerun: start afresh
+            shutil.rmtree(argv[argv.index("--out") + 1], ignore_errors=True)
+        extra = ["--no-progress"] if not progress and argv[0] in QUIET else []
+        rc = run([*argv, *extra, *(["--force"] if argv[0] in RERUN else [])])
+        entry = {
+            "argv": argv,
+            "command": "forkctl " + shlex.join(step_argv(step, "WORK", small=small)),
+            "rc": rc,
+            "seconds": time.perf_counter() - start,
+        }
+        if rc == 0 and step.dataset:  # what the later steps learn from, as it was recorded
+            entry["dataset_sha256"] = dataset_checksum(step.dataset.replace("{work}", str(work)))
+        log = _read_log(log_path)  # re-read: rebuilds of other steps may share the folder
+        log[step.name] = entry
+        atomic_write(log_path, json.dumps(log, indent=1))
+        if rc != 0:
+            raise RebuildError(step.name, rc, line)
+    return _publish(_read_log(log_path), work, out, small, results or (lambda path, argv: {}), say)
+
+
+def _read_log(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _publish(log: dict, work: Path, out: Path, small: bool, results, say) -> list[Path]:
+    """Copy the finished outputs into ``out`` with their provenance; the files written."""
+    datasets = {step.name: Path(step.dataset).name for step in REBUILD if step.dataset}
+    commit = _commit()
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, source in OUTPUTS.items():
+        source = Path(source.replace("{work}", str(work)))
+        needed = PRODUCED_BY[name]
+        if not source.is_file() or any(log.get(n, {}).get("rc") != 0 for n in needed):
+            continue
+        with replacing(out / name) as partial:  # a reader never sees half a file
+            shutil.copyfile(source, partial)
+        provenance = {
+            "file": name,
+            "sha256": sha256(out / name),
+            "commands": [log[n]["command"] for n in needed],
+            "reproduce": f"forkctl zoo rebuild --only {' '.join(shlex.quote(n) for n in needed)}",
+            "wall_time_min": round(sum(log[n]["seconds"] for n in needed) / 60, 1),
+            "demonstrations_sha256": {
+                datasets[n]: log[n].get("dataset_sha256") for n in needed if n in datasets
+            },
+            "commit": commit,
+            "small": bool(small),
+            "notes": [f"{n}: {log[n]['stopped']}" for n in needed if "stopped" in log[n]],
+            "results_at_training_time": results(source, log[needed[-1]]["argv"]),
+        }
+        atomic_write(out / f"{name}.provenance.json", json.dumps(provenance, indent=1) + "\n")
+        written.append(out / name)
+        say(f"zoo rebuild: wrote {out / name} ({(out / name).stat().st_size / 1e6:.2f} MB)")
+    total = sum(entry["seconds"] for entry in log.values())
+    say(f"zoo rebuild: {len(written)} files in {out}; {total / 60:.1f} min of steps in all")
+    return written
+
+
+def _commit() -> str:
+    """The source's ``git describe``, or a note that it is not a git checkout."""
+    try:
+        return subprocess.run(
+            ["git", "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parent,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (not a git checkout)"
