@@ -18,12 +18,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-
-from forkctl.learning.cnn_lstm.offline import OfflineCNNLearner  # noqa: E402
-from forkctl.learning.hebbian.policy import aisle_policy  # noqa: E402
 from forkctl.planning.pursuit import PurePursuit  # noqa: E402
 from forkctl.sim.aisle import AisleSim  # noqa: E402
 from forkctl.world.aisles import CycleRoute, Navigator  # noqa: E402
+
+from forkctl.learning.cnn_lstm.offline import OfflineCNNLearner  # noqa: E402
+from forkctl.learning.hebbian.policy import aisle_policy  # noqa: E402
 
 
 def main() -> None:

@@ -18,9 +18,8 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from tqdm.auto import tqdm  # noqa: E402
-
 from forkctl.bench.aisle import phase_table, run_aisle  # noqa: E402
+from tqdm.auto import tqdm  # noqa: E402
 
 VARIANTS: dict[str, dict] = {
     "the defaults (γ 0.002, q 8, steer ±0.8)": {},

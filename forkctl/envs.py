@@ -50,9 +50,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from forkctl.interface import capability
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.sim.registry import vehicle_factory
-from forkctl.types import Command, Observation, Outcome
+from forkctl.types import CONTROL_RATE_HZ, IMAGE_RESOLUTION, Command, Observation, Outcome
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import DOMAIN, GRIDS, Situation
 from forkctl.world.success import MIN_INSERTION_DEPTH, relative_pose
@@ -95,7 +96,7 @@ class PalletPickupEnv(gym.Env):
         reward: the shaped reward's terms.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_RATE_HZ}
 
     def __init__(
         self,
@@ -104,7 +105,7 @@ class PalletPickupEnv(gym.Env):
         render_mode: str | None = None,
         privileged: bool = False,
         noise: bool = True,
-        resolution: int = 160,
+        resolution: int = IMAGE_RESOLUTION,
         vehicle_options: dict | None = None,
         reward: RewardConfig = RewardConfig(),
         params: ForkliftParams = ForkliftParams(),
@@ -196,7 +197,7 @@ class PalletPickupEnv(gym.Env):
         return None
 
     def close(self) -> None:
-        close = getattr(self.vehicle, "close", None)
+        close = capability(self.vehicle, "close")
         if callable(close):
             close()
 

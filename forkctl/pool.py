@@ -99,6 +99,13 @@ def one_thread_per_process() -> None:
         torch.set_num_threads(1)
 
 
+def worker_count(executor: Executor, default: int = 1) -> int:
+    """How many calls ``executor`` runs at once, where it says (``default`` otherwise)."""
+    # The standard library's pools keep it in ``_max_workers`` and offer no public way to
+    # ask; other executors (Dask's) may have none.
+    return int(getattr(executor, "_max_workers", None) or default)
+
+
 def stop_executor(executor: Executor) -> None:
     """Shut ``executor`` down without waiting: pending calls cancelled and, for a process
     pool, its workers terminated, so that an interrupt stops the command promptly."""

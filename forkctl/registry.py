@@ -63,7 +63,7 @@ class Registry(Mapping[str, str]):
                 f"cannot import {module_name!r} for {self.kind} {spec!r}: {error}"
             ) from error
         try:
-            factory = getattr(module, attribute)
+            factory = getattr(module, attribute)  # the attribute the user named
         except AttributeError as error:
             raise UnknownNameError(
                 f"{module_name!r} has no {attribute!r} ({self.kind} {spec!r})"

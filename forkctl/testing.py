@@ -24,7 +24,15 @@ from collections.abc import Callable
 import numpy as np
 
 from forkctl.interface import Vehicle
-from forkctl.types import Command, Observation, Outcome, StepResult, SuccessCheck, Twist
+from forkctl.types import (
+    CONTROL_PERIOD,
+    Command,
+    Observation,
+    Outcome,
+    StepResult,
+    SuccessCheck,
+    Twist,
+)
 from forkctl.world.situations import KNOWN, Situation
 
 PROBE_COMMANDS = (Command(0.4, 0.3), Command(0.6, -0.5), Command(-0.2, 1.0), Command(1.0, 0.0))
@@ -40,7 +48,7 @@ def check_vehicle(
     situation: Situation = KNOWN[9],
     probe_steps: int = 30,
     max_steps: int = 5000,
-    control_period: float = 0.1,
+    control_period: float = CONTROL_PERIOD,
     raise_on_error: bool = True,
 ) -> list[str]:
     """Check the ``Vehicle`` contract on vehicles from ``factory``.
@@ -73,7 +81,7 @@ def check_vehicle(
 def _check(factory, situation, probe_steps, max_steps, period, problems) -> None:
     vehicle = factory()
     for method in ("reset", "step"):
-        if not callable(getattr(vehicle, method, None)):
+        if not callable(getattr(vehicle, method, None)):  # checking a user's object
             problems.append(f"has no {method}() method")
     if problems:
         return

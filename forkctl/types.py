@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
 CONTROL_RATE_HZ = 10.0
 """The protocol's command rate, Hz: one ``Command`` per control period."""
 CONTROL_PERIOD = 1.0 / CONTROL_RATE_HZ
@@ -38,7 +37,7 @@ class CheckpointError(UserError, ValueError):
 def _reject_non_finite(instance: object) -> None:
     """Raise ``ValueError`` naming the first non-finite field of a frozen record."""
     for name in instance.__slots__:  # type: ignore[attr-defined]
-        value = getattr(instance, name)
+        value = getattr(instance, name)  # the record's own slots, by name
         if not math.isfinite(value):
             raise ValueError(f"{type(instance).__name__}.{name} must be finite, got {value!r}")
 

@@ -13,10 +13,6 @@ from forkctl.cli import main
 from forkctl.experiments.aisle import AisleLog, SupervisedDrive, Supervisor, phase_table, run_aisle
 from forkctl.experiments.aisle.teacher import PurePursuit
 from forkctl.experiments.aisle.truck import AisleTruck
-from forkctl.interface import OnlineLearner
-from forkctl.learning.hebbian.policy import CommandChannels, aisle_policy
-from forkctl.rollout import Episode
-from forkctl.types import Command, Pose2D
 from forkctl.experiments.aisle.warehouse import (
     CycleRoute,
     Navigator,
@@ -24,6 +20,10 @@ from forkctl.experiments.aisle.warehouse import (
     ScriptedRoute,
     default_warehouse,
 )
+from forkctl.interface import OnlineLearner
+from forkctl.learning.hebbian.policy import CommandChannels, aisle_policy
+from forkctl.rollout import Episode
+from forkctl.types import Command, Pose2D
 
 LAP = ("SW", "A", "SE", "NE", "B", "NW")
 

@@ -20,7 +20,10 @@ from forkctl.types import UserError
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("evaluation", "run a policy on a grid of situations (the paper's protocol)"),
-    "bench": ("evaluation", "every policy against every other on every vehicle, one table and a report"),
+    "bench": (
+        "evaluation",
+        "every policy against every other on every vehicle, one table and a report",
+    ),
     "demos": ("data", "record the MPC expert's demonstrations as ROS 2 bags"),
     "cache": ("data", "build (or check) the parse-once training cache of a dataset"),
     "import-bag": ("data", "import ROS 2 bags recorded elsewhere (MCAP or sqlite3) into a dataset"),
@@ -28,10 +31,17 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "teleop": ("data", "drive the truck yourself (gamepad or keyboard) and record runs"),
     "train": ("training", "train the CNN-LSTM by behaviour cloning on cached datasets"),
     "dagger": ("training", "DAgger: the MPC expert labels the states the learner visits; retrain"),
-    "export-onnx": ("training", "export one step of a CNN-LSTM checkpoint (LSTM state as inputs/outputs) to ONNX"),
+    "export-onnx": (
+        "training",
+        "export one step of a CNN-LSTM checkpoint (LSTM state as inputs/outputs) to ONNX",
+    ),
     "learn-online": ("training", "teach a qhebb/solar policy online while the MPC expert drives"),
     "zoo": ("zoo", "the shipped pretrained policies: list, show provenance, rebuild from scratch"),
-    "aisle": ("experiments", "SOLAR's experiment in a warehouse: aisle following learnt online from a minute of demonstration, feedback, turn priors"),
+    "aisle": (
+        "experiments",
+        "SOLAR's experiment in a warehouse: aisle following learnt online from a minute "
+        "of demonstration, feedback, turn priors",
+    ),
 }
 """Command name → (its module in ``forkctl.cli``, its one-line help)."""
 

@@ -86,7 +86,9 @@ def run_demos(args: argparse.Namespace) -> None:
             progress=not args.no_progress,
             command_noise=args.command_noise,
         )
-    print(f"saved {counts['saved']} runs ({counts['dropped']} unsuccessful dropped) to {dataset.root}")
+    print(
+        f"saved {counts['saved']} runs ({counts['dropped']} unsuccessful dropped) to {dataset.root}"
+    )
 
 
 def _crop(text: str) -> str | tuple[float, ...]:
@@ -115,10 +117,15 @@ def add_cache(commands, name: str, help: str) -> None:
     )
     parser.add_argument("dataset", type=existing, metavar="DATASET")
     parser.add_argument(
-        "--size", type=number(int, 8, 4096), default=IMAGE_RESOLUTION, help="image side after resizing"
+        "--size",
+        type=number(int, 8, 4096),
+        default=IMAGE_RESOLUTION,
+        help="image side after resizing",
     )
     parser.add_argument(
-        "--crop", type=_crop, help="'square' (centred) or TOP,LEFT,HEIGHT,WIDTH fractions of the source"
+        "--crop",
+        type=_crop,
+        help="'square' (centred) or TOP,LEFT,HEIGHT,WIDTH fractions of the source",
     )
     parser.add_argument("--strict", action="store_true", help="fail on an unreadable run")
     parser.add_argument("--rebuild", action="store_true")
@@ -156,7 +163,9 @@ def add_import_bag(commands, name: str, help: str) -> None:
         parents=[options.out(what="the dataset (created or extended)"), _storage()],
     )
     parser.add_argument("bags", nargs="+", type=existing, metavar="BAG")
-    parser.add_argument("--mapping", type=existing, metavar="FILE", help="TOML or JSON topic mapping")
+    parser.add_argument(
+        "--mapping", type=existing, metavar="FILE", help="TOML or JSON topic mapping"
+    )
     parser.add_argument("--image", help="sensor_msgs Image or CompressedImage topic")
     parser.add_argument("--twist", help="TwistStamped, Twist or Odometry topic")
     parser.add_argument("--pose", help="PoseStamped, PoseWithCovarianceStamped or Odometry")
@@ -212,7 +221,11 @@ def add_export(commands, name: str, help: str) -> None:
         description="Export every run of DATASET (recorded or imported) for another "
         "framework: --format lerobot (parquet + an H.264 video of the top view) or "
         "robomimic (one HDF5 file with train/valid masks).",
-        parents=[options.out(what="the exported dataset"), options.force("a non-empty --out"), options.progress()],
+        parents=[
+            options.out(what="the exported dataset"),
+            options.force("a non-empty --out"),
+            options.progress(),
+        ],
     )
     parser.add_argument("dataset", type=existing, metavar="DATASET")
     parser.add_argument("--format", choices=["lerobot", "robomimic"], required=True)
@@ -241,7 +254,9 @@ def run_export(args: argparse.Namespace) -> None:
             progress=not args.no_progress,
         )
     else:
-        report = export_robomimic(args.dataset, args.out, force=args.force, progress=not args.no_progress)
+        report = export_robomimic(
+            args.dataset, args.out, force=args.force, progress=not args.no_progress
+        )
     print(report.summary())
 
 

@@ -111,7 +111,9 @@ def add_bench(commands, name: str, help: str) -> None:
         ],
     )
     parser.add_argument(
-        "--policy", metavar="A,B,…", help="policies, comma-separated (default: every registered one)"
+        "--policy",
+        metavar="A,B,…",
+        help="policies, comma-separated (default: every registered one)",
     )
     parser.add_argument(
         "--sets",

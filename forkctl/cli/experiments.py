@@ -69,14 +69,22 @@ def add_aisle(commands, name: str, help: str) -> None:
 
 
 def run_aisle(args: argparse.Namespace) -> None:
-    from forkctl.experiments.aisle import LEARNERS, StudyReport, format_table, run_aisle, turn_summary
+    from forkctl.experiments.aisle import (
+        LEARNERS,
+        StudyReport,
+        format_table,
+        run_aisle,
+        turn_summary,
+    )
     from forkctl.experiments.aisle.report import turn_line
     from forkctl.sim.registry import VEHICLES
 
     learners = options.names(args.learner)
     for name in learners:
         if name not in LEARNERS:
-            raise UserError(f"unknown learner {name!r}; the aisle learners are {', '.join(LEARNERS)}")
+            raise UserError(
+                f"unknown learner {name!r}; the aisle learners are {', '.join(LEARNERS)}"
+            )
     VEHICLES.resolve(args.vehicle)  # an unknown vehicle fails before the work
     out = Path(args.out)
     options.writable(out / "report.md", what="report")

@@ -19,7 +19,9 @@ from pathlib import Path
 from forkctl.types import UserError
 
 
-def number(kind: type, low: float | None = None, high: float | None = None, above=False, below=False):
+def number(
+    kind: type, low: float | None = None, high: float | None = None, above=False, below=False
+):
     """An argparse type: a finite ``kind`` (int or float) in [low, high] (low excluded
     when ``above``, high when ``below``), so that no option can silently switch off a check."""
 
@@ -95,11 +97,15 @@ def force(what: str) -> argparse.ArgumentParser:
     return group
 
 
-def out(metavar: str = "DIR", default: str | None = None, what: str = "") -> argparse.ArgumentParser:
+def out(
+    metavar: str = "DIR", default: str | None = None, what: str = ""
+) -> argparse.ArgumentParser:
     """``--out``: where the command writes (required unless it has a ``default``)."""
     group = _group()
     help = f"where to write {what}".rstrip() + (f" (default {default})" if default else "")
-    group.add_argument("--out", required=default is None, default=default, metavar=metavar, help=help)
+    group.add_argument(
+        "--out", required=default is None, default=default, metavar=metavar, help=help
+    )
     return group
 
 
@@ -163,7 +169,9 @@ def grid(default: str = "known", sample_seed: int = 0) -> argparse.ArgumentParse
         help="a grid of the paper, or 'domain': a random sample of the whole domain",
     )
     group.add_argument("--samples", type=COUNT, default=100, help="situations for --grid domain")
-    group.add_argument("--sample-seed", type=SEED, default=sample_seed, help="seed of --grid domain")
+    group.add_argument(
+        "--sample-seed", type=SEED, default=sample_seed, help="seed of --grid domain"
+    )
     return group
 
 
@@ -325,7 +333,9 @@ def _dask_executor(address: str) -> Iterator[Executor]:
     try:
         from distributed import Client
     except ImportError:
-        raise UserError("--executor dask://… needs distributed: pip install 'forkctl[dask]'") from None
+        raise UserError(
+            "--executor dask://… needs distributed: pip install 'forkctl[dask]'"
+        ) from None
     try:
         client = Client(f"tcp://{address.removeprefix('dask://')}", timeout=10)
     except OSError as error:

@@ -72,7 +72,9 @@ def add_train(commands, name: str, help: str) -> None:
         help="also keep every rollout epoch's weights as epoch_NNN.pt (to study selection)",
     )
     parser.add_argument("--resume", type=existing, metavar="LAST.pt")
-    parser.add_argument("--init", type=existing, metavar="CHECKPOINT", help="start from these weights")
+    parser.add_argument(
+        "--init", type=existing, metavar="CHECKPOINT", help="start from these weights"
+    )
     parser.set_defaults(run=run_train)
 
 
@@ -183,7 +185,9 @@ def run_train(args: argparse.Namespace) -> int:
         )
     if rank > 0:
         return 0
-    save_learning_curve(out / "log.csv", out / "learning_curve.png", title=f"CNN-LSTM, {args.recipe} recipe")
+    save_learning_curve(
+        out / "log.csv", out / "learning_curve.png", title=f"CNN-LSTM, {args.recipe} recipe"
+    )
     print(result.describe(out))
     return 0
 
@@ -224,7 +228,9 @@ def add_dagger(commands, name: str, help: str) -> None:
             options.progress(),
         ],
     )
-    parser.add_argument("--checkpoint", type=existing, required=True, help="the behaviour-cloned start")
+    parser.add_argument(
+        "--checkpoint", type=existing, required=True, help="the behaviour-cloned start"
+    )
     parser.add_argument("--demos", nargs="+", type=existing, required=True, metavar="DATASET")
     parser.add_argument("--rounds", type=COUNT, default=3)
     parser.add_argument("--beta", type=FRACTION, default=0.5, help="round 1's expert share")
@@ -392,7 +398,9 @@ def add_learn_online(commands, name: str, help: str) -> None:
         help="share of steps the expert drives (1: it demonstrates; below 1 the learner "
         "drives the rest and the expert labels the states it reaches)",
     )
-    parser.add_argument("--init", type=existing, metavar="FILE.npz", help="go on teaching this saved learner")
+    parser.add_argument(
+        "--init", type=existing, metavar="FILE.npz", help="go on teaching this saved learner"
+    )
     parser.add_argument("--seed", type=SEED, default=0, help="seed of the β draws")
     parser.add_argument(
         "--first-seed",
@@ -405,7 +413,12 @@ def add_learn_online(commands, name: str, help: str) -> None:
 
 def run_learn_online(args: argparse.Namespace) -> None:
     from forkctl.interface import top_view_camera
-    from forkctl.learning.hebbian import HebbianConfig, HebbianPolicy, PalletPoseFeatures, learn_online
+    from forkctl.learning.hebbian import (
+        HebbianConfig,
+        HebbianPolicy,
+        PalletPoseFeatures,
+        learn_online,
+    )
     from forkctl.planning.expert import MPCExpert
 
     expert = options.expert_options(args)

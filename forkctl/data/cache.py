@@ -46,7 +46,8 @@ from forkctl.data.recorder import (
     run_files,
 )
 from forkctl.imaging import resize_area
-from forkctl.pool import process_pool
+from forkctl.pool import process_pool, worker_count
+from forkctl.types import IMAGE_RESOLUTION
 
 CACHE_FORMAT = "forkctl-cache-2"  # bump when preprocessing changes its output
 _ARRAYS = {"twists": ("f32", 2), "commands": ("f32", 2), "poses": ("f32", 3), "times": ("f64", 0)}
@@ -63,7 +64,7 @@ class Preprocess:
             largest centred square.
     """
 
-    size: tuple[int, int] = (160, 160)
+    size: tuple[int, int] = (IMAGE_RESOLUTION, IMAGE_RESOLUTION)
     crop: tuple[float, float, float, float] | str | None = None
 
     def __post_init__(self) -> None:
@@ -336,7 +337,7 @@ def _build(
     started = time.perf_counter()
     try:
         # Bounded look-ahead keeps memory flat: a window of runs in flight, written in order.
-        window = 2 * getattr(executor, "_max_workers", 2)
+        window = 2 * worker_count(executor, 2)
         pending = [executor.submit(_load, str(run), topics, preprocess) for run in runs[:window]]
         with tqdm(total=len(runs), disable=not progress, unit="run", desc="cache") as bar:
             for k, run in enumerate(runs):

@@ -34,7 +34,7 @@ The mapping comes from arguments or a TOML/JSON file::
     command = "/joy"
     joy_speed_axis = 1
     joy_steer_axis = 0
-    rate_hz = 10.0
+    rate_hz = CONTROL_RATE_HZ
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from forkctl.data.recorder import DatasetRecorder
 from forkctl.kinematics.actuators import ControllerLayer
 from forkctl.kinematics.model import wheel_from_body_rates
 from forkctl.kinematics.params import ForkliftParams
-from forkctl.types import Command, Observation, Pose2D, Privileged, Twist
+from forkctl.types import CONTROL_RATE_HZ, Command, Observation, Pose2D, Privileged, Twist
 
 _ACCEPTED = {
     "image": ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"),
@@ -90,7 +90,7 @@ class BagMapping:
     joy_speed_axis: int = 1
     joy_steer_axis: int = 0
     command_from_twist: bool = False
-    rate_hz: float = 10.0
+    rate_hz: float = CONTROL_RATE_HZ
     max_age_s: float = 0.5
     max_span_s: float = 86_400.0
 
@@ -104,8 +104,8 @@ class BagMapping:
             raise ValueError(
                 "BagMapping: map a command topic, or set command_from_twist to derive it"
             )
-        for name, high in (("rate_hz", 1000.0), ("max_age_s", None), ("max_span_s", None)):
-            value = getattr(self, name)
+        limits = (("rate_hz", self.rate_hz, 1000.0), ("max_age_s", self.max_age_s, None))
+        for name, value, high in (*limits, ("max_span_s", self.max_span_s, None)):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"BagMapping.{name} must be a finite number > 0, got {value!r}")
             if high is not None and value > high:
@@ -125,11 +125,8 @@ class BagMapping:
         return cls(**values)
 
     def topics(self) -> dict[str, str]:
-        return {
-            role: topic
-            for role in ("image", "twist", "pose", "command")
-            if (topic := getattr(self, role))
-        }
+        roles = {"image": self.image, "twist": self.twist, "pose": self.pose}
+        return {role: topic for role, topic in (roles | {"command": self.command}).items() if topic}
 
 
 @dataclass
@@ -328,7 +325,7 @@ def _step(decoded, wanted, mapping, controller, params, elapsed_ns):
     image = decoded.get(wanted.get("image"), np.zeros((0, 0, 3), np.uint8))
     if "command" in wanted:
         message = decoded[wanted["command"]]
-        if hasattr(message, "axes"):
+        if hasattr(message, "axes"):  # duck typing over ROS message classes: sensor_msgs/Joy
             axes = np.asarray(message.axes, dtype=float)
             command = Command(
                 _axis(axes, mapping.joy_speed_axis), _axis(axes, mapping.joy_steer_axis)
@@ -349,7 +346,7 @@ def _axis(axes: np.ndarray, index: int) -> float:
 
 
 def _twist_of(message) -> tuple[float, float]:
-    if hasattr(message, "child_frame_id"):  # Odometry
+    if hasattr(message, "child_frame_id"):  # duck typing over ROS message classes: Odometry
         message = message.twist.twist
     elif hasattr(message, "header"):  # TwistStamped
         message = message.twist

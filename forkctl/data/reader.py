@@ -195,7 +195,7 @@ def decode_image(message, msgtype: str) -> np.ndarray:
 def pose_of(message) -> tuple[float, float, float]:
     """``(x, y, yaw)`` of a PoseStamped, PoseWithCovarianceStamped or Odometry message."""
     pose = message.pose
-    while hasattr(pose, "pose"):  # Odometry and PoseWithCovarianceStamped nest it
+    while hasattr(pose, "pose"):  # duck typing over ROS message classes: nested poses
         pose = pose.pose
     q = pose.orientation
     yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))

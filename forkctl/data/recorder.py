@@ -302,6 +302,8 @@ class DatasetRecorder:
             runs into ``.partial/`` for the owner to ``adopt`` (no lock, no cleanup).
     """
 
+    _lock = None  # until acquired (close() may run on a half-built object)
+
     def __init__(
         self,
         parent: str | Path = ".",
@@ -409,7 +411,7 @@ class DatasetRecorder:
 
     def close(self) -> None:
         """Release the dataset's lock (also done when the recorder is collected)."""
-        lock, self._lock = getattr(self, "_lock", None), None
+        lock, self._lock = self._lock, None
         if lock is not None:
             lock.close()
 

@@ -31,7 +31,7 @@ import numpy as np
 from forkctl.data.recorder import DatasetRecorder, RunRecorder
 from forkctl.interface import Vehicle
 from forkctl.rollout import Episode, EpisodeStep
-from forkctl.types import Command, Observation, Outcome
+from forkctl.types import CONTROL_RATE_HZ, Command, Observation, Outcome
 from forkctl.world.situations import Situation
 
 BUTTON_RECORD, BUTTON_DISCARD, BUTTON_SAVE, BUTTON_RESET = 0, 1, 2, 3
@@ -234,7 +234,7 @@ class TeleopSession:
         self.screen.blit(self.font.render(text, True, colour), (6, size[1] + 4))
         pg.display.flip()
 
-    def run(self, rate_hz: float = 10.0) -> TeleopState:
+    def run(self, rate_hz: float = CONTROL_RATE_HZ) -> TeleopState:
         """Drive in real time until the window is closed or Esc; returns the final state."""
         clock = self.pygame.time.Clock()
         try:

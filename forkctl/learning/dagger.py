@@ -45,7 +45,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
-from forkctl.interface import Policy, Vehicle
+from forkctl.interface import Policy, Vehicle, capability
 from forkctl.pool import run_batches
 from forkctl.rollout import MixedPolicy, run_episode
 from forkctl.types import Outcome
@@ -120,7 +120,7 @@ def collect_round(
         expert, learner, beta, np.random.default_rng([seed, round_index]), ask_learner_always=True
     )
     stats = RoundStats(round_index, beta, outcomes={})
-    expert_stats = getattr(expert, "stats", None)
+    expert_stats = capability(expert, "stats")
     for situation, episode_seed in tqdm(
         episodes, disable=not progress, unit="run", desc=f"dagger round {round_index}"
     ):
@@ -168,7 +168,7 @@ def _collect_batch(
     """A worker's share of a round: episodes ``(k, situation, seed)`` into ``.partial/``."""
     learner, expert, vehicle = learner_factory(), expert_factory(), vehicle_factory()
     dataset = DatasetRecorder(root=root, worker=True)
-    expert_stats = getattr(expert, "stats", None)
+    expert_stats = capability(expert, "stats")
     results = []
     for k, situation, episode_seed in episodes:
         rng = np.random.default_rng([seed, round_index, k])
@@ -250,7 +250,7 @@ def collect_round_parallel(
 def _expert_counts(stats) -> tuple[int, int]:
     if stats is None:
         return 0, 0
-    return getattr(stats, "stops", 0), getattr(stats, "fallback_steps", 0)
+    return stats.stops, stats.fallback_steps
 
 
 def dagger(

@@ -39,6 +39,7 @@ import numpy as np
 from forkctl.kinematics.integration import midpoint, rk4
 from forkctl.kinematics.model import state_derivative
 from forkctl.kinematics.params import ForkliftParams
+from forkctl.types import CONTROL_PERIOD
 
 N_STATE, N_CONTROL, N_REF = 5, 2, 4
 
@@ -91,7 +92,7 @@ class MPCConfig:
 
     horizon: int = 15
     """Stages; with ``dt`` the preview is 1.5 s (the braking distance from cruise speed)."""
-    dt: float = 0.1
+    dt: float = CONTROL_PERIOD
     """Stage length, s (the 10 Hz control period)."""
     integrator: str = "midpoint"
     """``rk4`` or ``midpoint`` discretization of the model over a stage."""

@@ -44,7 +44,18 @@ from forkctl.sim.bullet_scene import (
     load_truck,
 )
 from forkctl.sim.kinematic import NO_NOISE, NoiseConfig, RunEndedError, Workspace
-from forkctl.types import Command, Observation, Outcome, Pose2D, Privileged, StepResult, Twist
+from forkctl.types import (
+    CONTROL_RATE_HZ,
+    IMAGE_RESOLUTION,
+    TIMEOUT,
+    Command,
+    Observation,
+    Outcome,
+    Pose2D,
+    Privileged,
+    StepResult,
+    Twist,
+)
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import START_POSE, Situation, StartPerturbation
 from forkctl.world.success import (
@@ -94,6 +105,8 @@ class BulletSim:
     0.8
     """
 
+    _client = None  # until connected (close() may run on a half-built object)
+
     def __init__(
         self,
         params: ForkliftParams = ForkliftParams(),
@@ -101,11 +114,11 @@ class BulletSim:
         noise: bool = True,
         render: bool = True,
         camera: str = "top",
-        resolution: int = 160,
+        resolution: int = IMAGE_RESOLUTION,
         supersample: int = 2,
-        control_rate: float = 10.0,
+        control_rate: float = CONTROL_RATE_HZ,
         physics_rate: float = 200.0,
-        timeout: float = 60.0,
+        timeout: float = TIMEOUT,
         noise_config: NoiseConfig = NoiseConfig(),
         perturbation: StartPerturbation = StartPerturbation(),
         workspace: Workspace = Workspace(),
@@ -148,7 +161,7 @@ class BulletSim:
 
     def close(self) -> None:
         """Disconnect the pybullet client (also done when the object is collected)."""
-        client, self._client = getattr(self, "_client", None), None
+        client, self._client = self._client, None
         if client is not None:
             try:
                 client.disconnect()
@@ -272,7 +285,7 @@ class BulletSim:
         )
 
     # -- optional capability: rendering any relative pose ------------------------------------
-    def top_view_camera(self, resolution: int = 160) -> BulletTopViewCamera:
+    def top_view_camera(self, resolution: int = IMAGE_RESOLUTION) -> BulletTopViewCamera:
         """This vehicle's top view at ``resolution`` for any relative pose
         (``forkctl.interface.TopViewRenderer``), rendered by pybullet."""
         return BulletTopViewCamera(

@@ -51,7 +51,7 @@ from PIL import Image
 
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.sim.camera import CameraColours, TopViewCamera
-from forkctl.types import Pose2D
+from forkctl.types import IMAGE_RESOLUTION, Pose2D
 from forkctl.world.pallet import EuroPallet
 
 ASSETS = Path(__file__).parent / "assets"
@@ -323,7 +323,7 @@ class BulletCamera:
     """How ``render`` looks: which camera, the image side, the top view's window."""
 
     kind: str = "top"
-    resolution: int = 160
+    resolution: int = IMAGE_RESOLUTION
     supersample: int = 2
     extent: float = 15.0
     behind: float = 0.75
@@ -406,7 +406,7 @@ class BulletTopViewCamera:
 
     def __init__(
         self,
-        resolution: int = 160,
+        resolution: int = IMAGE_RESOLUTION,
         params: ForkliftParams = ForkliftParams(),
         pallet: EuroPallet = EuroPallet(),
         build: TruckBuild = TruckBuild(),

@@ -28,7 +28,7 @@ from scipy.ndimage import uniform_filter
 
 from forkctl.kinematics.footprint import TruckFootprint
 from forkctl.kinematics.params import ForkliftParams
-from forkctl.types import Pose2D
+from forkctl.types import IMAGE_RESOLUTION, Pose2D
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.success import relative_pose
 
@@ -69,9 +69,8 @@ _LAYERS: dict[tuple, tuple] = {}
 def _layers(camera: TopViewCamera) -> tuple:
     """The camera's static layer and pallet texture, drawn once per process for each
     configuration (a vehicle per run builds its camera often) and shared read-only."""
-    key = tuple(
-        getattr(camera, name) for name in ("resolution", "extent", "behind", "params", "pallet")
-    ) + (camera.colours, camera._oversample)
+    key = (camera.resolution, camera.extent, camera.behind, camera.params, camera.pallet)
+    key += (camera.colours, camera._oversample)
     if key not in _LAYERS:
         background = camera._render_static()
         texture = camera._render_pallet_texture(camera._oversample)
@@ -101,7 +100,7 @@ class TopViewCamera:
 
     def __init__(
         self,
-        resolution: int = 160,
+        resolution: int = IMAGE_RESOLUTION,
         extent: float = 15.0,
         behind: float = 0.75,
         params: ForkliftParams = ForkliftParams(),

@@ -34,7 +34,18 @@ from forkctl.kinematics.integration import exact_arc
 from forkctl.kinematics.model import body_rates
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.sim.camera import TopViewCamera
-from forkctl.types import Command, Observation, Outcome, Pose2D, Privileged, StepResult, Twist
+from forkctl.types import (
+    CONTROL_RATE_HZ,
+    IMAGE_RESOLUTION,
+    TIMEOUT,
+    Command,
+    Observation,
+    Outcome,
+    Pose2D,
+    Privileged,
+    StepResult,
+    Twist,
+)
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import START_POSE, Situation, StartPerturbation
 from forkctl.world.success import (
@@ -129,15 +140,15 @@ class KinematicSim:
         noise: bool = True,
         camera: TopViewCamera | None = None,
         render: bool = True,
-        control_rate: float = 10.0,
+        control_rate: float = CONTROL_RATE_HZ,
         substeps: int = 10,
         jerk_limited: bool = True,
-        timeout: float = 60.0,
+        timeout: float = TIMEOUT,
         noise_config: NoiseConfig = NoiseConfig(),
         perturbation: StartPerturbation = StartPerturbation(),
         workspace: Workspace = Workspace(),
         max_contact_area: float = 0.02,
-        resolution: int = 160,
+        resolution: int = IMAGE_RESOLUTION,
     ) -> None:
         for name, value in (
             ("control_rate", control_rate),
@@ -236,7 +247,7 @@ class KinematicSim:
         )
 
     # -- optional capability: rendering any relative pose ------------------------------------
-    def top_view_camera(self, resolution: int = 160) -> TopViewCamera:
+    def top_view_camera(self, resolution: int = IMAGE_RESOLUTION) -> TopViewCamera:
         """This vehicle's top-view camera at ``resolution`` (``forkctl.interface.TopViewRenderer``):
         learning parts render views of poses the demonstrations never visited with it."""
         return TopViewCamera(params=self.params, pallet=self.pallet, resolution=resolution)

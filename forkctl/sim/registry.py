@@ -16,7 +16,7 @@ from functools import partial
 
 from forkctl.interface import Vehicle
 from forkctl.registry import Registry, UnknownNameError
-from forkctl.types import UserError
+from forkctl.types import IMAGE_RESOLUTION, UserError
 
 VEHICLES = Registry(
     "vehicle",
@@ -27,7 +27,7 @@ VEHICLES = Registry(
 )
 """Registered vehicle names → ``module:factory``."""
 
-VEHICLE_OPTIONS = {"noise": True, "render": True, "resolution": 160}
+VEHICLE_OPTIONS = {"noise": True, "render": True, "resolution": IMAGE_RESOLUTION}
 """The options the commands pass, with the defaults a factory may lack."""
 
 

@@ -29,8 +29,8 @@ class Situation:
     yaw_deg: float
 
     def __post_init__(self) -> None:
-        for name in ("x", "y", "yaw_deg"):
-            if not math.isfinite(getattr(self, name)):  # the fields by name
+        for name, value in (("x", self.x), ("y", self.y), ("yaw_deg", self.yaw_deg)):
+            if not math.isfinite(value):
                 raise ValueError(f"Situation.{name} must be finite")
 
     @property

@@ -65,7 +65,9 @@ def rebuild(
         argv = step_argv(step, work, small=small)
         done = _read_log(log_path).get(step.name)
         if resume and done and done.get("argv") == argv and done.get("rc") == 0:
-            say(f"zoo rebuild: {step.name}: done in an earlier run ({done['seconds'] / 60:.1f} min)")
+            say(
+                f"zoo rebuild: {step.name}: done in an earlier run ({done['seconds'] / 60:.1f} min)"
+            )
             continue
         line = "forkctl " + shlex.join(argv)
         say(f"zoo rebuild: {step.name}: {line}")

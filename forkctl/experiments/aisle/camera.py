@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import binary_dilation
 
-from forkctl.experiments.aisle.warehouse import AisleLayout, default_warehouse
+from forkctl.experiments.aisle.warehouse import AisleLayout
 from forkctl.sim.camera import RGB
 from forkctl.types import IMAGE_RESOLUTION, Pose2D
+
 
 @dataclass(frozen=True)
 class FloorColours:

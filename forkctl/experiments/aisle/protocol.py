@@ -80,6 +80,7 @@ and the turn-choice experiment (``turns``); phase names and durations in s."""
 LAP = ("SW", "A", "SE", "NE", "B", "NW")
 """The default circuit: counter-clockwise round the outer aisles, straight at both crossings."""
 
+
 @dataclass
 class AisleRun:
     """One protocol run: its settings, per-step log, crossing passages and summary."""
@@ -203,4 +204,3 @@ def run_aisle(
         settings,
         sim.departures,
     )
-

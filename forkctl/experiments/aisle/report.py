@@ -10,12 +10,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import shapely
 
 from forkctl.experiments.aisle.warehouse import AisleLayout, default_warehouse
 from forkctl.files import atomic_write
 
 if TYPE_CHECKING:
     from forkctl.experiments.aisle.protocol import AisleRun
+
 
 def window_summary(run: AisleRun, start: float, end: float) -> dict:
     """Over ``start ≤ t < end`` (s): median speed and deviation, laps, interventions (and
@@ -175,7 +177,7 @@ def plot_paths(run: AisleRun, path: str | Path, layout: AisleLayout | None = Non
     layout = layout or default_warehouse()
     fig, ax = plt.subplots(figsize=(8, 4.2))
     racks = layout.racks
-    for polygon in getattr(racks, "geoms", [racks]):  # a MultiPolygon's parts, or one Polygon
+    for polygon in shapely.get_parts(racks):
         x, y = polygon.exterior.xy
         ax.fill(x, y, color="0.35")
     log = run.log
@@ -214,7 +216,12 @@ class StudyReport:
     def __init__(self, folder: str | Path, experiment: str, command: Sequence[str]) -> None:
         self.folder = Path(folder)
         self.path = self.folder / "report.md"
-        self.sections = [f"# Aisle protocol: {experiment}", "", f"Command: `{' '.join(command)}`", ""]
+        self.sections = [
+            f"# Aisle protocol: {experiment}",
+            "",
+            f"Command: `{' '.join(command)}`",
+            "",
+        ]
 
     def add(self, run: AisleRun) -> Path:
         """Save ``run`` into ``folder/LEARNER`` with its figures, add its section, rewrite."""
@@ -222,11 +229,23 @@ class StudyReport:
         saved = run.save(self.folder / name)
         plot_run(run, saved / "fig7.png")
         plot_paths(run, saved / "paths.png")
-        self.sections += [f"## {name}", "", format_table(run), "", f"Rack contacts: {run.departures}", ""]
+        self.sections += [
+            f"## {name}",
+            "",
+            format_table(run),
+            "",
+            f"Rack contacts: {run.departures}",
+            "",
+        ]
         turns = turn_summary(run)
         if turns is not None:
             self.sections += [turn_line(turns), ""]
-        self.sections += [f"![{name}]({name}/fig7.png)", "", f"![{name} paths]({name}/paths.png)", ""]
+        self.sections += [
+            f"![{name}]({name}/fig7.png)",
+            "",
+            f"![{name} paths]({name}/paths.png)",
+            "",
+        ]
         self.folder.mkdir(parents=True, exist_ok=True)
         atomic_write(self.path, "\n".join(self.sections))
         return self.path

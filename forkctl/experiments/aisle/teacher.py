@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
+from forkctl.experiments.aisle.warehouse import SAMPLE_SPACING, Navigator
 from forkctl.kinematics.actuators import setpoint_command
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.types import Command, Observation
-from forkctl.experiments.aisle.warehouse import SAMPLE_SPACING, Navigator
 
 
 class PurePursuit:

@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig
+from forkctl.types import IMAGE_RESOLUTION
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,7 @@ _BOTTLENECK = Recipe(
     pose_noise=0.0,
     pose_frames=192,
     model=CNNLSTMConfig(
-        input_size=160,
+        input_size=IMAGE_RESOLUTION,
         fovea=(96, 48, 64),
         pose_head=True,
         pose_hidden=128,
@@ -162,7 +163,9 @@ RECIPES = {
         stateful=False,
         grad_clip=None,
         model=CNNLSTMConfig(
-            image_size=160, conv_channels=(24, 36, 48, 64, 64), conv_kernels=(5, 5, 5, 3, 3)
+            image_size=IMAGE_RESOLUTION,
+            conv_channels=(24, 36, 48, 64, 64),
+            conv_kernels=(5, 5, 5, 3, 3),
         ),
     ),
 }

@@ -57,7 +57,7 @@ from forkctl.learning.cnn_lstm.objectives import objective_for
 from forkctl.learning.cnn_lstm.policy import CNNLSTMPolicy
 from forkctl.learning.cnn_lstm.recipes import Recipe, recipe_dict
 from forkctl.learning.cnn_lstm.views import PoseViews, pallet_frame_poses
-from forkctl.pool import run_batches
+from forkctl.pool import run_batches, worker_count
 from forkctl.rollout import run_episode
 
 
@@ -569,7 +569,7 @@ def make_rollout(
         else:
             weights = io.BytesIO()
             torch.save(model, weights)
-            tasks = max(1, min(len(episodes), 4 * (getattr(executor, "_max_workers", 1) or 1)))
+            tasks = max(1, min(len(episodes), 4 * worker_count(executor, 1)))
             shares = [episodes[k::tasks] for k in range(tasks)]
             batches = [
                 (weights.getvalue(), vehicle_factory, share, mirror_average) for share in shares

@@ -26,7 +26,7 @@ import scipy.fft
 
 from forkctl.interface import TopViewRenderer
 from forkctl.learning.hebbian.channels import ChannelBasis
-from forkctl.types import Pose2D, Twist
+from forkctl.types import IMAGE_RESOLUTION, Pose2D, Twist
 
 
 class FeatureExtractor(Protocol):
@@ -62,7 +62,7 @@ class GistFeatures:
         bandwidth: standard deviation of the radial Gaussian, octaves.
     """
 
-    resolution: int = 160
+    resolution: int = IMAGE_RESOLUTION
     scales: int = 4
     orientations: int = 8
     grid: int = 8
@@ -249,7 +249,7 @@ class PalletPoseFeatures:
             kinematic vehicle's.
     """
 
-    resolution: int = 160
+    resolution: int = IMAGE_RESOLUTION
     along_range: tuple[float, float] = (0.85, 13.0)
     along_offset: float = 0.8
     lateral_range: tuple[float, float] = (-10.0, 10.0)
