@@ -1014,7 +1014,7 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
         "bottleneck-test",
         epochs=300,
         pose_weight=1.0,
-        pose_teacher=True,
+        objective="pose-teacher",
         pose_frames=16,
         model=config,
     )
@@ -1032,7 +1032,7 @@ def test_the_bottleneck_controller_learns_from_recorded_poses_and_the_cnn_from_t
     recorded = torch.from_numpy(np.array(tiny_cache.commands[run.start : run.stop]))
     assert ((commands[0] - recorded) ** 2).mean() < 0.01
     with pytest.raises(ValueError, match="pose_bottleneck"):
-        Recipe("bad", pose_weight=1.0, pose_teacher=True, model=SMALL_POSE)
+        Recipe("bad", pose_weight=1.0, objective="pose-teacher", model=SMALL_POSE)
 
 
 def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(
@@ -1041,11 +1041,15 @@ def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(
     from forkctl.learning.cnn_lstm.train import estimator_readings, evaluate_loss
 
     first = tiny_recipe(
-        "bottleneck-test", epochs=30, pose_weight=1.0, pose_teacher=True, model=SMALL_BOTTLENECK
+        "bottleneck-test",
+        epochs=30,
+        pose_weight=1.0,
+        objective="pose-teacher",
+        model=SMALL_BOTTLENECK,
     )
     train([tiny_cache], first, tmp_path / "a", validation=0.0, progress=False)
     estimator, _ = load_checkpoint(tmp_path / "a" / "last.pt")
-    second = replace(first, name="controller-test", epochs=600, controller_poses="estimated")
+    second = replace(first, name="controller-test", epochs=600, objective="estimated-controller")
     with pytest.raises(ValueError, match="--init"):
         train([tiny_cache], second, tmp_path / "b", validation=0.0, progress=False)
     result = train(
@@ -1089,7 +1093,7 @@ def test_the_controller_recipe_learns_on_the_frozen_estimators_readings(
     head = next(n for n in model.state_dict() if n.startswith("head.") and n.endswith("weight"))
     assert not torch.allclose(fresh.state_dict()[head], model.state_dict()[head], atol=1e-3)
     with pytest.raises(ValueError, match="pose_bottleneck"):
-        Recipe("bad", controller_poses="estimated", model=SMALL_POSE)
+        Recipe("bad", objective="estimated-controller", model=SMALL_POSE)
 
 
 def test_the_mirror_recipe_learns_each_chunk_and_its_mirror_image():
@@ -1116,7 +1120,7 @@ def test_the_mirror_recipe_learns_each_chunk_and_its_mirror_image():
     assert both.item() == pytest.approx((plain.item() + flipped.item()) / 2, rel=1e-5)
     assert state[0].shape[1] == 2  # the run and its mirror image, side by side
     assert plain.item() != pytest.approx(flipped.item(), rel=1e-3)  # a real difference
-    assert Recipe("m", controller_poses="estimated", mirror=True, model=SMALL_BOTTLENECK).mirror
+    assert Recipe("m", objective="estimated-controller", mirror=True, model=SMALL_BOTTLENECK).mirror
     with pytest.raises(ValueError, match="mirror"):
         Recipe("bad", mirror=True)
 
@@ -1168,7 +1172,11 @@ def test_the_bottleneck_recipe_refuses_datasets_without_ground_truth(
     from forkctl.learning.cnn_lstm import train as training
 
     recipe = tiny_recipe(
-        "bottleneck-test", epochs=1, pose_weight=1.0, pose_teacher=True, model=SMALL_MEMORYLESS
+        "bottleneck-test",
+        epochs=1,
+        pose_weight=1.0,
+        objective="pose-teacher",
+        model=SMALL_MEMORYLESS,
     )
     monkeypatch.setattr(
         training, "pallet_frame_poses", lambda cache: np.full((len(cache), 3), np.nan)

@@ -144,7 +144,7 @@ def run_train(args: argparse.Namespace) -> int:
     options.writable(out / "log.csv")
     rank, world = distributed_rank()
     recipe = RECIPES[args.recipe]
-    if recipe.controller_poses == "estimated" and not (args.init or args.resume):
+    if recipe.estimated_poses and not (args.init or args.resume):
         raise UserError(
             f"the {recipe.name} recipe trains the controller of a trained pose-lstm model on "
             "what its estimator reads; give that model with --init CHECKPOINT"

@@ -147,7 +147,7 @@ def epoch_batches(
 ):
     """One epoch's training batches; ``shard = (rank, world)``: this rank's part of each
     global batch of ``recipe.batch_size`` (distributed training). ``estimates``: the
-    frozen estimator's readings per cache (``Recipe.controller_poses == "estimated"``),
+    frozen estimator's readings per cache (``Recipe.estimated_poses``),
     given as the poses, without the images."""
     if recipe.stateful:
         poses = recipe.pose_weight > 0 or estimates is not None

@@ -162,12 +162,17 @@ def noisy_poses(poses: torch.Tensor, scale: float) -> torch.Tensor:
     return poses + scale * math.sqrt(0.5) * (offset + torch.randn_like(poses))
 
 
+OBJECTIVES = {
+    "cloning": lambda recipe, views: CommandCloning(recipe.pose_weight, views, recipe.pose_views),
+    "pose-teacher": lambda recipe, views: PoseBottleneck(
+        recipe.pose_weight, recipe.pose_noise, recipe.pose_frames, views, recipe.pose_views
+    ),
+    "estimated-controller": lambda recipe, views: EstimatedPoseController(recipe.mirror),
+}
+"""``Recipe.objective`` → the objective built from the recipe's options (and the rendered
+views, for the objectives that learn from them)."""
+
+
 def objective_for(recipe: Recipe, views: PoseViews | None) -> Objective:
-    """The objective a recipe trains with."""
-    if recipe.controller_poses == "estimated":
-        return EstimatedPoseController(recipe.mirror)
-    if recipe.pose_teacher:
-        return PoseBottleneck(
-            recipe.pose_weight, recipe.pose_noise, recipe.pose_frames, views, recipe.pose_views
-        )
-    return CommandCloning(recipe.pose_weight, views, recipe.pose_views)
+    """The objective ``recipe`` names, built with its options."""
+    return OBJECTIVES[recipe.objective](recipe, views)

@@ -28,9 +28,18 @@
 - ``paper``: the paper's section 3.3 — MSE loss, Adagrad at a fixed 0.0005, 300
   epochs, 160 × 160 images, shuffled 16-step windows from a zero LSTM state.
 
-Recipes that lost (keypoints, images only, no angular rate, 160² without a fovea, the
-pose head beside an LSTM, with and without rendered views) are documented with their
-results in ``docs/results/cnn_lstm.md``.
+The other designs that were tried are on the CNN-LSTM result page (``docs/results/cnn_lstm.md``).
+
+A recipe names its objective (``OBJECTIVES``) and that objective's options:
+
+- ``cloning``: behaviour cloning of the whole model on the recorded inputs, with the pose
+  head's MSE (``pose_weight``) where the model has one, and on ``pose_views`` rendered
+  views per batch;
+- ``pose-teacher``: a ``pose_bottleneck`` model's two halves apart: the controller on the
+  recorded poses (with ``pose_noise``), the estimator on ``pose_frames`` recorded frames
+  per batch (and rendered views); needs ``pose_weight > 0``;
+- ``estimated-controller``: only the controller of a trained ``pose_bottleneck`` model,
+  on its frozen estimator's readings (``mirror``: every chunk also mirrored left-right).
 """
 
 from __future__ import annotations
@@ -40,12 +49,16 @@ from dataclasses import asdict, dataclass, field, replace
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig
 from forkctl.types import IMAGE_RESOLUTION
 
+OBJECTIVES = ("cloning", "pose-teacher", "estimated-controller")
+"""The objectives a recipe may name (their losses: ``objectives.py``)."""
+
 
 @dataclass(frozen=True)
 class Recipe:
-    """How to train: optimizer, schedule, sequences, image size, model sizes."""
+    """How to train: the objective and its options, optimizer, schedule, sequences, model."""
 
     name: str
+    objective: str = "cloning"  # one of OBJECTIVES
     optimizer: str = "adamw"  # "adagrad" | "adamw"
     lr: float = 1e-3
     weight_decay: float = 0.0
@@ -59,14 +72,16 @@ class Recipe:
     pose_weight: float = 0.0  # weight of the pose head's MSE beside the commands' MSE
     pose_views: int = 0  # rendered views per batch for the pose head (``PoseViews``)
     view_scale: tuple[float, float, float] = (0.3, 0.5, 10.0)  # PoseViews: m, m, degrees
-    pose_teacher: bool = False  # a pose_bottleneck's controller learns from recorded poses
-    pose_noise: float = 0.0  # teacher poses' noise, pose_target units (half per chunk)
-    pose_frames: int = 0  # with pose_teacher: recorded frames per batch for the pose head
-    controller_poses: str = "recorded"  # "estimated": the controller alone, see below
-    mirror: bool = False  # with "estimated": every chunk also learned mirrored left-right
+    pose_noise: float = 0.0  # pose-teacher: the taught poses' noise, pose_target units
+    pose_frames: int = 0  # pose-teacher: recorded frames per batch for the pose head
+    mirror: bool = False  # estimated-controller: every chunk also learned mirrored
     model: CNNLSTMConfig = field(default_factory=CNNLSTMConfig)
 
     def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise ValueError(
+                f"Recipe.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}"
+            )
         if self.pose_weight < 0:
             raise ValueError("Recipe.pose_weight must be ≥ 0")
         if self.pose_weight > 0 and not self.model.pose_head:
@@ -75,27 +90,36 @@ class Recipe:
             raise ValueError("Recipe.pose_weight needs stateful=True (runs cut into chunks)")
         if self.pose_views and not self.pose_weight:
             raise ValueError("Recipe.pose_views needs pose_weight > 0")
-        if self.pose_teacher and not (self.model.pose_bottleneck and self.pose_weight > 0):
-            raise ValueError("Recipe.pose_teacher needs pose_weight > 0 and a pose_bottleneck")
+        if self.objective == "pose-teacher" and not (
+            self.model.pose_bottleneck and self.pose_weight > 0
+        ):
+            raise ValueError(
+                "the pose-teacher objective needs pose_weight > 0 and a pose_bottleneck"
+            )
         if not 0.0 <= self.ema < 1.0:
             raise ValueError(f"Recipe.ema must be in [0, 1), got {self.ema}")
         if self.pose_noise < 0 or self.pose_frames < 0:
             raise ValueError("Recipe.pose_noise and pose_frames must be ≥ 0")
-        if self.controller_poses not in ("recorded", "estimated"):
+        if self.estimated_poses and not (self.model.pose_bottleneck and self.stateful):
             raise ValueError(
-                "Recipe.controller_poses must be 'recorded' or 'estimated', "
-                f"got {self.controller_poses!r}"
-            )
-        if self.controller_poses == "estimated" and not (
-            self.model.pose_bottleneck and self.stateful
-        ):
-            raise ValueError(
-                "Recipe.controller_poses='estimated' needs a pose_bottleneck model and "
+                "the estimated-controller objective needs a pose_bottleneck model and "
                 "stateful=True (runs cut into chunks)"
             )
-        if self.mirror and self.controller_poses != "estimated":
-            raise ValueError("Recipe.mirror needs controller_poses='estimated'")
+        if self.mirror and not self.estimated_poses:
+            raise ValueError("Recipe.mirror needs the estimated-controller objective")
         object.__setattr__(self, "view_scale", tuple(float(v) for v in self.view_scale))
+
+    @property
+    def estimated_poses(self) -> bool:
+        """Whether the controller learns on a frozen estimator's readings (it needs a trained
+        estimator to start from)."""
+        return self.objective == "estimated-controller"
+
+    @property
+    def needs_recorded_poses(self) -> bool:
+        """Whether the objective learns from the recorded truck and pallet poses (datasets
+        without ground truth, such as imported bags, cannot teach it)."""
+        return self.objective != "cloning"
 
     @property
     def image_size(self) -> int:
@@ -105,11 +129,11 @@ class Recipe:
 
 _BOTTLENECK = Recipe(
     "pose-bottleneck",
+    objective="pose-teacher",
     epochs=30,
     pose_weight=1.0,
     pose_views=192,
     view_scale=(0.5, 1.0, 20.0),
-    pose_teacher=True,
     pose_noise=0.0,
     pose_frames=192,
     model=CNNLSTMConfig(
@@ -129,10 +153,10 @@ _BOTTLENECK = Recipe(
 _CONTROLLER = replace(  # the pose-lstm's controller, anew, on its estimates
     _BOTTLENECK,
     name="pose-lstm-controller",
+    objective="estimated-controller",
     epochs=20,
     pose_views=0,
     pose_frames=0,
-    controller_poses="estimated",
     model=replace(
         _BOTTLENECK.model, lstm_hidden=128, lstm_layers=2, head_hidden=128, head_layers=2
     ),
@@ -179,6 +203,17 @@ def recipe_dict(recipe: Recipe) -> dict:
 
 
 def recipe_from_dict(values: dict) -> Recipe:
+    """The recipe ``recipe_dict`` wrote, also in the older form of two mode flags
+    (``pose_teacher``, ``controller_poses``) that checkpoints written before carry."""
     values = dict(values)
     values["model"] = CNNLSTMConfig(**values["model"])
+    teacher, poses = values.pop("pose_teacher", False), values.pop("controller_poses", None)
+    if "objective" not in values:
+        values["objective"] = (
+            "estimated-controller"
+            if poses == "estimated"
+            else "pose-teacher"
+            if teacher
+            else "cloning"
+        )
     return Recipe(**values)

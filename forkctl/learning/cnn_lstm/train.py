@@ -137,20 +137,33 @@ def train(
         view_pool: render that many views once and sample each batch's from them (0:
             fresh views every batch); for slow renderers (``PoseViews``).
     """
-    out = Path(out)
-    rank, world = distributed_rank()
-    lead = rank == 0
-    progress = progress and lead
-    if lead:
-        out.mkdir(parents=True, exist_ok=True)
-    epochs = recipe.epochs if epochs is None else epochs
-    device = torch.device(device) if device is not None else default_device()
-    if world > 1 and device.type == "cuda":
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
-    if threads is not None:
-        torch.set_num_threads(threads)
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
+    run = _TrainingRun(caches, recipe, Path(out), epochs, seed, device, threads, progress)
+    train_items, val_items = _split(caches, recipe, validation, seed)
+    run.build_model(init, keep_controller, resumed=resume is not None)
+    run.prepare(train_items, _pose_views(caches, recipe, camera, view_pool, seed, run.progress))
+    if resume is not None:
+        run.resume(resume)
+    started = time.perf_counter()
+    for epoch in range(run.start_epoch, run.epochs):
+        t0 = time.perf_counter()
+        losses, frames = run.train_epoch(epoch, train_items)
+        if not run.lead:  # rank 0 validates, rolls out, logs and saves
+            continue
+        row = run.validate(epoch, losses, frames, val_items, t0)
+        if rollout is not None and ((epoch + 1) % rollout_every == 0 or epoch + 1 == run.epochs):
+            run.roll_out(epoch, row, rollout, keep_rollout_checkpoints)
+        row["seconds"] = time.perf_counter() - t0
+        run.keep(epoch, row, selecting_by_rollout=rollout is not None)
+    if run.world > 1:
+        torch.distributed.barrier()
+    return TrainResult(
+        run.out, run.history, run.best_epoch, run.best, time.perf_counter() - started
+    )
+
+
+def _split(caches: Sequence[Cache], recipe: Recipe, validation: float, seed: int):
+    """The training and validation runs ``(cache, run index)`` of ``caches``, checked to fit
+    the recipe (image size, recorded poses where its objective needs them)."""
     for cache in caches:
         if cache.images is None or cache.images.shape[1:3] != (recipe.image_size,) * 2:
             shape = None if cache.images is None else cache.images.shape[1:3]
@@ -166,7 +179,7 @@ def train(
         val_items += [(cache, k) for k in v]
     if not train_items:
         raise ValueError("train: no training runs")
-    if recipe.pose_teacher and not any(
+    if recipe.needs_recorded_poses and not any(
         np.isfinite(pallet_frame_poses(cache)).all(axis=1).any() for cache in caches
     ):
         raise ValueError(
@@ -174,183 +187,235 @@ def train(
             "and no frame of these datasets has them (an imported bag?); the 'bc' "
             "recipe trains on images, twists and commands alone"
         )
-    all_images = np.concatenate([np.asarray(c.images[:: max(1, len(c) // 4000)]) for c in caches])
-    all_twists = np.concatenate([np.asarray(c.twists) for c in caches])
-    model = CNNLSTM(recipe.model, Normalization.from_arrays(all_images, all_twists, seed=seed))
-    skipped: list[str] = []
-    if init is not None:
-        skipped = load_matching(model, load_checkpoint(init)[0].state_dict())
-        if skipped and progress:
-            tqdm.write(
-                f"init from {init}: {len(skipped)} tensors left fresh ({', '.join(skipped)})"
-            )
-    estimated = recipe.controller_poses == "estimated"
-    if estimated:
-        _fresh_controller(model, recipe, init, skipped, resume is not None, keep_controller)
-    model.to(device)
-    if world > 1:  # the same start everywhere, whatever each rank's initialization did
-        for tensor in model.state_dict().values():
-            torch.distributed.broadcast(tensor, 0)
-    estimates = None
-    if estimated:  # the frozen estimator's readings of every frame, once
-        estimates = {id(c): estimator_readings(model, c, device, progress) for c in caches}
-    optimizer = _optimizer(recipe, model)
-    averaged = _moving_average(model, recipe.ema)
-    judged = model if averaged is None else averaged.module  # validated, rolled out, kept
-    epoch_frames = frames_per_epoch(recipe, train_items)
-    views = None
-    if recipe.pose_views:
-        if camera is None:
-            raise ValueError(
-                f"train: the {recipe.name} recipe renders views around the demonstrations and "
-                "needs the recording vehicle's camera (camera=vehicle.top_view_camera(side))"
-            )
-        along, lateral, heading = recipe.view_scale
-        views = PoseViews(
-            caches,
-            camera,
-            along,
-            lateral,
-            heading,
-            extended=recipe.model.pose_extended,
-            pool=view_pool,
-            pool_seed=seed,
-            progress=progress,
-        )
-    objective = objective_for(recipe, views)
+    return train_items, val_items
 
-    def learning_rate(progress: float) -> float:
+
+def _pose_views(caches, recipe: Recipe, camera, pool: int, seed: int, progress: bool):
+    """The views rendered around the demonstrations for a recipe that learns from them
+    (``None`` for the others)."""
+    if not recipe.pose_views:
+        return None
+    if camera is None:
+        raise ValueError(
+            f"train: the {recipe.name} recipe renders views around the demonstrations and "
+            "needs the recording vehicle's camera (camera=vehicle.top_view_camera(side))"
+        )
+    along, lateral, heading = recipe.view_scale
+    return PoseViews(
+        caches,
+        camera,
+        along,
+        lateral,
+        heading,
+        extended=recipe.model.pose_extended,
+        pool=pool,
+        pool_seed=seed,
+        progress=progress,
+    )
+
+
+class _TrainingRun:
+    """One training's state: the model (and its moving average), the optimizer, the
+    objective, the random streams and the history; ``train`` drives it epoch by epoch."""
+
+    def __init__(self, caches, recipe, out, epochs, seed, device, threads, progress) -> None:
+        self.caches, self.recipe, self.out, self.seed = caches, recipe, out, seed
+        self.rank, self.world = distributed_rank()
+        self.lead = self.rank == 0
+        self.progress = progress and self.lead
+        if self.lead:
+            out.mkdir(parents=True, exist_ok=True)
+        self.epochs = recipe.epochs if epochs is None else epochs
+        self.device = torch.device(device) if device is not None else default_device()
+        if self.world > 1 and self.device.type == "cuda":
+            self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        if threads is not None:
+            torch.set_num_threads(threads)
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.history: list[dict] = []
+        self.start_epoch, self.best_epoch = 0, -1
+        self.best: dict = {"success": -1.0, "val_loss": math.inf}
+
+    def build_model(self, init, keep_controller: bool, resumed: bool) -> None:
+        """The model, normalized on the caches, started from ``init`` where given (for the
+        estimated-controller objective: its estimator frozen, the controller afresh), and
+        the frozen estimator's readings where the objective learns on them."""
+        caches, recipe = self.caches, self.recipe
+        images = np.concatenate([np.asarray(c.images[:: max(1, len(c) // 4000)]) for c in caches])
+        twists = np.concatenate([np.asarray(c.twists) for c in caches])
+        model = CNNLSTM(recipe.model, Normalization.from_arrays(images, twists, seed=self.seed))
+        skipped: list[str] = []
+        if init is not None:
+            skipped = load_matching(model, load_checkpoint(init)[0].state_dict())
+            if skipped and self.progress:
+                tqdm.write(
+                    f"init from {init}: {len(skipped)} tensors left fresh ({', '.join(skipped)})"
+                )
+        if recipe.estimated_poses:
+            _fresh_controller(model, recipe, init, skipped, resumed, keep_controller)
+        model.to(self.device)
+        if self.world > 1:  # the same start everywhere, whatever each rank's initialization did
+            for tensor in model.state_dict().values():
+                torch.distributed.broadcast(tensor, 0)
+        self.model = model
+        self.estimates = None
+        if recipe.estimated_poses:  # the frozen estimator's readings of every frame, once
+            self.estimates = {
+                id(c): estimator_readings(model, c, self.device, self.progress) for c in caches
+            }
+
+    def prepare(self, train_items, views) -> None:
+        """The optimizer, the moving average, the epoch's size and the objective."""
+        self.optimizer = _optimizer(self.recipe, self.model)
+        self.averaged = _moving_average(self.model, self.recipe.ema)
+        # validated, rolled out and kept: the average where there is one
+        self.judged = self.model if self.averaged is None else self.averaged.module
+        self.epoch_frames = frames_per_epoch(self.recipe, train_items)
+        self.objective = objective_for(self.recipe, views)
+
+    def resume(self, path) -> None:
+        """Go on from a ``last.pt``: weights, optimizer, random streams, history, best."""
+        payload = read_payload(path)
+        self.model.load_state_dict(payload.get("training_state_dict", payload["state_dict"]))
+        if self.averaged is not None:
+            self.averaged.module.load_state_dict(payload["state_dict"])
+            self.averaged.n_averaged.fill_(payload.get("averaged_steps", 0))
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.rng.bit_generator.state = payload["rng"]
+        torch.set_rng_state(payload["torch_rng"])
+        self.history, self.start_epoch = payload["history"], payload["epoch"] + 1
+        self.best, self.best_epoch = payload["best"], payload["best_epoch"]
+
+    def learning_rate(self, progress: float) -> float:
         """The schedule over training progress in epochs (fractions count)."""
+        recipe = self.recipe
         if recipe.schedule == "cosine":
-            return recipe.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress / epochs)))
+            return recipe.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress / self.epochs)))
         return recipe.lr
 
-    history: list[dict] = []
-    start_epoch, best, best_epoch = 0, {"success": -1.0, "val_loss": math.inf}, -1
-    if resume is not None:
-        payload = read_payload(resume)
-        model.load_state_dict(payload.get("training_state_dict", payload["state_dict"]))
-        if averaged is not None:
-            averaged.module.load_state_dict(payload["state_dict"])
-            averaged.n_averaged.fill_(payload.get("averaged_steps", 0))
-        optimizer.load_state_dict(payload["optimizer"])
-        rng.bit_generator.state = payload["rng"]
-        torch.set_rng_state(payload["torch_rng"])
-        history, start_epoch = payload["history"], payload["epoch"] + 1
-        best, best_epoch = payload["best"], payload["best_epoch"]
-    started = time.perf_counter()
-    log = out / "log.csv"
-    for epoch in range(start_epoch, epochs):
-        t0 = time.perf_counter()
+    def train_epoch(self, epoch: int, train_items) -> tuple[dict[str, list[float]], int]:
+        """One pass over the training runs: the losses by name per batch, and the frames."""
+        model, recipe, optimizer = self.model, self.recipe, self.optimizer
         model.train()
         losses: dict[str, list[float]] = {}
         frames = 0
-        batches = epoch_batches(recipe, train_items, rng, (rank, world), estimates)
+        batches = epoch_batches(
+            recipe, train_items, self.rng, (self.rank, self.world), self.estimates
+        )
         bar = tqdm(
-            total=epoch_frames,
-            disable=not progress,
-            desc=f"epoch {epoch + 1}/{epochs}",
+            total=self.epoch_frames,
+            disable=not self.progress,
+            desc=f"epoch {epoch + 1}/{self.epochs}",
             unit="frame",
             leave=False,
         )
         state = None
         for images, twists, commands, mask, first, *poses in batches:
             for group in optimizer.param_groups:
-                group["lr"] = learning_rate(epoch + frames / epoch_frames)
+                group["lr"] = self.learning_rate(epoch + frames / self.epoch_frames)
             if first or not recipe.stateful:
                 state = None
             batch = tuple(
-                None if x is None else x.to(device)
+                None if x is None else x.to(self.device)
                 for x in (images, twists, commands, mask, *(poses or (None, None)))
             )
-            loss, parts, state = objective.loss(model, batch, state, rng)
+            loss, parts, state = self.objective.loss(model, batch, state, self.rng)
             if state is not None:
                 state = tuple(s.detach() for s in state)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             done = int(mask.sum().item()) if mask is not None else images.shape[0] * images.shape[1]
-            if world > 1:
+            if self.world > 1:
                 done = _average_gradients(model, done)
             if recipe.grad_clip:
                 nn.utils.clip_grad_norm_(model.parameters(), recipe.grad_clip)
             optimizer.step()
-            if averaged is not None:
-                averaged.update_parameters(model)
+            if self.averaged is not None:
+                self.averaged.update_parameters(model)
             for name, value in parts.items():
                 losses.setdefault(name, []).append(value)
             frames += done
             bar.update(done)
             bar.set_postfix(loss=f"{np.mean(losses['command'][-20:]):.4f}")
         bar.close()
-        if not lead:  # rank 0 validates, rolls out, logs and saves
-            continue
-        row = {
+        return losses, frames
+
+    def validate(self, epoch: int, losses, frames: int, val_items, started: float) -> dict:
+        """The epoch's row: training and validation losses, the rate, the speed."""
+        recipe, judged = self.recipe, self.judged
+        return {
             "epoch": epoch + 1,
             "train_loss": float(np.mean(losses["command"])),
             "val_loss": (
-                evaluate_loss(judged, recipe, val_items, device, estimates)
+                evaluate_loss(judged, recipe, val_items, self.device, self.estimates)
                 if val_items
                 else math.nan
             ),
             **{
                 f"{name}_loss": float(np.mean(v)) for name, v in losses.items() if name != "command"
             },
-            "lr": optimizer.param_groups[0]["lr"],
-            "frames_per_s": frames / (time.perf_counter() - t0),
+            "lr": self.optimizer.param_groups[0]["lr"],
+            "frames_per_s": frames / (time.perf_counter() - started),
         }
-        if rollout is not None and ((epoch + 1) % rollout_every == 0 or epoch + 1 == epochs):
-            judged.eval()
-            row.update({f"rollout_{k}": v for k, v in rollout(judged).items()})
-            if keep_rollout_checkpoints:
-                save_checkpoint(
-                    out / f"epoch_{epoch + 1:03d}.pt",
-                    judged,
-                    recipe=recipe_dict(recipe),
-                    epoch=epoch,
-                    row=dict(row),
-                )
-        row["seconds"] = time.perf_counter() - t0
-        history.append(row)
+
+    def roll_out(self, epoch: int, row: dict, rollout, keep_checkpoint: bool) -> None:
+        """Add the closed-loop rollouts' results to ``row`` (and keep the weights driven)."""
+        self.judged.eval()
+        row.update({f"rollout_{k}": v for k, v in rollout(self.judged).items()})
+        if keep_checkpoint:
+            save_checkpoint(
+                self.out / f"epoch_{epoch + 1:03d}.pt",
+                self.judged,
+                recipe=recipe_dict(self.recipe),
+                epoch=epoch,
+                row=dict(row),
+            )
+
+    def keep(self, epoch: int, row: dict, selecting_by_rollout: bool) -> None:
+        """Log ``row``, keep ``best.pt`` where this epoch is the best so far (by the rollouts
+        where there are any, else by the validation loss), and ``last.pt`` to resume."""
+        self.history.append(row)
         score = selection_key(row)
         loss = -score[2]
-        if "rollout_success" in row or rollout is None:
+        best, recipe = self.best, recipe_dict(self.recipe)
+        if "rollout_success" in row or not selecting_by_rollout:
             kept = (best.get("success", -1.0), best.get("clean", -1.0), -best.get("loss", math.inf))
             if score > kept:
-                best = {
+                self.best = {
                     "success": row.get("rollout_success", -1.0),
                     "clean": row.get("rollout_clean_success", -1.0),
                     "val_loss": row["val_loss"],
                     "loss": loss,
                 }
-                best_epoch = epoch + 1
+                self.best_epoch = epoch + 1
                 save_checkpoint(
-                    out / "best.pt", judged, recipe=recipe_dict(recipe), epoch=epoch, row=row
+                    self.out / "best.pt", self.judged, recipe=recipe, epoch=epoch, row=row
                 )
-        _write_csv(log, history)
+        _write_csv(self.out / "log.csv", self.history)
         averaging = {}  # what resuming needs besides the average: the trained weights
-        if averaged is not None:
+        if self.averaged is not None:
             averaging = {
-                "training_state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-                "averaged_steps": int(averaged.n_averaged),
+                "training_state_dict": {
+                    k: v.detach().cpu() for k, v in self.model.state_dict().items()
+                },
+                "averaged_steps": int(self.averaged.n_averaged),
             }
         save_checkpoint(
-            out / "last.pt",
-            judged,
+            self.out / "last.pt",
+            self.judged,
             **averaging,
-            recipe=recipe_dict(recipe),
+            recipe=recipe,
             epoch=epoch,
-            optimizer=optimizer.state_dict(),
-            rng=rng.bit_generator.state,
+            optimizer=self.optimizer.state_dict(),
+            rng=self.rng.bit_generator.state,
             torch_rng=torch.get_rng_state(),
-            history=history,
-            best=best,
-            best_epoch=best_epoch,
+            history=self.history,
+            best=self.best,
+            best_epoch=self.best_epoch,
         )
-        if progress:
+        if self.progress:
             tqdm.write(_format_row(row))
-    if world > 1:
-        torch.distributed.barrier()
-    return TrainResult(out, history, best_epoch, best, time.perf_counter() - started)
 
 
 def _moving_average(model: nn.Module, decay: float):
@@ -373,7 +438,7 @@ def _fresh_controller(
     resumed: bool,
     keep: bool = False,
 ) -> None:
-    """For ``controller_poses="estimated"``: the estimator as ``init`` trained it, frozen;
+    """For the estimated-controller objective: the estimator as ``init`` trained it, frozen;
     the controller (velocity MLP, LSTM, head) initialised anew, unless ``keep`` (``init``'s
     controller, fine-tuned) or ``resumed`` (the run's ``last.pt`` holds both)."""
     if init is None and not resumed:
