@@ -110,3 +110,16 @@ def test_imports_point_downward(path):
     layer = layer_of(path)
     forbidden = imported_layers(path) - ALLOWED[layer] - {layer}
     assert not forbidden, f"{path.relative_to(PACKAGE)} ({layer}) imports {sorted(forbidden)}"
+
+
+def test_optional_capabilities_are_read_through_one_helper():
+    """Attribute probes (``getattr``/``hasattr``) stand only where a comment says why: the
+    capability helper, lazy namespaces, duck typing over message classes, a user's object."""
+    unexplained = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            code, _, comment = line.partition("#")
+            if ("getattr(" in code or "hasattr(" in code or "__getattr__" in code) and not comment:
+                if path.name != "lazy.py":
+                    unexplained.append(f"{path.relative_to(PACKAGE)}:{number}: {line.strip()}")
+    assert not unexplained, "\n".join(unexplained)

@@ -395,6 +395,24 @@ def export_lerobot(
             videos.close()
         bar.close()
 
+    image_shape = first.images.shape[1:3] if has_images else None
+    features = _lerobot_features(state_names, image_shape, video, fps)
+    stats = {key: moments[key].stats() for key in ("observation.state", "action")}
+    if has_images:
+        stats[IMAGE_KEY] = _histogram_stats(image_counts)
+    for key, parts in index_columns.items():  # kept while writing, not read back
+        stats[key] = _numeric_stats(np.concatenate(parts)[:, None])
+    _write_lerobot_meta(out, features, stats, episodes, index, fps, task, robot_type)
+    files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    return ExportReport(
+        "lerobot", out, len(episodes), index, size, time.perf_counter() - started, files
+    )
+
+
+def _lerobot_features(state_names: list[str], image_shape, video: str, fps: float) -> dict:
+    """``info.json``'s features: the state, the action, the index columns and, for a dataset
+    with images of ``image_shape``, the top view's video."""
     features = {
         "observation.state": {
             "dtype": "float32",
@@ -408,32 +426,40 @@ def export_lerobot(
         "index": {"dtype": "int64", "shape": [1], "names": None},
         "task_index": {"dtype": "int64", "shape": [1], "names": None},
     }
-    if has_images:
-        height, width = first.images.shape[1:3]
-        settings = VIDEO_SETTINGS[video]
-        features = {
-            IMAGE_KEY: {
-                "dtype": "video",
-                "shape": [int(height), int(width), 3],
-                "names": ["height", "width", "channels"],
-                "info": {
-                    "video.height": int(height),
-                    "video.width": int(width),
-                    "video.codec": "h264",
-                    "video.pix_fmt": settings["pix_fmt"],
-                    "video.is_depth_map": False,
-                    "video.fps": fps,
-                    "video.channels": 3,
-                    "has_audio": False,
-                },
-            },
-            **features,
-        }
+    if image_shape is None:
+        return features
+    height, width = image_shape
+    settings = VIDEO_SETTINGS[video]
+    video_feature = {
+        "dtype": "video",
+        "shape": [int(height), int(width), 3],
+        "names": ["height", "width", "channels"],
+        "info": {
+            "video.height": int(height),
+            "video.width": int(width),
+            "video.codec": "h264",
+            "video.pix_fmt": settings["pix_fmt"],
+            "video.is_depth_map": False,
+            "video.fps": fps,
+            "video.channels": 3,
+            "has_audio": False,
+        },
+    }
+    return {IMAGE_KEY: video_feature, **features}
+
+
+def _write_lerobot_meta(
+    out: Path, features: dict, stats: dict, episodes: list[dict], frames: int, fps, task, robot
+) -> None:
+    """``meta/``: ``info.json``, ``stats.json``, the tasks and the episodes' table."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     info = {
         "codebase_version": CODEBASE_VERSION,
-        "robot_type": robot_type,
+        "robot_type": robot,
         "total_episodes": len(episodes),
-        "total_frames": index,
+        "total_frames": frames,
         "total_tasks": 1,
         "chunks_size": CHUNKS_SIZE,
         "data_files_size_in_mb": DATA_FILE_MB,
@@ -441,27 +467,17 @@ def export_lerobot(
         "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": DATA_PATH,
-        "video_path": VIDEO_PATH if has_images else None,
+        "video_path": VIDEO_PATH if IMAGE_KEY in features else None,
         "features": features,
     }
     meta = out / "meta"
     meta.mkdir(exist_ok=True)
     (meta / "info.json").write_text(json.dumps(info, indent=4))
-    stats = {key: moments[key].stats() for key in ("observation.state", "action")}
-    if has_images:
-        stats[IMAGE_KEY] = _histogram_stats(image_counts)
-    for key, parts in index_columns.items():  # kept while writing, not read back
-        stats[key] = _numeric_stats(np.concatenate(parts)[:, None])
     (meta / "stats.json").write_text(json.dumps(stats, indent=4))
     pq.write_table(_tasks_table(task), meta / "tasks.parquet")
     episodes_path = out / EPISODES_PATH.format(chunk_index=0, file_index=0)
     episodes_path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(episodes), episodes_path)
-    files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
-    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    return ExportReport(
-        "lerobot", out, len(episodes), index, size, time.perf_counter() - started, files
-    )
 
 
 def export_robomimic(
