@@ -116,8 +116,7 @@ def capability(thing: object, name: str) -> object:
     (True, 0.1)
     """
     default = CAPABILITIES[name]
-    # The one place optional capabilities are read: a declared attribute or its default.
-    return getattr(thing, name, default)
+    return getattr(thing, name, default)  # the one place capabilities are read
 
 
 class NoRendererError(TypeError):

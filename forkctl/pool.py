@@ -103,7 +103,7 @@ def worker_count(executor: Executor, default: int = 1) -> int:
     """How many calls ``executor`` runs at once, where it says (``default`` otherwise)."""
     # The standard library's pools keep it in ``_max_workers`` and offer no public way to
     # ask; other executors (Dask's) may have none.
-    return int(getattr(executor, "_max_workers", None) or default)
+    return int(getattr(executor, "_max_workers", None) or default)  # see above
 
 
 def stop_executor(executor: Executor) -> None:
