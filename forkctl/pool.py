@@ -80,7 +80,7 @@ def process_pool(workers: int | None = None) -> ProcessPoolExecutor:
     """A process pool of ``workers`` (default: one per core) that compute on one thread
     each (``one_thread_per_process``): otherwise every worker's BLAS and torch start a
     thread per core, and N workers on N cores run N² threads that slow each other
-    down (measured: a SOLAR bench 4× slower on 2 cores)."""
+    down."""
     return ProcessPoolExecutor(
         max_workers=max(1, workers or os.cpu_count() or 1), initializer=one_thread_per_process
     )

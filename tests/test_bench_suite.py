@@ -1,6 +1,7 @@
 """forkctl bench: every policy on every vehicle, its report, resuming, failures; the zoo."""
 
 import json
+import shlex
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from forkctl import KNOWN, Command, Observation
 from forkctl.bench.suite import HELD_OUT, HELD_OUT_SEED, SETS, run_bench
 from forkctl.cli import main
 from forkctl.world import DOMAIN
+from forkctl.zoo import step_argv
 
 TINY = ["--sets", "known,held-out", "--subsample", "2", "--attempts", "1", "--rate-steps", "3"]
 
@@ -128,6 +130,10 @@ def test_the_zoo_lists_every_shipped_policy_with_its_provenance(capsys):
         provenance = entry.provenance()
         assert provenance["sha256"] == forkctl.zoo.sha256(entry.path)
         assert all(c.startswith("forkctl ") for c in provenance["commands"])
+        # what a user can reproduce, in the plan's own words: no machine's folders
+        plan = {f"forkctl {shlex.join(step_argv(s, 'WORK'))}" for s in forkctl.zoo.REBUILD}
+        assert set(provenance["commands"]) <= plan
+        assert "/work/" not in json.dumps(provenance) and "/tmp/" not in json.dumps(provenance)
         assert provenance["reproduce"].startswith("forkctl zoo rebuild --only")
         assert provenance["wall_time_min"] > 0
         needed = forkctl.zoo.PRODUCED_BY[entry.file]  # the checksum of each dataset used

@@ -284,30 +284,6 @@ def test_rollout_success_then_clean_success_pick_the_checkpoint_and_rollout_epoc
     assert all(torch.equal(best[k], same[k]) for k in best)
 
 
-def test_swap_halves_takes_the_controller_of_one_checkpoint_and_the_rest_of_the_other(tmp_path):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[1] / "benchmarks" / "swap_halves.py"
-    spec = importlib.util.spec_from_file_location("swap_halves", path)
-    swap_halves = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(swap_halves)
-    torch.manual_seed(0)
-    save_checkpoint(tmp_path / "a.pt", CNNLSTM(SMALL))
-    save_checkpoint(tmp_path / "b.pt", CNNLSTM(SMALL))
-    taken = swap_halves.swap(tmp_path / "a.pt", tmp_path / "b.pt", tmp_path / "ab.pt")
-    a, b, ab = (load_checkpoint(tmp_path / f"{n}.pt")[0].state_dict() for n in ("a", "b", "ab"))
-    controller = {k for k in ab if k.split(".")[0] in ("velocity", "head", "lstm")}
-    assert set(taken) == controller and controller and len(controller) < len(ab)
-    for key in ab:
-        source = b if key in controller else a
-        assert torch.equal(ab[key], source[key]), key
-    assert not all(torch.equal(a[k], b[k]) for k in controller)  # the halves did differ
-    save_checkpoint(tmp_path / "c.pt", CNNLSTM(replace(SMALL, image_features=16)))
-    with pytest.raises(SystemExit):
-        swap_halves.swap(tmp_path / "a.pt", tmp_path / "c.pt", tmp_path / "ac.pt")
-
-
 def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, monkeypatch):
     from argparse import Namespace
 

@@ -7,9 +7,8 @@ of it on speed), the bag records the teacher's own command as the label. The run
 teacher recovers from small deviations, which plain demonstrations never contain. The
 noise fades out within 4.5 m of the pallet (none within 2.5 m): during the final
 insertion any deviation pushes a tine into a block. The MPC expert is not told the
-executed command (``MPCExpert.executed``): measured on 4 domain situations with noise
-0.05 everywhere, it succeeded in all 4 this way and collided in all 4 with an observer
-that followed the noisy commands.
+executed command (``MPCExpert.executed``): an observer that followed the noisy commands
+would steer against noise it cannot see coming.
 
 Workers drive and record each run into the dataset's ``.partial/`` folder; the calling
 process adopts each batch's runs into the dataset as the batch finishes (a rename and an

@@ -332,7 +332,7 @@ def dagger(
                 progress,
             )
         # The learner pins torch to one thread for its single-step inference (as deployed);
-        # the retraining gets every thread back (on one it ran at 275 frames/s, not 400).
+        # the retraining gets every thread back.
         torch.set_num_threads(threads)
         history.append(stats)
         if progress:

@@ -153,7 +153,7 @@ class MPCSolution:
 @dataclass(frozen=True)
 class _Problem:
     solver: ca.Function
-    lbg: ca.DM  # kept as DM: converting them from numpy costs 15 % of a warm solve
+    lbg: ca.DM  # kept as DM: converting them from numpy every solve is a real share of it
     ubg: ca.DM
     n_variables: int
     # One solver object serves every MPC of the process (``_problem`` is cached), and a

@@ -187,9 +187,8 @@ class ChannelBasis:
         A three-tap convolution ``d_k = h1·c_{k−1} + h2·c_k + h3·c_{k+1}`` with
         ``α = 2π·Δη/3`` (``Δη`` in channel units): a rotation in the ``w1, w2`` plane. It is
         exact for ``decode_full``. The window decoder sees the shifted mode spread over
-        four channels and is biased away from the shift's target (measured: +0.02 channel
-        for a shift of 0.12 channel, +0.33 channel for 0.75 channel). Applied in steps of
-        at most half a channel.
+        four channels and is biased away from the shift's target, more for larger shifts;
+        so it is applied in steps of at most half a channel.
         """
         y = np.asarray(coefficients, dtype=float)
         total = self.alpha * delta

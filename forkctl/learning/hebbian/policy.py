@@ -430,8 +430,8 @@ def aisle_policy(variant: str = "solar", **overrides) -> HebbianPolicy:
     steer out. Defaults for a lap of about 1,000 frames: ``γ = 0.002`` (a lap is not
     forgotten before it comes round again), ``q = 8`` (near the maximum: the rare turning
     frames are not outvoted by the many straight ones), steer channels up to 0.8 (the
-    teacher steers up to 0.38; with ±0.5, which puts that near the last channel, the
-    learner needed twice the interventions, ``benchmarks/aisle_variants.py``).
+    teacher steers up to 0.38; ±0.5 puts that near the last channel; the comparison is on
+    the aisle result page).
     ``overrides`` set ``HebbianConfig`` fields."""
     settings = {"gamma": 0.002, "q": 8.0, "steer_range": 0.8, **overrides}
     config = HebbianConfig(variant=variant, features="gist", **settings)
