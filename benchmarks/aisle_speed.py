@@ -18,9 +18,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from forkctl.planning.pursuit import PurePursuit  # noqa: E402
-from forkctl.sim.aisle import AisleSim  # noqa: E402
-from forkctl.world.aisles import CycleRoute, Navigator  # noqa: E402
+from forkctl.experiments.aisle.teacher import PurePursuit  # noqa: E402
+from forkctl.experiments.aisle.truck import AisleTruck  # noqa: E402
+from forkctl.experiments.aisle.warehouse import CycleRoute, Navigator  # noqa: E402
 
 from forkctl.learning.cnn_lstm.offline import OfflineCNNLearner  # noqa: E402
 from forkctl.learning.hebbian.policy import aisle_policy  # noqa: E402
@@ -31,7 +31,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=300)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    sim = AisleSim(duration=3600)
+    sim = AisleTruck(duration=3600)
     route = CycleRoute(sim.layout, ("SW", "A", "SE", "NE", "B", "NW"))
     navigator = Navigator(sim.layout, route, route.start)
     teacher = PurePursuit(navigator)

@@ -144,7 +144,9 @@ def checkpoints(given: list[str] | str | None, policies: list[str]) -> dict[str,
     where one policy runs; a ``UserError`` for a missing file or an unknown policy."""
     found: dict[str, str] = {}
     for item in [given] if isinstance(given, str) else given or []:
-        policy, _, path = item.rpartition("=") if "=" in item else ("", "", item)
+        policy, named, path = item.partition("=")
+        if not named or (policy not in policies and Path(item).is_file()):
+            policy, path = "", item  # a bare FILE (whose name may hold an '=')
         if not policy:
             if len(policies) != 1:
                 raise UserError(f"--checkpoint {item}: name the policy (POLICY=FILE)")

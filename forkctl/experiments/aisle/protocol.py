@@ -2,7 +2,7 @@
 demonstration, drive faster than the teacher through priors and feedback, and choose the
 turn at crossings.
 
-One continuous drive on an ``AisleSim`` through phases (SOLAR IV, Fig. 7, Table II):
+One continuous drive of an ``AisleTruck`` through phases (SOLAR IV, Fig. 7, Table II):
 
 - ``demonstration``: the teacher (pure pursuit on the aisle centre, at a set speed)
   drives; the learner learns from every frame.
