@@ -18,10 +18,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+
 from forkctl.experiments.aisle.teacher import PurePursuit  # noqa: E402
 from forkctl.experiments.aisle.truck import AisleTruck  # noqa: E402
 from forkctl.experiments.aisle.warehouse import CycleRoute, Navigator  # noqa: E402
-
 from forkctl.learning.cnn_lstm.offline import OfflineCNNLearner  # noqa: E402
 from forkctl.learning.hebbian.policy import aisle_policy  # noqa: E402
 

@@ -23,7 +23,13 @@ from forkctl.experiments.aisle.protocol import (
     AisleRun,
     run_aisle,
 )
-from forkctl.experiments.aisle.report import StudyReport, format_table, phase_table, turn_summary
+from forkctl.experiments.aisle.report import (
+    StudyReport,
+    format_table,
+    phase_table,
+    save_run,
+    turn_summary,
+)
 from forkctl.experiments.aisle.supervisor import AisleLog, SupervisedDrive, Supervisor
 
 __all__ = [
@@ -39,5 +45,6 @@ __all__ = [
     "format_table",
     "phase_table",
     "run_aisle",
+    "save_run",
     "turn_summary",
 ]

@@ -39,7 +39,6 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.experiments.aisle import report
 from forkctl.experiments.aisle.supervisor import SupervisedDrive, Supervisor
 from forkctl.experiments.aisle.truck import AisleTruck
 from forkctl.experiments.aisle.warehouse import (
@@ -49,7 +48,6 @@ from forkctl.experiments.aisle.warehouse import (
     RandomRoute,
     default_warehouse,
 )
-from forkctl.files import atomic_write
 from forkctl.registry import Registry
 from forkctl.rollout import Episode
 
@@ -83,7 +81,8 @@ LAP = ("SW", "A", "SE", "NE", "B", "NW")
 
 @dataclass
 class AisleRun:
-    """One protocol run: its settings, per-step log, crossing passages and summary."""
+    """One protocol run: its settings, per-step log, crossing passages and summary
+    (``forkctl.experiments.aisle.report.save_run`` writes it, ``load`` reads it back)."""
 
     learner: str
     experiment: str
@@ -93,25 +92,6 @@ class AisleRun:
     lap_length: float
     settings: dict
     departures: int
-
-    def save(self, folder: str | Path) -> Path:
-        """Write ``log.npz``, ``run.json`` (settings, passages, table) into ``folder``."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(folder / "log.npz", **self.log)
-        summary = {
-            "learner": self.learner,
-            "experiment": self.experiment,
-            "phases": [list(p) for p in self.phases],
-            "lap_length_m": self.lap_length,
-            "settings": self.settings,
-            "departures": self.departures,
-            "table": report.phase_table(self),
-            "turns": report.turn_summary(self),
-            "passages": self.passages,
-        }
-        atomic_write(folder / "run.json", json.dumps(summary, indent=2))
-        return folder
 
     @classmethod
     def load(cls, folder: str | Path) -> AisleRun:

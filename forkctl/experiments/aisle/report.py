@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,7 +16,7 @@ import shapely
 from forkctl.experiments.aisle.warehouse import AisleLayout, default_warehouse
 from forkctl.files import atomic_write
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # the record it reads (the protocol does not need the report)
     from forkctl.experiments.aisle.protocol import AisleRun
 
 
@@ -209,6 +210,27 @@ def turn_line(turns: dict) -> str:
     return line
 
 
+def save_run(run: AisleRun, folder: str | Path) -> Path:
+    """Write ``log.npz`` and ``run.json`` (settings, passages, Table II, the turn scores)
+    of ``run`` into ``folder``; ``AisleRun.load`` reads them back."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(folder / "log.npz", **run.log)
+    summary = {
+        "learner": run.learner,
+        "experiment": run.experiment,
+        "phases": [list(p) for p in run.phases],
+        "lap_length_m": run.lap_length,
+        "settings": run.settings,
+        "departures": run.departures,
+        "table": phase_table(run),
+        "turns": turn_summary(run),
+        "passages": run.passages,
+    }
+    atomic_write(folder / "run.json", json.dumps(summary, indent=2))
+    return folder
+
+
 class StudyReport:
     """A study's ``report.md`` in ``folder``, one section per learner's run, rewritten whole
     (atomically) after each run so that an interrupted study keeps the finished ones."""
@@ -226,7 +248,7 @@ class StudyReport:
     def add(self, run: AisleRun) -> Path:
         """Save ``run`` into ``folder/LEARNER`` with its figures, add its section, rewrite."""
         name = run.learner
-        saved = run.save(self.folder / name)
+        saved = save_run(run, self.folder / name)
         plot_run(run, saved / "fig7.png")
         plot_paths(run, saved / "paths.png")
         self.sections += [
