@@ -52,6 +52,7 @@ class FloorCamera:
         texel: finest texture cell, m.
         levels: mip levels (each halves the texture).
 
+    >>> from forkctl.experiments.aisle.warehouse import default_warehouse
     >>> camera = FloorCamera(default_warehouse())
     >>> camera.render(Pose2D(-5.0, -5.0, 0.0)).shape
     (160, 160, 3)
