@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.experiments.aisle.supervisor import SupervisedDrive, Supervisor
+from forkctl.experiments.aisle.supervisor import PHASES, SupervisedDrive, Supervisor
 from forkctl.experiments.aisle.truck import AisleTruck
 from forkctl.experiments.aisle.warehouse import (
     AisleLayout,
@@ -65,7 +65,6 @@ untrained; they learn while the protocol runs."""
 TEACHERS = Registry("aisle teacher", {"pursuit": "forkctl.experiments.aisle.teacher:PurePursuit"})
 """Teachers of the aisle protocol: ``factory(navigator, speed=…)`` → a ``Policy``."""
 
-PHASES = ("demonstration", "autonomous", "feedback", "self-feedback", "turns", "control")
 
 EXPERIMENTS: dict[str, tuple[tuple[str, float], ...]] = {
     "feedback": (("demonstration", 60.0), ("autonomous", 120.0), ("feedback", 300.0)),
@@ -133,11 +132,11 @@ def run_aisle(
     phases = tuple(phases or EXPERIMENTS[experiment])
     for name, duration in phases:
         if name not in PHASES:
-            raise ValueError(f"unknown phase {name!r}; phases are {PHASES}")
+            raise ValueError(f"unknown phase {name!r}; phases are {', '.join(PHASES)}")
         if not duration > 0:
             raise ValueError(f"phase {name!r} needs a positive duration, got {duration}")
     layout = layout or default_warehouse()
-    if any(name in ("turns", "control") for name, _ in phases):
+    if any(PHASES[name].turn_prior for name, _ in phases):
         route = RandomRoute(layout, seed=seed, balanced=True)
         start = route.start
         lap_length = CycleRoute(layout, LAP).lap_length

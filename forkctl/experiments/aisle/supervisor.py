@@ -24,6 +24,44 @@ _OPPOSITE = {"left": "right", "right": "left", "straight": "left"}
 
 
 @dataclass(frozen=True)
+class Phase:
+    """What one phase of the protocol does.
+
+    Attributes:
+        name: how experiments and logs name it.
+        demonstration: the teacher drives throughout and the learner learns from it
+            (otherwise the learner drives and the supervisor takes over when needed).
+        speed_prior: SOLAR's relative prior towards higher speed is on.
+        feedback: the supervisor rewards and punishes the learner's commands.
+        self_feedback: SOLAR's predictive-coding self-feedback is on.
+        turn_prior: the absolute steer prior: ``"route"``, the route's command at the
+            coming crossing; ``"opposite"``, that and, off the crossings, the opposite
+            of the coming corner's turn (the paper's control); ``None``: none.
+    """
+
+    name: str
+    demonstration: bool = False
+    speed_prior: bool = False
+    feedback: bool = False
+    self_feedback: bool = False
+    turn_prior: str | None = None
+
+
+PHASES: dict[str, Phase] = {
+    phase.name: phase
+    for phase in (
+        Phase("demonstration", demonstration=True),
+        Phase("autonomous"),
+        Phase("feedback", speed_prior=True, feedback=True),
+        Phase("self-feedback", speed_prior=True, self_feedback=True),
+        Phase("turns", turn_prior="route"),
+        Phase("control", turn_prior="opposite"),
+    )
+}
+"""The protocol's phases by name (SOLAR IV, Fig. 7 and the turn experiment)."""
+
+
+@dataclass(frozen=True)
 class Supervisor:
     """The supervisor's rules: when it takes over, when it hands back, what feedback it gives.
 
@@ -93,7 +131,7 @@ class SupervisedDrive:
         control_period: float,
     ) -> None:
         self.learner, self.teacher, self.navigator = learner, teacher, navigator
-        self.phases = list(phases)
+        self.phases = [(PHASES[name], duration) for name, duration in phases]
         self.ends = np.cumsum([duration for _, duration in phases])
         self.supervisor, self.period = supervisor, control_period
         self.log = AisleLog()
@@ -109,32 +147,31 @@ class SupervisedDrive:
         self.learner.reset()
         self.teacher.reset()
 
-    def _enter(self, phase: int) -> None:
-        name = self.phases[phase][0]
-        if self._phase >= 0 and self.phases[self._phase][0] == "demonstration":
+    def _enter(self, index: int) -> None:
+        phase = self.phases[index][0]
+        if self._phase >= 0 and self.phases[self._phase][0].demonstration:
             self.learner.end_demonstration()
             self.learner.reset()
-        self._phase = phase
-        biased = name in ("feedback", "self-feedback")
+        self._phase = index
         self.learner.enter_phase(
-            speed_bias=self.supervisor.speed_bias if biased else 0.0,
-            self_feedback=name == "self-feedback",
+            speed_bias=self.supervisor.speed_bias if phase.speed_prior else 0.0,
+            self_feedback=phase.self_feedback,
         )
 
     def act(self, observation: Observation) -> Command:
         time = observation.time
-        phase = min(
+        index = min(
             int(np.searchsorted(self.ends, time + 1e-9, side="right")), len(self.phases) - 1
         )
-        if phase != self._phase:
-            self._enter(phase)
-        name = self.phases[phase][0]
+        if index != self._phase:
+            self._enter(index)
+        phase = self.phases[index][0]
         truck = observation.privileged.truck
         state = self.navigator.update(truck)
         if state.passage is not None:
             self.passages.append(
                 {
-                    "phase": name,
+                    "phase": phase.name,
                     "time": time,
                     **asdict(state.passage),
                     "intervened": self._piece_intervened,
@@ -143,7 +180,7 @@ class SupervisedDrive:
             self._piece_intervened = False
         deviation = state.deviation
         intervention = False
-        if name == "demonstration":
+        if phase.demonstration:
             teacher_drives = True
         else:
             if not self._teacher_in_control and deviation > self.supervisor.takeover:
@@ -163,13 +200,13 @@ class SupervisedDrive:
             command = self.teacher.act(observation)
             self.learner.learn(blind, command)
         else:
-            self.learner.turn_prior = self._prior(name, state)
+            self.learner.turn_prior = self._prior(phase, state)
             before = self.learner.feedback_steps
             command = self.learner.act(blind)
-            if name == "feedback":
+            if phase.feedback:
                 reward = self.supervisor.feedback(deviation, self._previous_deviation)
                 self.learner.feedback(reward)
-            self_feedback = name == "self-feedback" and self.learner.feedback_steps > before
+            self_feedback = phase.self_feedback and self.learner.feedback_steps > before
         speed = 0.0
         if self._previous_pose is not None:
             speed = (
@@ -180,7 +217,7 @@ class SupervisedDrive:
         self._previous_deviation = deviation
         log = self.log
         log.time.append(time)
-        log.phase.append(phase)
+        log.phase.append(index)
         log.teacher_drives.append(teacher_drives)
         log.speed.append(speed)
         log.deviation.append(deviation)
@@ -192,11 +229,8 @@ class SupervisedDrive:
         log.y.append(truck.y)
         return command
 
-    def _prior(self, phase: str, state: NavigationState) -> str | None:
-        if phase == "turns":
-            return state.turn_command
-        if phase == "control":
-            if state.turn_command is not None:
-                return state.turn_command
-            return _OPPOSITE[state.piece.turn]
-        return None
+    @staticmethod
+    def _prior(phase: Phase, state: NavigationState) -> str | None:
+        if phase.turn_prior is None or state.turn_command is not None:
+            return state.turn_command if phase.turn_prior else None
+        return _OPPOSITE[state.piece.turn] if phase.turn_prior == "opposite" else None
