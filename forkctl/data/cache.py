@@ -45,6 +45,7 @@ from forkctl.data.recorder import (
     read_dataset_index,
     run_files,
 )
+from forkctl.files import atomic_write, temporary_beside
 from forkctl.imaging import resize_area
 from forkctl.pool import process_pool, worker_count
 from forkctl.types import IMAGE_RESOLUTION
@@ -280,9 +281,7 @@ def _content_hashes(runs: Sequence[Path], store: Path, verify: bool) -> dict[str
         files = listing.get(run, [])
         named = [(f.name, updated[str(f.relative_to(run.parent))][1]) for f in files]
         result[run.name] = combine_digests(named) if files else "missing"
-    partial = store.with_suffix(f".{os.getpid()}.partial")
-    partial.write_text(json.dumps(updated))
-    os.replace(partial, store)
+    atomic_write(store, json.dumps(updated))
     return result
 
 
@@ -315,7 +314,7 @@ def _build(
     progress: bool,
     skipped_runs: Sequence[dict] = (),
 ) -> None:
-    partial = target.with_name(f"{target.name}.{os.getpid()}-{time.monotonic_ns()}.partial")
+    partial = temporary_beside(target)
     partial.mkdir()
     own = executor is None
     if own:

@@ -49,6 +49,7 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from forkctl.files import atomic_write, sha256
 from forkctl.rollout import EpisodeStep
 from forkctl.types import Command, Observation, UserError
 from forkctl.world.situations import Situation
@@ -67,13 +68,8 @@ class DatasetLockedError(UserError):
     """Another process is writing to this dataset."""
 
 
-def file_sha256(path: Path) -> str:
-    """The SHA-256 of one file, read in 4 MiB chunks."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as handle:
-        while chunk := handle.read(1 << 22):
-            digest.update(chunk)
-    return digest.hexdigest()
+file_sha256 = sha256
+"""The SHA-256 of one file (``forkctl.files.sha256``)."""
 
 
 def run_files(run: Path) -> list[Path]:
@@ -448,9 +444,7 @@ class DatasetRecorder:
             )
 
     def _write_index(self) -> None:
-        partial = self.index_path.with_suffix(".json.partial")
-        partial.write_text(json.dumps(self.index, indent=1))
-        os.replace(partial, self.index_path)  # atomic: a crash never leaves half an index
+        atomic_write(self.index_path, json.dumps(self.index, indent=1))  # never half an index
 
 
 class DatasetError(UserError, ValueError):

@@ -45,6 +45,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
+from forkctl.files import replacing
 from forkctl.interface import Policy, Vehicle, capability
 from forkctl.pool import run_batches
 from forkctl.rollout import MixedPolicy, run_episode
@@ -359,6 +360,5 @@ def dagger(
 
 def _copy(source: Path, target: Path) -> None:
     """``source`` to ``target`` through a partial file, so that no reader sees half of it."""
-    partial_target = target.with_name(target.name + ".partial")
-    shutil.copyfile(source, partial_target)
-    partial_target.replace(target)
+    with replacing(target) as partial:
+        shutil.copyfile(source, partial)

@@ -36,6 +36,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from forkctl.files import atomic_write, replacing, sha256
 from forkctl.kinematics.integration import midpoint, rk4
 from forkctl.kinematics.model import state_derivative
 from forkctl.kinematics.params import ForkliftParams
@@ -240,12 +241,10 @@ def _compile(name: str, config: MPCConfig, nlp: dict, options: dict, path: Path)
     except RuntimeError as error:
         warnings.warn(f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=4)
         return None
-    partial = path.with_suffix(f".{os.getpid()}.tmp")
-    solver.save(str(partial))
-    digest = path.with_suffix(".sha256")
-    digest.with_suffix(".sha256.tmp").write_text(_file_sha256(partial))
-    partial.replace(path)
-    digest.with_suffix(".sha256.tmp").replace(digest)
+    with replacing(path) as partial:
+        solver.save(str(partial))
+        checksum = sha256(partial)
+    atomic_write(path.with_suffix(".sha256"), checksum)
     return solver
 
 
@@ -256,16 +255,12 @@ def _valid_solver_file(path: Path) -> bool:
     if not path.exists():
         return False
     digest = path.with_suffix(".sha256")
-    if digest.exists() and digest.read_text().strip() == _file_sha256(path):
+    if digest.exists() and digest.read_text().strip() == sha256(path):
         return True
     why = "is incomplete or damaged" if digest.exists() else "has no checksum"
     warnings.warn(f"MPC: the compiled solver {path} {why}; compiling it again", stacklevel=4)
     path.unlink(missing_ok=True)
     return False
-
-
-def _file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @contextlib.contextmanager

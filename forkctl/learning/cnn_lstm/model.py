@@ -36,6 +36,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from forkctl.files import replacing
 from forkctl.learning.cnn_lstm.config import CNNLSTMConfig, Normalization
 from forkctl.types import CheckpointError
 
@@ -428,9 +429,8 @@ def save_checkpoint(path: str | Path, model: CNNLSTM, **extra) -> None:
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         **extra,
     }
-    partial = path.with_suffix(path.suffix + ".partial")
-    torch.save(payload, partial)
-    partial.replace(path)
+    with replacing(path) as partial:
+        torch.save(payload, partial)
 
 
 def read_payload(path: str | Path) -> dict:

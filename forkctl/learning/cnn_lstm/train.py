@@ -43,6 +43,7 @@ from tqdm.auto import tqdm
 
 from forkctl.data.cache import Cache
 from forkctl.data.datasets import split_runs
+from forkctl.files import replacing
 from forkctl.interface import TopViewRenderer
 from forkctl.learning.cnn_lstm.batches import RunChunks, epoch_batches, frames_per_epoch
 from forkctl.learning.cnn_lstm.config import Normalization
@@ -563,12 +564,10 @@ def _write_csv(path: Path, history: list[dict]) -> None:
     fields: list[str] = []
     for row in history:
         fields += [k for k in row if k not in fields]
-    partial = path.with_suffix(".csv.partial")
-    with partial.open("w", newline="") as handle:
+    with replacing(path) as partial, partial.open("x", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()
         writer.writerows(history)
-    partial.replace(path)
 
 
 def selection_key(row: dict) -> tuple[float, float, float]:

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from forkctl.files import replacing
 from forkctl.interface import OnlineLearner, TopViewRenderer
 from forkctl.learning.hebbian.channels import ChannelBasis
 from forkctl.learning.hebbian.features import (
@@ -323,15 +324,13 @@ class HebbianPolicy(OnlineLearner):
         (or an interrupt) never sees half a file."""
         state = self.learner.state_dict()
         path = Path(path)
-        partial = path.with_name(f".{path.name}.partial")
-        with partial.open("wb") as handle:
+        with replacing(path) as partial, partial.open("xb") as handle:
             np.savez_compressed(
                 handle,
                 linkage=state["linkage"].astype(np.float32),
                 config=json.dumps(asdict(self.config)),
                 updates=state["updates"],
             )
-        partial.replace(path)
 
     @classmethod
     def load(
