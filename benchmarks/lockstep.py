@@ -23,10 +23,9 @@ import time
 from _timing import pin_one_core
 
 from forkctl import KNOWN
-from forkctl.bench.registry import policy_factory, with_vehicle_camera
+from forkctl.bench.registry import policy_for
 from forkctl.pool import one_thread_per_process
 from forkctl.rollout import run_attempts, run_episode
-from forkctl.sim.registry import vehicle_factory
 
 ATTEMPTS = 5
 
@@ -38,12 +37,11 @@ def main() -> None:
     args = parser.parse_args()
     pin_one_core()
     one_thread_per_process()
-    vehicle = vehicle_factory("kinematic")
     situations = KNOWN[::5][: args.situations]
     print(f"{len(situations)} situations × {ATTEMPTS} attempts, one core; steps/s of wall time")
     for name in args.policy.split(","):
-        factory, _ = policy_factory(name, None, announce=lambda _: None)
-        factory = with_vehicle_camera(factory, vehicle)
+        ready = policy_for(name, vehicle="kinematic", announce=lambda _: None)
+        factory, vehicle = ready.factory, ready.vehicle
         rates: dict[str, list[float]] = {"one after another": [], "side by side": []}
         differ = 0
         for situation in situations:

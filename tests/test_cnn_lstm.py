@@ -285,32 +285,23 @@ def test_rollout_success_then_clean_success_pick_the_checkpoint_and_rollout_epoc
 
 
 def test_the_train_command_validates_inside_the_datasets_placements(tiny_cache, monkeypatch):
-    from argparse import Namespace
+    import forkctl.learning.cnn_lstm.fit as fit
 
-    import forkctl.learning.cnn_lstm.train as training
-    from forkctl.cli.training import placements as _placements
-    from forkctl.cli.training import validation_rollout as _rollout
-
-    placements = _placements([tiny_cache])
+    placements = fit.recorded_placements([tiny_cache])
     assert placements == [KNOWN[0], KNOWN[10], KNOWN[20], KNOWN[30]]
     seen = []
     monkeypatch.setattr(
-        training,
-        "make_rollout",
-        lambda _, episodes, **__: seen.extend(s for s, _ in episodes),
+        fit, "make_rollout", lambda _, episodes, **__: seen.extend(s for s, _ in episodes)
     )
-    options = {"rollout_seed": 7, "mirror_average": False}
-    _rollout(Namespace(rollouts=12, rollout_domain="data", **options), placements, KinematicSim)
+    fit.Validation(count=12, seed=7, domain="data").rollout(placements, KinematicSim)
     assert len(seen) == 12
     xs, yaws = [p.x for p in placements], [p.yaw_deg for p in placements]
     assert all(min(xs) <= s.x <= max(xs) and s.y == -10.0 for s in seen)
     assert all(min(yaws) <= s.yaw_deg <= max(yaws) for s in seen)
     seen.clear()
-    _rollout(Namespace(rollouts=12, rollout_domain="full", **options), placements, KinematicSim)
+    fit.Validation(count=12, seed=7, domain="full").rollout(placements, KinematicSim)
     assert len({s.y for s in seen}) == 12  # the whole domain: every distance differs
-    assert (
-        _rollout(Namespace(rollouts=0, rollout_domain="data", **options), [], KinematicSim) is None
-    )
+    assert fit.Validation(count=0).rollout([], KinematicSim) is None
 
 
 def test_input_reliance_sees_which_inputs_a_model_ignores(tiny_cache):

@@ -6,8 +6,6 @@ import argparse
 import json
 import subprocess
 import sys
-from collections.abc import Sequence
-from concurrent.futures import Executor
 from functools import partial
 from pathlib import Path
 
@@ -78,58 +76,26 @@ def add_train(commands, name: str, help: str) -> None:
     parser.set_defaults(run=run_train)
 
 
-def open_caches(folders: Sequence[str], size: int, progress: bool) -> list:
-    """The training caches of ``folders`` at ``size`` px (built where missing)."""
-    from forkctl.data.cache import Preprocess, open_cache
+def validation(args: argparse.Namespace):
+    """The ``Validation`` the rollout options describe."""
+    from forkctl.learning.cnn_lstm.fit import Validation
 
-    return [open_cache(f, Preprocess(size=(size, size)), progress=progress) for f in folders]
-
-
-def placements(caches) -> list:
-    """The pallet placements recorded in the caches' runs (runs without one are skipped)."""
-    from forkctl.world.situations import Situation
-
-    found = (run.info.get("situation") for cache in caches for run in cache.runs)
-    return [Situation(**s) for s in found if isinstance(s, dict)]
-
-
-def validation_rollout(
-    args: argparse.Namespace, placed: Sequence, vehicle, executor: Executor | None = None
-):
-    """The validation rollouts of a training: ``--rollouts`` situations stratified over the
-    box of the training placements ``placed`` (or over ``DOMAIN`` with ``--rollout-domain
-    full``), driven on the ``vehicle`` factory (in this process, or spread over
-    ``executor``); ``None`` for ``--rollouts 0``."""
-    from forkctl.learning.cnn_lstm.train import make_rollout
-    from forkctl.world.situations import DOMAIN, Domain
-
-    if not args.rollouts:
-        return None
-    domain = DOMAIN
-    if args.rollout_domain == "data":
-        if placed:
-            domain = Domain.around(placed)
-        else:
-            print("no recorded placements in the datasets: validating on the whole domain")
-    situations = domain.stratified(args.rollouts, seed=args.rollout_seed)
-    episodes = [(s, 10_000 + k) for k, s in enumerate(situations)]
-    return make_rollout(vehicle, episodes, executor=executor, mirror_average=args.mirror_average)
-
-
-def views_camera(vehicle, recipe):
-    """The ``vehicle`` factory's top-view camera at the recipe's input size, for recipes that
-    render pose views (``None`` for the others)."""
-    from forkctl.interface import top_view_camera
-
-    return top_view_camera(vehicle(), recipe.image_size) if recipe.pose_views else None
+    return Validation(
+        count=args.rollouts,
+        seed=args.rollout_seed,
+        domain=args.rollout_domain,
+        every=args.rollout_every,
+        mirror_average=args.mirror_average,
+    )
 
 
 def run_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from forkctl.learning.cnn_lstm.diagnostics import save_learning_curve
+    from forkctl.learning.cnn_lstm.fit import train_datasets
     from forkctl.learning.cnn_lstm.recipes import RECIPES
-    from forkctl.learning.cnn_lstm.train import distributed_rank, train
+    from forkctl.learning.cnn_lstm.train import distributed_rank
 
     if args.nproc > 1:
         return torchrun(args.nproc, args.argv)
@@ -142,48 +108,33 @@ def run_train(args: argparse.Namespace) -> int:
             f"{out / 'last.pt'} to go on, --force to overwrite, or another --out"
         )
     options.writable(out / "log.csv")
-    rank, world = distributed_rank()
     recipe = RECIPES[args.recipe]
-    if recipe.estimated_poses and not (args.init or args.resume):
-        raise UserError(
-            f"the {recipe.name} recipe trains the controller of a trained pose-lstm model on "
-            "what its estimator reads; give that model with --init CHECKPOINT"
-        )
-    if args.lr is not None:
-        recipe = replace(recipe, lr=args.lr)
-    if args.ema is not None:
-        recipe = replace(recipe, ema=args.ema)
-    if rank == 0:  # one process builds a missing cache, the others then open it
-        caches = open_caches(args.datasets, recipe.image_size, not args.no_progress)
-    if world > 1:
-        import torch.distributed
-
-        torch.distributed.barrier()
-        if rank > 0:
-            caches = open_caches(args.datasets, recipe.image_size, False)
-    if not sum(len(cache) for cache in caches):
-        raise UserError(f"{', '.join(args.datasets)}: no usable runs to train on")
-    lead = rank == 0  # the one process that rolls out
+    recipe = replace(
+        recipe,
+        lr=recipe.lr if args.lr is None else args.lr,
+        ema=recipe.ema if args.ema is None else args.ema,
+    )
+    lead = distributed_rank()[0] == 0  # the one process that rolls out
     with options.executor(args.workers if lead else None, args.executor if lead else None) as pool:
-        result = train(
-            caches,
+        result = train_datasets(
+            args.datasets,
             recipe,
-            args.out,
+            out,
+            vehicle,
+            validation(args),
+            executor=pool,
+            progress=not args.no_progress,
             epochs=args.epochs,
             seed=args.seed,
             device=args.device,
-            rollout=validation_rollout(args, placements(caches), vehicle, pool),
-            rollout_every=args.rollout_every,
             keep_rollout_checkpoints=args.keep_rollout_checkpoints,
             resume=args.resume,
             init=args.init,
             keep_controller=args.keep_controller,
             threads=args.threads,
-            camera=views_camera(vehicle, recipe),
             view_pool=args.view_pool,
-            progress=not args.no_progress,
         )
-    if rank > 0:
+    if result is None:  # another process of a distributed run reports
         return 0
     save_learning_curve(
         out / "log.csv", out / "learning_curve.png", title=f"CNN-LSTM, {args.recipe} recipe"
@@ -255,6 +206,7 @@ def run_dagger(args: argparse.Namespace) -> None:
     from dataclasses import replace
 
     from forkctl.learning.cnn_lstm import load_checkpoint
+    from forkctl.learning.cnn_lstm.fit import open_caches, views_camera
     from forkctl.learning.cnn_lstm.recipes import recipe_from_dict
     from forkctl.learning.cnn_lstm.train import checkpoint_row, round_selection_key, train
     from forkctl.learning.dagger import DaggerConfig, dagger
@@ -296,7 +248,7 @@ def run_dagger(args: argparse.Namespace) -> None:
     )
     parallel = args.workers is not None or args.executor  # else in this process, one β stream
     with options.executor(args.workers, args.executor) as pool:
-        rollout = validation_rollout(args, situations, vehicle, pool if parallel else None)
+        rollout = validation(args).rollout(situations, vehicle, pool if parallel else None)
         history = dagger(
             args.checkpoint,
             args.demos,
