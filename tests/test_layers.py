@@ -123,3 +123,15 @@ def test_optional_capabilities_are_read_through_one_helper():
                 if path.name != "lazy.py":
                     unexplained.append(f"{path.relative_to(PACKAGE)}:{number}: {line.strip()}")
     assert not unexplained, "\n".join(unexplained)
+
+
+def test_no_function_is_longer_than_a_screenful_or_two():
+    """A function that reads top to bottom: at most 120 lines, docstring included."""
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > 120:
+                    long.append(f"{path.relative_to(PACKAGE)}:{node.lineno} {node.name}: {lines}")
+    assert not long, "\n".join(long)

@@ -339,19 +339,7 @@ def export_lerobot(
                 raise ExportError(f"{path}: state {names}, the first run has {state_names}")
             n = len(run)
             action = run.commands.astype(np.float32)
-            frame_index = np.arange(n, dtype=np.int64)
-            columns = {
-                "timestamp": pa.array((frame_index / fps).astype(np.float32)),
-                "frame_index": pa.array(frame_index),
-                "episode_index": pa.array(np.full(n, number, np.int64)),
-                "index": pa.array(np.arange(index, index + n, dtype=np.int64)),
-                "task_index": pa.array(np.zeros(n, np.int64)),
-                "observation.state": pa.FixedSizeListArray.from_arrays(
-                    pa.array(state.reshape(-1)), state.shape[1]
-                ),
-                "action": pa.FixedSizeListArray.from_arrays(pa.array(action.reshape(-1)), 2),
-            }
-            table = pa.table(columns)
+            table = _episode_table(state, action, number, index, fps)
             if file_bytes + table.nbytes > DATA_FILE_MB * 2**20:
                 flush_data()
                 data_file += 1
@@ -408,6 +396,26 @@ def export_lerobot(
     return ExportReport(
         "lerobot", out, len(episodes), index, size, time.perf_counter() - started, files
     )
+
+
+def _episode_table(state: np.ndarray, action: np.ndarray, number: int, first: int, fps):
+    """One episode's rows of the data table: the index columns, the state, the action."""
+    import pyarrow as pa
+
+    n = len(action)
+    frame_index = np.arange(n, dtype=np.int64)
+    columns = {
+        "timestamp": pa.array((frame_index / fps).astype(np.float32)),
+        "frame_index": pa.array(frame_index),
+        "episode_index": pa.array(np.full(n, number, np.int64)),
+        "index": pa.array(np.arange(first, first + n, dtype=np.int64)),
+        "task_index": pa.array(np.zeros(n, np.int64)),
+        "observation.state": pa.FixedSizeListArray.from_arrays(
+            pa.array(state.reshape(-1)), state.shape[1]
+        ),
+        "action": pa.FixedSizeListArray.from_arrays(pa.array(action.reshape(-1)), 2),
+    }
+    return pa.table(columns)
 
 
 def _lerobot_features(state_names: list[str], image_shape, video: str, fps: float) -> dict:

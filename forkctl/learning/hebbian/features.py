@@ -40,7 +40,7 @@ class FeatureExtractor(Protocol):
 def pooling_matrix(size: int, factor: int) -> np.ndarray:
     """``(size // factor, size)`` averaging matrix: ``P @ X @ P.T`` is X's block mean.
 
-    Block means as two small matrix products: BLAS beats strided reductions by 10×.
+    Block means as two small matrix products: BLAS beats strided reductions by far.
     """
     pooled = size // factor
     matrix = np.zeros((pooled, size), dtype=np.float32)

@@ -128,7 +128,7 @@ class QHebb:
         outer = np.outer((y_val / self._scale).astype(dtype), x_val.astype(dtype))
         updated = _qhebb_blend(block, outer, gamma / (1.0 - gamma), self.q)
         self._scale *= decay
-        for k, row in enumerate(y_idx):  # a row view's __setitem__ is 2.5× np.put
+        for k, row in enumerate(y_idx):  # a row view's __setitem__ beats np.put
             matrix[row][x_idx] = updated[k]
         if self._scale < 1e-12:  # renormalize long before D/s overflows float32
             self._matrix *= self._scale
@@ -179,7 +179,8 @@ class QHebb:
 
 FLUSH_BELOW = 1e-30
 """Linkage entries smaller than this are set to zero: long-forgotten connections would
-otherwise decay into subnormal floats, on which a matrix-vector product runs 100× slower."""
+otherwise decay into subnormal floats, on which a matrix-vector product slows down by
+orders of magnitude."""
 
 
 def flush_subnormal(matrix: np.ndarray) -> None:
@@ -205,7 +206,7 @@ def _qhebb_blend(old: np.ndarray, new: np.ndarray, kappa: float, q: float) -> np
         new_cube *= kappa
         cube += new_cube
         return np.cbrt(cube, out=cube)
-    if q in (4.0, 8.0):  # repeated squaring and square roots: exact and 5× a float power
+    if q in (4.0, 8.0):  # repeated squaring and square roots: exact, faster than a float power
         for _ in range(2 if q == 4.0 else 3):
             old *= old
             new *= new
