@@ -364,59 +364,41 @@ def add_learn_online(commands, name: str, help: str) -> None:
 
 
 def run_learn_online(args: argparse.Namespace) -> None:
-    from forkctl.interface import top_view_camera
-    from forkctl.learning.hebbian import (
-        HebbianConfig,
-        HebbianPolicy,
-        PalletPoseFeatures,
-        learn_online,
-    )
+    from forkctl.learning.hebbian.online import teach_round
     from forkctl.planning.expert import MPCExpert
 
     expert = options.expert_options(args)
     options.writable(args.out, force=args.force, what="learner")
+    options.writable(Path(args.out).with_suffix(".json"), force=args.force, what="round's counts")
     if args.init and Path(args.init).resolve() == Path(args.out).resolve():
         raise UserError(f"--init and --out are both {args.out}; write the new round elsewhere")
-    vehicle = options.vehicle_factory(args)()
-    side = PalletPoseFeatures.resolution  # the image side the pose front end reads
-    camera = top_view_camera(vehicle, side) if args.features == "pallet-pose" else None
-    overrides = {k: v for k, v in (("gamma", args.gamma), ("q", args.q)) if v is not None}
-    if args.features == "pallet-pose" and not args.init:  # see the README's Hebbian section
-        overrides = {"gamma": 1e-5, "q": 1.0, **overrides}
-    if args.init:
-        learner = HebbianPolicy.load(args.init, camera=camera, **overrides)
-    else:
-        pose = {
-            "pose_channels": args.pose_channels,
-            "lateral_scale": args.lateral_scale,
-            "heading_scale_deg": args.heading_scale_deg,
-        }
-        overrides |= {name: value for name, value in pose.items() if value is not None}
-        config = HebbianConfig(variant=args.variant, features=args.features, **overrides)
-        learner = HebbianPolicy(config, camera=camera)
+    overrides = {
+        "gamma": args.gamma,
+        "q": args.q,
+        **(
+            {}
+            if args.init
+            else {
+                "pose_channels": args.pose_channels,
+                "lateral_scale": args.lateral_scale,
+                "heading_scale_deg": args.heading_scale_deg,
+            }
+        ),
+    }
     seeds = range(args.first_seed, args.first_seed + args.attempts)
-    episodes = [(s, k) for s in options.situations(args) for k in seeds]
-    try:
-        stats = learn_online(
-            learner,
-            MPCExpert(style_seed=0, **expert),
-            vehicle,
-            episodes,
-            progress=not args.no_progress,
-            beta=args.beta,
-            seed=args.seed,
-        )
-    except KeyboardInterrupt:  # keep what was learned, apart from the finished round
-        kept = Path(args.out).with_suffix(".interrupted.npz")
-        learner.save(kept)
-        print(f"\ninterrupted: the learner so far is in {kept}", file=sys.stderr)
-        raise
-    from forkctl.files import atomic_write
-
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    learner.save(args.out)
-    stats_path = Path(args.out).with_suffix(".json")  # what this round did, for provenance
-    atomic_write(stats_path, json.dumps({"beta": args.beta, **stats}, indent=1) + "\n")
+    stats = teach_round(
+        args.out,
+        MPCExpert(style_seed=0, **expert),
+        options.vehicle_factory(args)(),
+        [(s, k) for s in options.situations(args) for k in seeds],
+        variant=args.variant,
+        features=args.features,
+        init=args.init,
+        beta=args.beta,
+        seed=args.seed,
+        progress=not args.no_progress,
+        **{name: value for name, value in overrides.items() if value is not None},
+    )
     print(
         f"learned from {stats['frames']} frames of {stats['episodes']} runs "
         f"({stats['learner_frames']} frames driven by the learner; {stats['successes']} "

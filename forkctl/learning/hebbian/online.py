@@ -4,14 +4,22 @@ while the learner drives part of the time and the teacher labels (learning while
 
 from __future__ import annotations
 
+import json
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from forkctl.interface import Policy, Vehicle
-from forkctl.learning.hebbian.policy import HebbianPolicy
+from forkctl.files import atomic_write
+from forkctl.interface import Policy, Vehicle, top_view_camera
+from forkctl.learning.hebbian.features import PalletPoseFeatures
+from forkctl.learning.hebbian.policy import HebbianConfig, HebbianPolicy
 from forkctl.rollout import EpisodeStep, MixedPolicy, run_episode
+
+POSE_DEFAULTS = {"gamma": 1e-5, "q": 1.0}
+"""A fresh pallet-pose learner's learning rate and power (the README's Hebbian section)."""
 
 
 def learn_online(
@@ -49,3 +57,47 @@ def learn_online(
         "episodes": len(episodes),
         "successes": successes,
     }
+
+
+def teach_round(
+    out: str | Path,
+    teacher: Policy,
+    vehicle: Vehicle,
+    episodes: Sequence[tuple],
+    variant: str = "solar",
+    features: str = "gist",
+    init: str | Path | None = None,
+    beta: float = 1.0,
+    seed: int = 0,
+    progress: bool = True,
+    **overrides,
+) -> dict:
+    """One round of ``forkctl learn-online``: a learner (fresh, of ``variant`` on
+    ``features`` with ``overrides`` of ``HebbianConfig``, or the one saved in ``init``)
+    taught on ``episodes`` by ``teacher`` on ``vehicle`` (``learn_online``), written to
+    ``out`` (``.npz``) with the round's counts beside it (``.json``). Interrupted, the
+    learner so far is kept in ``OUT.interrupted.npz``. Returns the counts."""
+    out = Path(out)
+    features = HebbianPolicy.load(init).config.features if init else features
+    camera = (
+        top_view_camera(vehicle, PalletPoseFeatures.resolution)
+        if features == "pallet-pose"
+        else None
+    )
+    if init:
+        learner = HebbianPolicy.load(init, camera=camera, **overrides)
+    else:
+        defaults = POSE_DEFAULTS if features == "pallet-pose" else {}
+        config = HebbianConfig(variant=variant, features=features, **{**defaults, **overrides})
+        learner = HebbianPolicy(config, camera=camera)
+    try:
+        stats = learn_online(learner, teacher, vehicle, episodes, progress, beta, seed)
+    except KeyboardInterrupt:  # keep what was learned, apart from the finished round
+        kept = out.with_suffix(".interrupted.npz")
+        learner.save(kept)
+        print(f"\ninterrupted: the learner so far is in {kept}", file=sys.stderr)
+        raise
+    out.parent.mkdir(parents=True, exist_ok=True)
+    learner.save(out)
+    atomic_write(out.with_suffix(".json"), json.dumps({"beta": beta, **stats}, indent=1) + "\n")
+    return stats
