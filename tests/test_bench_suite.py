@@ -207,3 +207,22 @@ def test_pool_workers_compute_on_one_thread_each():
 
     with process_pool(2) as pool:
         assert list(pool.map(_thread_counts, range(2))) == [(1, 1), (1, 1)]
+
+
+def test_a_damaged_shipped_file_is_refused_before_it_loads(tmp_path, monkeypatch):
+    import shutil
+
+    from forkctl.bench.registry import policy_factory
+    from forkctl.types import UserError
+
+    entry = forkctl.zoo.SHIPPED["qhebb"]
+    shutil.copy(entry.provenance_path, tmp_path / entry.provenance_path.name)
+    damaged = bytearray(entry.path.read_bytes())
+    damaged[len(damaged) // 2] ^= 0xFF
+    (tmp_path / entry.file).write_bytes(bytes(damaged))
+    monkeypatch.setattr(forkctl.zoo, "ZOO_DIR", tmp_path)
+    with pytest.raises(UserError, match="damaged or replaced"):
+        policy_factory("qhebb", announce=lambda _: None)
+    shutil.copy(entry.path.__class__(forkctl.zoo.__file__).parent / entry.file, tmp_path)
+    factory, checkpoint = policy_factory("qhebb", announce=lambda _: None)  # the real file
+    assert checkpoint == str(tmp_path / entry.file)

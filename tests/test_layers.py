@@ -46,7 +46,7 @@ ALLOWED = {
     "planning": BASE | {"kinematics", "world"},
     "data": BASE | {"kinematics", "world", "pool", "rollout", "sim"},
     "learning": BASE | {"kinematics", "world", "pool", "rollout", "sim", "data"},  # sim: camera
-    "zoo": {"files"},  # the shipped files, the rebuild's plan and its replay
+    "zoo": {"types", "files"},  # the shipped files, the rebuild's plan and its replay
     "bench": BASE | {"kinematics", "world", "pool", "rollout", "sim", "zoo"},  # policies by name
     # studies over the public protocols; learners and teachers by name only
     "experiments": BASE | {"kinematics", "world", "pool", "rollout", "sim"},

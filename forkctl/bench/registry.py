@@ -66,6 +66,7 @@ def policy_factory(
                 f"({SHIPPED[spec].path} is missing); pass --checkpoint FILE or run "
                 "forkctl zoo rebuild"
             )
+        found.verify()
         checkpoint = str(found.path)
         announce(f"{spec}: the shipped {found.file} ({found.summary}); see forkctl zoo show {spec}")
     if checkpoint is not None:

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from forkctl.files import sha256
+from forkctl.types import UserError
 
 ZOO_DIR = Path(__file__).resolve().parent
 """Where the shipped files lie (package data)."""
@@ -63,6 +64,18 @@ class Shipped:
             return json.loads(self.provenance_path.read_text())
         except FileNotFoundError:
             return {}
+
+    def verify(self) -> None:
+        """Check the file against the SHA-256 its provenance records: a ``UserError`` for a
+        file that is damaged or not the one shipped (nothing of it runs)."""
+        recorded = self.provenance().get("sha256")
+        if recorded is None:
+            raise UserError(f"the shipped {self.file} has no provenance to check it against")
+        if sha256(self.path) != recorded:
+            raise UserError(
+                f"the shipped {self.file} is damaged or replaced (its SHA-256 is not the one "
+                f"its provenance records); reinstall forkctl or run forkctl zoo rebuild"
+            )
 
 
 SHIPPED: dict[str, Shipped] = {
