@@ -14,7 +14,20 @@ from __future__ import annotations
 
 import importlib
 import sys
+import types
 from collections.abc import Callable, Mapping
+
+
+class _ExportsFirst(types.ModuleType):
+    """A package whose exported names win over its submodules of the same name: importing
+    ``forkctl.bench.evaluate`` (the module) binds the package's ``evaluate`` to the
+    function it exports, as an eager ``from .evaluate import evaluate`` would."""
+
+    def __setattr__(self, name: str, value: object) -> None:
+        exports = vars(self).get("_lazy_exports", {})
+        if isinstance(value, types.ModuleType) and exports.get(name) == value.__name__:
+            value = vars(value).get(name, value)
+        super().__setattr__(name, value)
 
 
 def lazy_exports(
@@ -36,4 +49,8 @@ def lazy_exports(
     def dir_() -> list[str]:
         return sorted(exports)
 
+    namespace = sys.modules.get(package)
+    if namespace is not None:
+        vars(namespace)["_lazy_exports"] = dict(exports)
+        namespace.__class__ = _ExportsFirst
     return getattr_, dir_

@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from forkctl.cli import main
-from forkctl.experiments.aisle import AisleLog, SupervisedDrive, Supervisor, phase_table, run_aisle
+from forkctl.experiments.aisle import (
+    AisleLog,
+    SupervisedDrive,
+    Supervisor,
+    format_table,
+    phase_table,
+    run_aisle,
+)
 from forkctl.experiments.aisle.teacher import PurePursuit
 from forkctl.experiments.aisle.truck import AisleTruck
 from forkctl.experiments.aisle.warehouse import (
@@ -313,3 +320,27 @@ def test_the_aisle_command_writes_its_report(tmp_path, capsys):
     assert "| demonstration |" in (out / "report.md").read_text()
     assert main(["aisle", "--learner", "nope", "--out", str(out)]) == 2
     assert "unknown learner 'nope'" in capsys.readouterr().err
+
+
+def test_table_ii_medians_count_the_learner_s_own_driving_apart():
+    """The paper's medians are over the intervals the learner drives; the supervisor's
+    takeovers (slow, on the line) would otherwise pull them towards the teacher's."""
+    from forkctl.experiments.aisle import AisleRun
+
+    teacher = np.array([False, False, True, True, True, False])
+    log = {
+        "time": np.arange(6) * 0.1,
+        "phase": np.zeros(6, int),
+        "teacher_drives": teacher,
+        "speed": np.array([1.0, 1.2, 0.5, 0.5, 0.5, 1.4]),
+        "deviation": np.array([0.3, 0.35, 0.05, 0.05, 0.05, 0.25]),
+        "intervention": np.array([False, False, True, False, False, False]),
+        "progress": np.linspace(0.0, 0.5, 6),
+    }
+    run = AisleRun("x", "feedback", (("autonomous", 0.6),), log, [], 10.0, {}, 0)
+    (row,) = phase_table(run)
+    assert row["median_speed"] == pytest.approx(0.75)  # all six steps
+    assert row["learner_median_speed"] == pytest.approx(1.2)  # the learner's three
+    assert row["learner_median_deviation"] == pytest.approx(0.3)
+    assert row["teacher_share"] == pytest.approx(0.5) and row["interventions"] == 1
+    assert "learner-only" in format_table(run) and "| 50 % |" in format_table(run)

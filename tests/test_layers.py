@@ -135,3 +135,10 @@ def test_no_function_is_longer_than_a_screenful_or_two():
                 if lines > 120:
                     long.append(f"{path.relative_to(PACKAGE)}:{node.lineno} {node.name}: {lines}")
     assert not long, "\n".join(long)
+
+
+def test_a_package_name_that_is_also_a_module_is_the_exported_object():
+    import forkctl.bench.suite  # noqa: F401  (imports the module forkctl.bench.evaluate)
+    from forkctl.bench import evaluate
+
+    assert callable(evaluate) and evaluate.__module__ == "forkctl.bench.evaluate"

@@ -20,20 +20,28 @@ if TYPE_CHECKING:  # the record it reads (the protocol does not need the report)
     from forkctl.experiments.aisle.protocol import AisleRun
 
 
+def _median(values: np.ndarray) -> float:
+    return float(np.median(values)) if len(values) else math.nan
+
+
 def window_summary(run: AisleRun, start: float, end: float) -> dict:
-    """Over ``start ≤ t < end`` (s): median speed and deviation, laps, interventions (and
-    per lap) and the teacher's share of the driving."""
+    """Over ``start ≤ t < end`` (s): median speed and deviation over the whole window and,
+    as the paper's Table II has them, over the steps the learner drove itself; laps,
+    interventions (and per lap) and the teacher's share of the driving."""
     log = run.log
     t = log["time"]
     rows = (t >= start) & (t < end)
+    own = rows & ~np.asarray(log["teacher_drives"], bool)
     progress = log["progress"][rows]
     laps = (progress[-1] - progress[0]) / run.lap_length if rows.any() else 0.0
     interventions = int(log["intervention"][rows].sum())
     return {
         "from_s": start,
         "to_s": end,
-        "median_speed": float(np.median(log["speed"][rows])) if rows.any() else math.nan,
-        "median_deviation": float(np.median(log["deviation"][rows])) if rows.any() else math.nan,
+        "median_speed": _median(log["speed"][rows]),
+        "median_deviation": _median(log["deviation"][rows]),
+        "learner_median_speed": _median(log["speed"][own]),
+        "learner_median_deviation": _median(log["deviation"][own]),
         "laps": float(laps),
         "interventions": interventions,
         "interventions_per_lap": interventions / laps if laps > 0 else math.nan,
@@ -92,15 +100,20 @@ def turn_summary(run: AisleRun) -> dict | None:
 
 
 def format_table(run: AisleRun) -> str:
-    """Table II as markdown."""
+    """Table II as markdown: per phase the medians over the whole phase and over the
+    learner's own driving, the teacher's share, laps and interventions."""
     lines = [
-        "| phase | time (s) | median speed (m/s) | median deviation (m) | laps | interventions |",
-        "|---|---|---:|---:|---:|---:|",
+        "| phase | time (s) | median speed (m/s) | median deviation (m) "
+        "| learner-only speed (m/s) | learner-only deviation (m) | teacher share "
+        "| laps | interventions |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in phase_table(run):
         lines.append(
-            f"| {row['phase']} | {row['from_s']:.0f}–{row['to_s']:.0f} | {row['median_speed']:.3f} "
-            f"| {row['median_deviation']:.3f} | {row['laps']:.2f} | {row['interventions']} |"
+            f"| {row['phase']} | {row['from_s']:.0f}–{row['to_s']:.0f} "
+            f"| {row['median_speed']:.3f} | {row['median_deviation']:.3f} "
+            f"| {row['learner_median_speed']:.3f} | {row['learner_median_deviation']:.3f} "
+            f"| {100 * row['teacher_share']:.0f} % | {row['laps']:.2f} | {row['interventions']} |"
         )
     return "\n".join(lines)
 
