@@ -99,6 +99,10 @@ def turn_summary(run: AisleRun) -> dict | None:
     return summary
 
 
+def _cell(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.3f}"
+
+
 def format_table(run: AisleRun) -> str:
     """Table II as markdown: per phase the medians over the whole phase and over the
     learner's own driving, the teacher's share, laps and interventions."""
@@ -112,7 +116,7 @@ def format_table(run: AisleRun) -> str:
         lines.append(
             f"| {row['phase']} | {row['from_s']:.0f}–{row['to_s']:.0f} "
             f"| {row['median_speed']:.3f} | {row['median_deviation']:.3f} "
-            f"| {row['learner_median_speed']:.3f} | {row['learner_median_deviation']:.3f} "
+            f"| {_cell(row['learner_median_speed'])} | {_cell(row['learner_median_deviation'])} "
             f"| {100 * row['teacher_share']:.0f} % | {row['laps']:.2f} | {row['interventions']} |"
         )
     return "\n".join(lines)
