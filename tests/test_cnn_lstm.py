@@ -134,7 +134,7 @@ def test_train_workers_drive_the_validation_rollouts_as_this_process_does(
 ):
     import csv
 
-    import forkctl.learning.cnn_lstm.train as training
+    import forkctl.learning.cnn_lstm.fit as training  # where the commands build rollouts
     from forkctl.cli import main
 
     pools = []  # the executor each command's rollouts were given
