@@ -344,3 +344,60 @@ def test_table_ii_medians_count_the_learner_s_own_driving_apart():
     assert row["learner_median_deviation"] == pytest.approx(0.3)
     assert row["teacher_share"] == pytest.approx(0.5) and row["interventions"] == 1
     assert "learner-only" in format_table(run) and "| 50 % |" in format_table(run)
+
+
+def test_a_noisy_teacher_drives_noisily_and_teaches_its_own_command(layout):
+    class Recorder(_VeersLeft):
+        def __init__(self):
+            super().__init__()
+            self.taught_commands = []
+
+        def learn(self, observation, command):
+            self.taught_commands.append(command)
+
+    from forkctl.rollout import NoisyPolicy
+
+    route = CycleRoute(layout, LAP)
+    nav = Navigator(layout, route, route.start)
+    sim = AisleTruck(layout=layout, render=False, noise=False, duration=8.0)
+    learner = Recorder()
+    teacher = NoisyPolicy(PurePursuit(nav), 0.2, np.random.default_rng(0))
+    drive = SupervisedDrive(
+        learner, teacher, nav, [("demonstration", 8.0)], Supervisor(), sim.control_period
+    )
+    executed = []
+    episode = Episode(
+        drive, sim, nav.start_pose, seed=0, on_step=[lambda s: executed.append(s.command)]
+    )
+    while not episode.done:
+        episode.step()
+    executed = [(c.speed, c.steer) for c in executed]
+    taught = [(c.speed, c.steer) for c in learner.taught_commands]
+    assert len(taught) == len(executed) == 80
+    assert taught != executed  # the truck drove the noisy commands ...
+    clean = [(teacher.label.speed, teacher.label.steer)]
+    assert taught[-1] == clean[0]  # ... the learner learnt the teacher's own
+
+
+def test_sharpness_weighting_lets_the_channels_that_tell_modes_apart_decide():
+    from forkctl.learning.hebbian.qhebb import QHebb
+
+    learner = QHebb(2, 3, gamma=1.0, q=1.0)
+    # input 0 (shared by every view) has seen both outputs, input 1 only output 1
+    learner.linkage = np.array([[1.0, 0.0, 0.0], [1.0, 0.3, 0.0]])
+    x = np.array([1.0, 1.0, 0.0])
+    plain = learner.predict(x)
+    weighted = learner.predict(x, "sharpness")
+    assert plain[1] / plain[0] == pytest.approx(1.3)  # the shared channel dominates
+    assert weighted[0] == pytest.approx(0.0) and weighted[1] > 0  # it has no say now
+    with pytest.raises(ValueError, match="weighting"):
+        learner.predict(x, "loudest")
+
+
+def test_the_aisle_command_passes_learner_options_and_names_a_bad_one(tmp_path, capsys):
+    argv = ["aisle", "--learner", "qhebb", "--phases", "demonstration:2", "--no-progress"]
+    assert main([*argv, "--set", "vote_weighting=sharpness", "--out", str(tmp_path / "a")]) == 0
+    settings = json.loads((tmp_path / "a" / "qhebb" / "run.json").read_text())["settings"]
+    assert settings["learner_config"]["vote_weighting"] == "sharpness"
+    assert main([*argv, "--set", "colour=blue", "--out", str(tmp_path / "b")]) == 2
+    assert "aisle learner 'qhebb'" in capsys.readouterr().err

@@ -64,8 +64,40 @@ def add_aisle(commands, name: str, help: str) -> None:
         default=0.35,
         help="the teacher's set speed, normalized (default 0.35: 0.56 m/s)",
     )
+    parser.add_argument(
+        "--teacher-noise",
+        type=number(float, 0.0, 1.0),
+        default=0.0,
+        metavar="STD",
+        help="DART noise on the teacher's steer (half on speed) while the learner learns "
+        "its own command: corrections both ways (default 0: none)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a learner option (e.g. vote_weighting=sharpness, q=16); repeatable",
+    )
     parser.add_argument("--seed", type=SEED, default=0)
     parser.set_defaults(run=run_aisle)
+
+
+def _learner_options(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items as learner options (numbers where they parse as one)."""
+    found = {}
+    for item in items:
+        key, named, text = item.partition("=")
+        if not named or not key.isidentifier():
+            raise UserError(f"--set takes KEY=VALUE, got {item!r}")
+        try:
+            found[key] = int(text)
+        except ValueError:
+            try:
+                found[key] = float(text)
+            except ValueError:
+                found[key] = text
+    return found
 
 
 def run_aisle(args: argparse.Namespace) -> None:
@@ -88,6 +120,7 @@ def run_aisle(args: argparse.Namespace) -> None:
     VEHICLES.resolve(args.vehicle)  # an unknown vehicle fails before the work
     out = Path(args.out)
     options.writable(out / "report.md", what="report")
+    options_set = _learner_options(args.set)
     report = StudyReport(out, args.experiment, ["forkctl", *args.argv])
     for name in learners:
         run = run_aisle(
@@ -96,6 +129,8 @@ def run_aisle(args: argparse.Namespace) -> None:
             phases=args.phases,
             vehicle=args.vehicle,
             teacher_speed=args.teacher_speed,
+            teacher_noise=args.teacher_noise,
+            learner_options=options_set,
             seed=args.seed,
             progress=not args.no_progress,
         )

@@ -49,7 +49,8 @@ from forkctl.experiments.aisle.warehouse import (
     default_warehouse,
 )
 from forkctl.registry import Registry
-from forkctl.rollout import Episode
+from forkctl.rollout import Episode, NoisyPolicy
+from forkctl.types import UserError
 
 LEARNERS = Registry(
     "aisle learner",
@@ -124,11 +125,15 @@ def run_aisle(
     calibration_views: int = 300,
     progress: bool = True,
     teacher_options: dict | None = None,
+    teacher_noise: float = 0.0,
 ) -> AisleRun:
     """Run one protocol (``EXPERIMENTS[experiment]`` unless ``phases`` are given) with a
     fresh ``learner`` (a ``LEARNERS`` name) on ``vehicle``. ``learner_options``
     and ``teacher_options`` go to their factories (e.g. ``{"gamma": 0.001}``,
-    ``{"lookahead": 0.8}``)."""
+    ``{"lookahead": 0.8}``). ``teacher_noise`` > 0 drives the teacher's commands with DART
+    noise of that standard deviation on steer (half on speed, correlated over steps,
+    ``NoisyPolicy``) while the learner learns the teacher's own command: the
+    demonstration then shows corrections both ways, as a human's does."""
     phases = tuple(phases or EXPERIMENTS[experiment])
     for name, duration in phases:
         if name not in PHASES:
@@ -147,10 +152,15 @@ def run_aisle(
     total = float(sum(d for _, d in phases))
     sim = AisleTruck(vehicle, layout=layout, duration=total)
     options = dict(learner_options or {})
-    student = LEARNERS.resolve(learner)(**options)
+    try:
+        student = LEARNERS.resolve(learner)(**options)
+    except (TypeError, ValueError) as error:  # an option the learner does not take
+        raise UserError(f"aisle learner {learner!r}: {error}") from None
     student.progress = progress
     student.calibrate(sim.random_views(calibration_views, seed=seed))  # the input coding's ranges
     guide = TEACHERS.resolve(teacher)(navigator, speed=teacher_speed, **dict(teacher_options or {}))
+    if teacher_noise:
+        guide = NoisyPolicy(guide, teacher_noise, np.random.default_rng([seed, 0xDA27]))
     drive = SupervisedDrive(student, guide, navigator, phases, supervisor, sim.control_period)
     episode = Episode(drive, sim, navigator.start_pose, seed)
     steps = int(round(total / sim.control_period))
@@ -168,6 +178,7 @@ def run_aisle(
         "teacher": teacher,
         "teacher_speed": teacher_speed,
         "teacher_options": dict(teacher_options or {}),
+        "teacher_noise": teacher_noise,
         "supervisor": asdict(supervisor),
         "seed": seed,
         "learner_options": options,

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from forkctl.experiments.aisle.warehouse import NavigationState, Navigator
-from forkctl.interface import OnlineLearner, Policy
+from forkctl.interface import OnlineLearner, Policy, capability
 from forkctl.types import Command, Observation
 
 _OPPOSITE = {"left": "right", "right": "left", "straight": "left"}
@@ -198,7 +198,8 @@ class SupervisedDrive:
         reward, self_feedback = 0.0, False
         if teacher_drives:
             command = self.teacher.act(observation)
-            self.learner.learn(blind, command)
+            label = capability(self.teacher, "label")  # a noisy teacher's own command
+            self.learner.learn(blind, command if label is None else label)
         else:
             self.learner.turn_prior = self._prior(phase, state)
             before = self.learner.feedback_steps

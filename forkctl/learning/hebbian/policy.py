@@ -177,6 +177,9 @@ class HebbianConfig:
         steer_range: the largest steer the 8 steer channels cover (1: full lock); a task
             that never steers harder gives its channels the finer spacing (the aisle
             protocol: 0.8), so that straight and turning are separate modes.
+        vote_weighting: ``none`` (every input channel votes with its value) or
+            ``sharpness`` (weighted by how concentrated its learnt output distribution
+            is, ``QHebb.predict``).
     """
 
     variant: str = "solar"
@@ -193,8 +196,14 @@ class HebbianConfig:
     prior_weight: float = 0.5
     punish_strength: float = 0.5
     steer_range: float = 1.0
+    vote_weighting: str = "none"
 
     def __post_init__(self) -> None:
+        if self.vote_weighting not in ("none", "sharpness"):
+            raise ValueError(
+                "HebbianConfig.vote_weighting must be 'none' or 'sharpness', "
+                f"got {self.vote_weighting!r}"
+            )
         if self.variant not in ("qhebb", "solar"):
             raise ValueError(
                 f"HebbianConfig.variant must be 'qhebb' or 'solar', got {self.variant!r}"
@@ -247,7 +256,7 @@ class HebbianPolicy(OnlineLearner):
 
     def act(self, observation: Observation) -> Command:
         x = self.features.encode(observation.image, observation.twist)
-        y = self.learner.predict(x)
+        y = self.learner.predict(x, self.config.vote_weighting)
         if self.config.variant == "solar" and self.config.speed_bias:
             grid = y.reshape(self.outputs.speed.n_channels, -1)
             y = self.outputs.speed.shift(grid.T, self.config.speed_bias).T.ravel()

@@ -95,9 +95,25 @@ class QHebb:
         self._matrix, self._scale = value.copy(), 1.0
         flush_subnormal(self._matrix)
 
-    def predict(self, x: np.ndarray | SparseVector) -> np.ndarray:
-        """``y = C x``, ``(n_outputs,)``."""
+    def predict(self, x: np.ndarray | SparseVector, weighting: str = "none") -> np.ndarray:
+        """``y = C x``, ``(n_outputs,)``.
+
+        ``weighting="sharpness"`` weights each input channel's vote by how concentrated
+        its learnt output distribution (its column of ``C``) is: ``(Σp² − 1/n)/(1 − 1/n)``
+        for the column normalized to ``p`` over the ``n`` outputs, 0 for a channel that
+        votes for every output alike (one that has seen every command: straight and
+        turning frames share most of their features) and 1 for one that votes for a
+        single output. The modes then come from the channels that tell them apart
+        instead of from the majority of the features.
+        """
         indices, values = as_sparse(x)
+        if weighting == "sharpness":
+            columns = self._matrix[:, indices].astype(np.float64)
+            return self._scale * (columns @ (values * _sharpness(columns)))
+        if weighting != "none":
+            raise ValueError(
+                f"QHebb.predict: weighting must be 'none' or 'sharpness', got {weighting!r}"
+            )
         if len(indices) * 20 > self._matrix.shape[1]:  # dense mat-vec beats a column gather
             dense = np.zeros(self._matrix.shape[1], dtype=self._matrix.dtype)
             dense[indices] = values
@@ -181,6 +197,16 @@ FLUSH_BELOW = 1e-30
 """Linkage entries smaller than this are set to zero: long-forgotten connections would
 otherwise decay into subnormal floats, on which a matrix-vector product slows down by
 orders of magnitude."""
+
+
+def _sharpness(columns: np.ndarray) -> np.ndarray:
+    """Each column's concentration over the outputs, in [0, 1] (``QHebb.predict``)."""
+    n = columns.shape[0]
+    total = columns.sum(axis=0)
+    squares = np.einsum("ij,ij->j", columns, columns)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        participation = np.where(total > 0, squares / (total * total), 1.0 / n)
+    return np.clip((participation - 1.0 / n) / (1.0 - 1.0 / n), 0.0, 1.0)
 
 
 def flush_subnormal(matrix: np.ndarray) -> None:
