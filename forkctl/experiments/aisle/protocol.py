@@ -130,10 +130,11 @@ def run_aisle(
     """Run one protocol (``EXPERIMENTS[experiment]`` unless ``phases`` are given) with a
     fresh ``learner`` (a ``LEARNERS`` name) on ``vehicle``. ``learner_options``
     and ``teacher_options`` go to their factories (e.g. ``{"gamma": 0.001}``,
-    ``{"lookahead": 0.8}``). ``teacher_noise`` > 0 drives the teacher's commands with DART
-    noise of that standard deviation on steer (half on speed, correlated over steps,
-    ``NoisyPolicy``) while the learner learns the teacher's own command: the
-    demonstration then shows corrections both ways, as a human's does."""
+    ``{"lookahead": 0.8}``). ``teacher_noise`` > 0 drives the demonstration with DART
+    noise of that standard deviation on the teacher's steer (half on speed, correlated
+    over steps, ``NoisyPolicy``) while the learner learns the teacher's own command: the
+    demonstration then shows corrections both ways, as a human's does. The supervisor's
+    takeovers are driven without it."""
     phases = tuple(phases or EXPERIMENTS[experiment])
     for name, duration in phases:
         if name not in PHASES:

@@ -199,7 +199,12 @@ class SupervisedDrive:
         if teacher_drives:
             command = self.teacher.act(observation)
             label = capability(self.teacher, "label")  # a noisy teacher's own command
-            self.learner.learn(blind, command if label is None else label)
+            if label is not None:
+                self.learner.learn(blind, label)
+                if not phase.demonstration:  # a takeover recovers: driven without noise
+                    command = label
+            else:
+                self.learner.learn(blind, command)
         else:
             self.learner.turn_prior = self._prior(phase, state)
             before = self.learner.feedback_steps
