@@ -21,6 +21,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from forkctl.types import UserError
+
 
 def temporary_beside(path: str | Path) -> Path:
     """A name for a temporary file beside ``path`` that no other writer uses (this
@@ -69,8 +71,6 @@ def sha256(path: str | Path) -> str:
 def one_line(error: BaseException, kind: bool = False) -> str:
     """An error as one line: an ``OSError`` as 'what: file', others by their message (with
     ``kind``: 'TypeName: its message's first line', for a report of what failed)."""
-    from forkctl.types import UserError
-
     if kind:
         text = str(error).strip().splitlines()
         return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")

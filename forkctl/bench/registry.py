@@ -125,11 +125,24 @@ def policy_for(
     >>> ready.checkpoint is None, type(ready.vehicle()).__name__
     (True, 'KinematicSim')
     """
-    from forkctl.sim.registry import vehicle_factory
-
     factory, checkpoint = policy_factory(spec, checkpoint, announce=announce)
     if check and checkpoint is not None:
         factory()
+    return ready_to_drive(factory, checkpoint, vehicle, noise, render)
+
+
+def ready_to_drive(
+    factory: Callable[..., object],
+    checkpoint: str | None,
+    vehicle: str = "kinematic",
+    noise: bool = True,
+    render: bool = True,
+) -> ReadyPolicy:
+    """The second half of ``policy_for``, for a ``factory`` that ``policy_factory`` gave:
+    the ``vehicle`` factory (rendering only where ``render`` and the policy reads images)
+    and the policy's camera bound where it takes one."""
+    from forkctl.sim.registry import vehicle_factory
+
     render = render and bool(capability(factory, "uses_image"))
     vehicles = vehicle_factory(vehicle, noise=noise, render=render)
     if render:

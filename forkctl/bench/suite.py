@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 
 from forkctl.bench.evaluate import EvaluationResult, _run_situations, situation_tasks
 from forkctl.bench.paper import PAPER_CNN_LSTM, paper_success_rate
-from forkctl.bench.registry import ReadyPolicy, policy_for
+from forkctl.bench.registry import policy_factory, ready_to_drive
 from forkctl.files import atomic_write, one_line
 from forkctl.interface import uses_privileged
 from forkctl.pool import process_pool, run_batches, stop_executor
@@ -387,8 +387,8 @@ def _run_pairs(
                 key = f"{policy_name}@{vehicle_name}"
                 saved = cells_dir / f"{key}.json" if cells_dir is not None else None
                 try:
-                    ready = policy_for(
-                        policy_name, checkpoints.get(policy_name), vehicle_name, announce=announce
+                    factory, checkpoint = policy_factory(
+                        policy_name, checkpoints.get(policy_name), announce=announce
                     )
                 except (ValueError, LookupError, OSError, ImportError) as error:
                     bench.failures[key] = one_line(error, kind=True)
@@ -399,7 +399,7 @@ def _run_pairs(
                     document = json.loads(saved.read_text())
                     if (
                         document.get("config") == config
-                        and document.get("checkpoint") == ready.checkpoint
+                        and document.get("checkpoint") == checkpoint
                     ):
                         bench.cells.append(BenchCell.from_dict(document))
                         announce(f"{key}: finished in an earlier run, read from {saved}")
@@ -409,7 +409,8 @@ def _run_pairs(
                     cell = _run_cell(
                         policy_name,
                         vehicle_name,
-                        ready,
+                        factory,
+                        checkpoint,
                         sets,
                         attempts,
                         executor,
@@ -430,14 +431,16 @@ def _run_pairs(
 def _run_cell(
     policy_name: str,
     vehicle_name: str,
-    ready: ReadyPolicy,
+    factory: Callable[..., object],
+    checkpoint: str | None,
     sets: Mapping[str, Sequence[Situation]],
     attempts: int,
     executor: Executor | None,
     bar: tqdm,
     rate_steps: int,
 ) -> BenchCell:
-    factory, vehicle, checkpoint = ready.factory, ready.vehicle, ready.checkpoint
+    ready = ready_to_drive(factory, checkpoint, vehicle_name)  # only for a pair that runs
+    factory, vehicle = ready.factory, ready.vehicle
     start = time.perf_counter()
     rate = inference_rate(factory, vehicle, rate_steps) if rate_steps else None
     bar.set_postfix_str(f"{policy_name} on {vehicle_name}")

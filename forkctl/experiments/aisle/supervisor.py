@@ -199,12 +199,9 @@ class SupervisedDrive:
         if teacher_drives:
             command = self.teacher.act(observation)
             label = capability(self.teacher, "label")  # a noisy teacher's own command
-            if label is not None:
-                self.learner.learn(blind, label)
-                if not phase.demonstration:  # a takeover recovers: driven without noise
-                    command = label
-            else:
-                self.learner.learn(blind, command)
+            self.learner.learn(blind, command if label is None else label)
+            if label is not None and not phase.demonstration:
+                command = label  # a takeover recovers: driven without noise
         else:
             self.learner.turn_prior = self._prior(phase, state)
             before = self.learner.feedback_steps
@@ -237,6 +234,8 @@ class SupervisedDrive:
 
     @staticmethod
     def _prior(phase: Phase, state: NavigationState) -> str | None:
-        if phase.turn_prior is None or state.turn_command is not None:
-            return state.turn_command if phase.turn_prior else None
-        return _OPPOSITE[state.piece.turn] if phase.turn_prior == "opposite" else None
+        if phase.turn_prior is None:
+            return None
+        if state.turn_command is not None or phase.turn_prior == "route":
+            return state.turn_command
+        return _OPPOSITE[state.piece.turn]  # the control: against the coming corner

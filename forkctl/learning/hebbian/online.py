@@ -78,7 +78,7 @@ def teach_round(
     ``out`` (``.npz``) with the round's counts beside it (``.json``). Interrupted, the
     learner so far is kept in ``OUT.interrupted.npz``. Returns the counts."""
     out = Path(out)
-    features = HebbianPolicy.load(init).config.features if init else features
+    features = HebbianPolicy.stored_config(init).features if init else features
     camera = (
         top_view_camera(vehicle, PalletPoseFeatures.resolution)
         if features == "pallet-pose"

@@ -363,6 +363,12 @@ class HebbianPolicy(OnlineLearner):
         )
         return policy
 
+    @staticmethod
+    def stored_config(path: str | Path) -> HebbianConfig:
+        """The configuration saved in a learner file (read as ``load`` reads it, without
+        building the policy)."""
+        return HebbianConfig(**_read_learner_file(Path(path))[0])
+
 
 def _read_learner_file(path: Path) -> tuple[dict, np.ndarray, int]:
     """``(config, linkage, updates)`` of a learner file, from the per-process cache when the
