@@ -50,39 +50,62 @@ class BusyError(UserError):
     """Another process is writing the same output now."""
 
 
-def lock_path(target: str | Path) -> Path:
-    """The lock file of an output ``target`` (a file or a folder): ``.NAME.lock`` beside
-    it, so that it outlives the target's replacement; it lies there while a writer
-    holds it."""
+LOCK_NAME = ".forkctl.lock"
+
+
+def lock_path(target: str | Path, folder: bool = False) -> Path:
+    """The lock file of an output ``target``: inside it (``.forkctl.lock``) when the
+    target is a folder, so that nothing is written outside the folder the user named;
+    ``.NAME.lock`` beside it when it is a file. It lies there while a writer holds it."""
     target = Path(target)
-    return target.with_name(f".{target.name}.lock")
+    return target / LOCK_NAME if folder else target.with_name(f".{target.name}.lock")
+
+
+def own_entries(folder: Path) -> set[str]:
+    """The names in ``folder`` that forkctl put there while writing it: its lock and its
+    hidden ``.partial``/``.replaced`` staging entries (not the user's files)."""
+    return {
+        entry.name
+        for entry in folder.iterdir()
+        if entry.name == LOCK_NAME
+        or (entry.name.startswith(".") and entry.name.endswith((".partial", ".replaced")))
+    }
+
+
+def user_entries(folder: Path) -> list[Path]:
+    """The entries of ``folder`` other than forkctl's own (``own_entries``), sorted."""
+    own = own_entries(folder)
+    return sorted(entry for entry in folder.iterdir() if entry.name not in own)
 
 
 @contextlib.contextmanager
-def holding(target: str | Path, what: str) -> Iterator[None]:
+def holding(target: str | Path, what: str, folder: bool = False) -> Iterator[None]:
     """Hold ``target``'s lock (``lock_path``) while the block writes it: a second writer
     of the same output is refused at once with a ``BusyError`` naming it. The lock is
     the kernel's (``flock``): it dies with its process, ``kill -9`` included, so a
     crashed writer never blocks the next one, and the lock file is removed when the
-    block ends. A target or a lock file that is a symbolic link is refused, never
-    followed. Without ``fcntl`` (not POSIX) the block runs unlocked."""
+    block ends. A ``folder`` target is created if missing (and removed again if the block
+    left it empty) and holds its own lock. A target or a lock file that is a symbolic
+    link is refused, never followed. Without ``fcntl`` (not POSIX) the block runs
+    unlocked."""
     try:
         import fcntl
     except ImportError:  # not POSIX: no locks
         yield
         return
-    if Path(target).is_symlink():
+    target = Path(target)
+    if target.is_symlink():
         raise UserError(
             f"{target} is a symbolic link; forkctl writes through none: name the place itself"
         )
-    lock = lock_path(target)
-    folder = lock.parent
-    if folder.exists() and not folder.is_dir():
-        raise UserError(f"cannot write {target}: {folder} is not a folder")
+    lock = lock_path(target, folder)
+    created = folder and not target.exists()
+    if lock.parent.exists() and not lock.parent.is_dir():
+        raise UserError(f"cannot write {target}: {lock.parent} is not a folder")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        lock.parent.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise UserError(f"cannot write {target}: {error.strerror} ({folder})") from None
+        raise UserError(f"cannot write {target}: {error.strerror} ({lock.parent})") from None
     flags = os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | getattr(os, "O_NOFOLLOW", 0)  # POSIX only
     while True:
         try:
@@ -95,6 +118,9 @@ def holding(target: str | Path, what: str) -> Iterator[None]:
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(descriptor)
+            if created:
+                with contextlib.suppress(OSError):
+                    target.rmdir()
             raise BusyError(
                 f"{target}: another forkctl is writing this {what} now; wait for it to "
                 "finish or choose another --out"
@@ -112,6 +138,9 @@ def holding(target: str | Path, what: str) -> Iterator[None]:
         with contextlib.suppress(OSError):
             os.unlink(lock)  # while still held: a waiting writer then locks a fresh file
         os.close(descriptor)
+        if created:
+            with contextlib.suppress(OSError):  # only if empty: nothing was written
+                target.rmdir()
 
 
 def atomic_write(path: str | Path, data: str | bytes) -> Path:
@@ -124,6 +153,15 @@ def atomic_write(path: str | Path, data: str | bytes) -> Path:
             stream.write(payload)
             stream.flush()
             os.fsync(stream.fileno())
+    return path
+
+
+def save_figure(figure, path: str | Path, **savefig) -> Path:
+    """Write a matplotlib ``figure`` to ``path`` whole or not at all (``replacing``), in
+    the format its suffix names; ``savefig``'s options pass through. The path."""
+    path = Path(path)
+    with replacing(path) as partial:
+        figure.savefig(partial, format=path.suffix.lstrip(".").lower() or None, **savefig)
     return path
 
 

@@ -438,6 +438,92 @@ def test_8_a_run_path_outside_the_dataset_is_an_error_naming_the_entry(tmp_path,
     _one_line_error(capsys, main(["cache", str(tmp_path / "ds")]), "points outside")
 
 
+# Every write, rename and removal of this process, while a test records them (Python's
+# audit events: they see the standard library's calls, which forkctl's own writes are).
+_WRITES: list[tuple[str, str]] | None = None
+_WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+_WRITE_EVENTS = ("os.rename", "os.remove", "os.mkdir", "os.rmdir", "os.symlink", "os.link")
+_WRITE_EVENTS += ("shutil.rmtree", "os.truncate", "os.chmod", "os.utime")
+
+
+def _record_writes(event, args):
+    if _WRITES is None:
+        return
+    if event == "open":
+        path, mode, flags = args
+        writes = any(c in mode for c in "wax+") if isinstance(mode, str) else flags & _WRITE_FLAGS
+        if writes and isinstance(path, str | bytes | os.PathLike):
+            _WRITES.append((event, os.fsdecode(path)))
+    elif event in _WRITE_EVENTS and isinstance(args[0], str | bytes | os.PathLike):
+        _WRITES.append((event, os.fsdecode(args[0])))
+        if event == "os.rename":
+            _WRITES.append((event, os.fsdecode(args[1])))
+
+
+sys.addaudithook(_record_writes)
+
+CONFINED = {  # command: its argv, and the places it names (inputs under {in})
+    "demos": (["demos", "--grid", "domain", "--samples", "1", "--out", "{out}/ds",
+               "--workers", "0"], ["ds"]),
+    "cache": (["cache", "{out}/ds"], ["ds"]),
+    "train": (["train", "{out}/ds", "--out", "{out}/t", "--epochs", "1", "--rollouts", "0"],
+              ["ds", "t"]),
+    "export lerobot": (["export", "{in}/ds", "--format", "lerobot", "--out", "{out}/lr"],
+                       ["lr"]),
+    "export robomimic": (["export", "{in}/ds", "--format", "robomimic", "--out", "{out}/rm"],
+                         ["rm"]),
+    "export-onnx": (["export-onnx", "{ckpt}", "{out}/m.onnx"], ["."]),  # a file: its folder
+    "learn-online": (["learn-online", "--grid", "domain", "--samples", "1", "--attempts", "1",
+                      "--out", "{out}/x.npz"], ["."]),
+    "eval": (["eval", "--policy", "stop", "--grid", "domain", "--samples", "1", "--attempts",
+              "1", "--json", "{out}/r.json", "--figure", "{out}/f.png", "--workers", "0"],
+             ["."]),
+    "bench": (["bench", "--policy", "stop", "--vehicle", "kinematic", "--attempts", "1",
+               "--subsample", "20", "--out", "{out}/b", "--workers", "0"], ["b"]),
+    "import-bag": (["import-bag", "{bag}", "--out", "{out}/ib", "--odometry",
+                    "/ins/odometry", "--command-from-twist"], ["ib"]),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("command", list(CONFINED))
+def test_8_a_command_writes_renames_and_removes_only_inside_the_places_it_was_given(
+    tmp_path, monkeypatch, capsys, command
+):
+    global _WRITES
+    import tempfile
+
+    import forkctl.zoo
+
+    inputs, outputs, scratch = tmp_path / "in", tmp_path / "out", tmp_path / "scratch"
+    _small_dataset(inputs / "ds")
+    if command in ("cache", "train"):  # a dataset given as input is also theirs to cache in
+        _small_dataset(outputs / "ds")
+    scratch.mkdir()
+    outputs.mkdir(exist_ok=True)  # where the user points; what lies in it is named below
+    monkeypatch.setenv("FORKCTL_CACHE", str(tmp_path / "solver-cache"))
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # libraries' scratch files
+    bag = ROOT / "tests" / "data" / "realbags" / "autoware-ins-odometry"
+    ckpt = forkctl.zoo.SHIPPED["cnn-mlp"].path
+    argv, named = CONFINED[command]
+    argv = [a.format(**{"in": inputs, "out": outputs, "ckpt": ckpt, "bag": bag}) for a in argv]
+    _WRITES = []
+    try:
+        quiet = [] if command in ("export-onnx", "import-bag") else ["--no-progress"]
+        code = main([*argv, *quiet])
+    finally:
+        writes, _WRITES = _WRITES, None
+    assert code == 0, capsys.readouterr().err
+    allowed = [outputs / n for n in named] + [tmp_path / "solver-cache", scratch]
+    outside = {
+        (event, path)
+        for event, path in writes
+        if not any(Path(os.path.abspath(path)).is_relative_to(root) for root in allowed)
+        and not path.startswith("/dev/")
+    }
+    assert not outside, sorted(outside)
+    assert any(Path(os.path.abspath(p)).is_relative_to(outputs) for _, p in writes)
+
+
 # -- 9. results are neither lost nor overwritten -----------------------------------------------
 
 
@@ -510,6 +596,30 @@ def test_9_learn_online_and_train_refuse_to_overwrite_or_write_nowhere(tmp_path,
 
 
 # -- 10. no half states ------------------------------------------------------------------------
+
+
+def test_10_a_figure_that_fails_half_written_leaves_nothing_under_its_name(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from forkctl.files import save_figure
+
+    figure, axis = plt.subplots()
+    axis.plot([0, 1], [0, 1])
+    earlier = tmp_path / "f.png"
+    earlier.write_bytes(b"earlier")
+
+    def interrupted(path, **kwargs):
+        Path(path).write_bytes(b"half a PNG")
+        raise KeyboardInterrupt
+
+    figure.savefig = interrupted  # the instance's, over the class's
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(figure, earlier, dpi=50)
+    assert earlier.read_bytes() == b"earlier" and sorted(tmp_path.iterdir()) == [earlier]
+    del figure.savefig
+    save_figure(figure, tmp_path / "g.svg")  # the format is the suffix's, not .partial's
+    assert (tmp_path / "g.svg").read_text().lstrip().startswith("<?xml")
+    plt.close(figure)
 
 
 def test_10_a_reset_that_fails_leaves_the_vehicle_as_it_was():
@@ -1013,10 +1123,19 @@ def test_8_a_second_writer_of_a_run_folder_is_refused_at_start(tmp_path, capsys,
     ckpt = str(forkctl.zoo.SHIPPED["cnn-mlp"].path)
     out = tmp_path / "out"
     argv = [a.format(ds=tmp_path / "ds", out=out, ckpt=ckpt) for a in argv]
-    with holding(out, what):  # another forkctl writing the same output now
+    folder = argv[0] in ("train", "dagger", "export")  # a run folder holds its own lock
+    with holding(out, what, folder=folder):  # another forkctl writing the same output now
         code = main([*argv, "--no-progress"] if argv[0] != "export-onnx" else argv)
-    _one_line_error(capsys, code, f"{out}: another forkctl is writing this {what} now")
-    assert not out.exists()  # nothing of the second writer's was written
+        _one_line_error(capsys, code, f"{out}: another forkctl is writing this {what} now")
+        # nothing of the second writer's was written: only the first one's lock lies there
+        if folder:
+            assert [p.name for p in out.iterdir()] == [".forkctl.lock"]
+        else:
+            assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == [
+                ".out.lock",
+                "ds",
+            ]
+    assert not out.exists() if folder else not (tmp_path / ".out.lock").exists()
 
 
 def test_8_a_writer_killed_with_sigkill_never_blocks_the_next(tmp_path):

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from forkctl.bench.evaluate import EvaluationResult  # noqa: E402
+from forkctl.files import save_figure  # noqa: E402
 from forkctl.kinematics.footprint import transform_points  # noqa: E402
 from forkctl.world.pallet import EuroPallet  # noqa: E402
 
@@ -74,7 +75,7 @@ def save_trajectory_figure(
     axis.legend(loc="upper right", fontsize=8)
     axis.grid(alpha=0.3)
     figure.tight_layout()
-    figure.savefig(path, dpi=130)
+    save_figure(figure, path, dpi=130)
     plt.close(figure)
 
 
@@ -106,5 +107,5 @@ def save_command_histogram(result: EvaluationResult, path: str | Path, title: st
         axis.tick_params(axis="x", labelsize=7, rotation=30)
     figure.suptitle(title or "command distribution")
     figure.tight_layout()
-    figure.savefig(path, dpi=130)
+    save_figure(figure, path, dpi=130)
     plt.close(figure)

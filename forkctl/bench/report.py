@@ -27,6 +27,7 @@ from forkctl.bench.suite import (  # noqa: E402
     BenchCell,
     environment,
 )
+from forkctl.files import atomic_write, save_figure  # noqa: E402
 from forkctl.kinematics.footprint import transform_points  # noqa: E402
 from forkctl.world.pallet import EuroPallet  # noqa: E402
 from forkctl.world.situations import Situation  # noqa: E402
@@ -64,7 +65,7 @@ def save_success_bars(bench: Bench, path: Path) -> None:
     axis.legend(fontsize=7, ncol=2, loc="lower left")
     axis.set_title("success by set")
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path, dpi=120)
     plt.close(figure)
 
 
@@ -122,7 +123,7 @@ def save_success_map(cell: BenchCell, path: Path, pallet: EuroPallet = EuroPalle
         axis.grid(alpha=0.3)
     mappable = plt.cm.ScalarMappable(cmap=colours, norm=plt.Normalize(0, 1))
     figure.colorbar(mappable, ax=axes.ravel().tolist(), shrink=0.8, label="success fraction")
-    figure.savefig(path, dpi=120, bbox_inches="tight")
+    save_figure(figure, path, dpi=120, bbox_inches="tight")
     plt.close(figure)
 
 
@@ -208,7 +209,7 @@ def save_paths(
     )  # fmt: skip
     figure.suptitle(f"paths on {vehicle}, attempt 0 (dashed: failed)")
     figure.tight_layout(rect=(0, 0.1, 1, 1))
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path, dpi=120)
     plt.close(figure)
     return True
 
@@ -349,5 +350,5 @@ def write_report(
     for title, name in figures:
         lines += [f"### {title}", "", f"![{title}]({name})", ""]
     report = out / "report.md"
-    report.write_text("\n".join(lines))
+    atomic_write(report, "\n".join(lines))
     return report

@@ -257,7 +257,7 @@ def run_export(args: argparse.Namespace) -> None:
     from forkctl.files import holding, refuse_overlap
 
     refuse_overlap(args.out, [("dataset", args.dataset)], "export")  # before any lock file
-    with holding(args.out, "export"):
+    with holding(args.out, "export", folder=True):
         _export(args, export_lerobot, export_robomimic)
 
 

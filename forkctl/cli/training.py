@@ -129,7 +129,7 @@ def run_train(args: argparse.Namespace) -> int:
     # One writer per run folder; the processes of a distributed run are under the lock of
     # the command that started them.
     lock = contextlib.nullcontext() if distributed_rank()[1] > 1 else None
-    with lock or holding(args.out, "training run"):
+    with lock or holding(args.out, "training run", folder=True):
         return _run_train(args, vehicle)
 
 
@@ -261,7 +261,7 @@ def add_dagger(commands, name: str, help: str) -> None:
 
 def run_dagger(args: argparse.Namespace) -> None:
     refuse_overlap(args.out, [("demonstrations", d) for d in args.demos], "DAgger run")
-    with holding(args.out, "DAgger run"):
+    with holding(args.out, "DAgger run", folder=True):
         _replace_earlier_dagger(Path(args.out), args.force)
         _run_dagger(args)
 

@@ -40,7 +40,7 @@ from tqdm.auto import tqdm
 
 from forkctl.data.reader import RunData, read_run
 from forkctl.data.recorder import Topics, read_dataset_index, run_digest
-from forkctl.files import refuse_overlap, temporary_beside
+from forkctl.files import refuse_overlap, temporary_beside, user_entries
 from forkctl.signals import raise_if_interrupted
 from forkctl.types import UserError
 
@@ -124,33 +124,61 @@ def _fps(run: RunData) -> int:
 
 @contextlib.contextmanager
 def _staged(out: Path, force: bool, dataset: str | Path) -> Iterator[Path]:
-    """A fresh folder beside ``out`` to write the export into. When the block finishes it
-    becomes ``out`` (an earlier export there, allowed by ``force``, is replaced only
-    then); on an error, a full disk or an interrupt it is removed and ``out`` is as it
-    was: no partial export ever lies under the name given."""
+    """A fresh hidden folder inside ``out`` to write the export into. When the block
+    finishes, its entries take the place of ``out``'s (an earlier export there, allowed
+    by ``force``, is replaced only then); on an error, a full disk or an interrupt it is
+    removed and ``out`` is as it was: no partial export ever lies under the name given,
+    and nothing is written outside ``out``."""
     refuse_overlap(out, [("dataset", dataset)], "export")
     if out.is_symlink():
         raise ExportError(f"{out} is a symbolic link; refusing to write through it")
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out} is a file; an export is a folder: choose another --out")
+    if out.exists() and user_entries(out) and not force:
         raise ExportError(f"{out} is not empty; pass --force to replace it")
-    staged = temporary_beside(out)
-    staged.mkdir(parents=True)
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        staged = temporary_beside(out / "export")
+        staged.mkdir()
+    except OSError as error:
+        raise ExportError(f"cannot write the export ({error.strerror}): {out}") from None
     try:
         yield staged
-        earlier = None
-        if out.exists():
-            earlier = temporary_beside(out).with_suffix(".replaced")
-            os.replace(out, earlier)
-        os.replace(staged, out)
+        _swap_in(out, staged)
     except OSError as error:  # a full disk, a permission: one line, nothing half written
         shutil.rmtree(staged, ignore_errors=True)
-        kept = f"{out} is as it was" if out.exists() else f"nothing was written to {out}"
+        kept = f"nothing was written to {out}" if created else f"{out} is as it was"
         raise ExportError(f"cannot write the export ({error.strerror}); {kept}") from None
     except BaseException:
         shutil.rmtree(staged, ignore_errors=True)
         raise
-    if earlier is not None:
-        shutil.rmtree(earlier) if earlier.is_dir() else earlier.unlink()
+    finally:
+        if created:
+            with contextlib.suppress(OSError):  # empty: the export did not happen
+                out.rmdir()
+
+
+def _swap_in(out: Path, staged: Path) -> None:
+    """Put ``staged``'s entries in place of ``out``'s own (set aside first, removed last):
+    renames only, undone in reverse on any error or interrupt."""
+    aside = staged.with_suffix(".replaced")
+    aside.mkdir()
+    moves: list[tuple[Path, Path]] = []
+    try:
+        for entry in user_entries(out):
+            os.replace(entry, aside / entry.name)
+            moves.append((entry, aside / entry.name))
+        for entry in sorted(staged.iterdir()):
+            os.replace(entry, out / entry.name)
+            moves.append((entry, out / entry.name))
+    except BaseException:
+        for source, target in reversed(moves):
+            os.replace(target, source)
+        aside.rmdir()
+        raise
+    staged.rmdir()
+    shutil.rmtree(aside)
 
 
 def _numeric_stats(values: np.ndarray) -> dict[str, list]:

@@ -45,7 +45,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from forkctl.data.recorder import DatasetRecorder
-from forkctl.files import replacing
+from forkctl.files import atomic_write, replacing
 from forkctl.interface import Policy, Vehicle, capability
 from forkctl.pool import run_batches
 from forkctl.rollout import MixedPolicy, run_episode
@@ -354,7 +354,7 @@ def dagger(
         }
         if best_round is not None:
             record |= {"best_round": best_round, "best": str(out / "best.pt")}
-        (out / "dagger.json").write_text(json.dumps(record, indent=1))
+        atomic_write(out / "dagger.json", json.dumps(record, indent=1))
     return history
 
 

@@ -15,7 +15,7 @@ import shapely
 
 from forkctl.experiments.aisle.warehouse import AisleLayout
 from forkctl.experiments.aisle.warehouse import floor as study_floor
-from forkctl.files import atomic_write
+from forkctl.files import atomic_write, replacing, save_figure
 
 if TYPE_CHECKING:  # the record it reads (the protocol does not need the report)
     from forkctl.experiments.aisle.protocol import AisleRun
@@ -297,7 +297,7 @@ def plot_run(run: AisleRun, path: str | Path, title: str | None = None) -> Path:
     ax_dev.set_title(title or f"{run.learner}: {run.experiment}")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -328,7 +328,7 @@ def plot_paths(run: AisleRun, path: str | Path, layout: AisleLayout | None = Non
     ax.set_title(f"{run.learner}: paths by phase")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
 
@@ -353,7 +353,8 @@ def save_run(run: AisleRun, folder: str | Path) -> Path:
     of ``run`` into ``folder``; ``AisleRun.load`` reads them back."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(folder / "log.npz", **run.log)
+    with replacing(folder / "log.npz") as partial, open(partial, "xb") as stream:
+        np.savez_compressed(stream, **run.log)
     summary = {
         "learner": run.learner,
         "experiment": run.experiment,

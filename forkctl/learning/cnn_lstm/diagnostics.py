@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from forkctl.data.cache import Cache
+from forkctl.files import save_figure
 from forkctl.learning.cnn_lstm.model import CNNLSTM, pose_from_target
 from forkctl.learning.cnn_lstm.views import pallet_frame_poses
 
@@ -146,6 +147,6 @@ def save_learning_curve(log: str | Path, out: str | Path, title: str = "") -> Pa
     figure.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out)
+    save_figure(figure, out)
     plt.close(figure)
     return out
