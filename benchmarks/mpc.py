@@ -1,17 +1,24 @@
-"""MPC solve times, FATROP against IPOPT on the same problems, and the closed-loop speed.
+"""MPC solve and step times: FATROP, IPOPT and the real-time iteration on the same problems.
 
-    python benchmarks/mpc.py            # about two minutes (the first run also compiles)
+    python benchmarks/mpc.py            # about three minutes (the first run also compiles)
 
 1. Closed loop: the MPC expert drives KNOWN × 1 on the simulator; every control
-   step's problem (state, reference, weights) is recorded.
-2. The recorded problems are solved again, in order, by FATROP and by IPOPT, both
-   compiled (JIT) and warm-started from their own shifted previous solution,
-   interleaved problem by problem in this one process; FATROP on CasADi's virtual
-   machine (no JIT) runs beside them for reference.
-3. The protocol: ``evaluate`` of the expert on KNOWN × 5 through the default process
-   pool, wall time.
+   step's problem (state, reference, weights) and every observation is recorded.
+2. The recorded problems are solved again, in order, by FATROP and IPOPT (converged,
+   compiled) and by the real-time iteration (``rti``), each warm-started from its own
+   shifted previous solution, interleaved problem by problem in this one process;
+   FATROP on CasADi's virtual machine (no JIT) runs beside them for reference. The
+   RTI's first control is compared with FATROP's converged one.
+3. The whole ``act``: the recorded observations are fed to the FATROP expert and to
+   the RTI expert (path, observer, solve and command: what a control loop pays),
+   taking turns episode by episode.
+4. acados on the same problem where its Python package is installed (optional, never a
+   requirement of forkctl); otherwise the line says so.
+5. The protocol: ``evaluate`` of both experts on KNOWN × 5 through the default process
+   pool, wall time and success.
 
 Goals: FATROP median ≤ 1 ms and p99 ≤ 5 ms per control step, ≥ 5× faster than IPOPT;
+the RTI's whole act ≤ 0.15 ms median and ≤ 0.5 ms p99, ≥ 2.5× faster than FATROP's;
 KNOWN × 5 (285 runs) in ≤ 30 s wall.
 """
 
@@ -25,6 +32,7 @@ import numpy as np
 from forkctl import KNOWN, KinematicSim
 from forkctl.bench import evaluate
 from forkctl.planning import MPCConfig, MPCExpert, PathTrackingMPC
+from forkctl.planning.expert import rti_expert
 from forkctl.rollout import run_episode
 
 
@@ -38,9 +46,20 @@ class RecordingMPC(PathTrackingMPC):
         return super().solve(state, reference, weights)
 
 
-def record_closed_loop() -> tuple[list, list[int], float, float]:
-    """Drive KNOWN × 1 with the expert; the problems, episode starts, sim time and wall time."""
-    expert = MPCExpert(style_seed=0)
+class RecordingExpert(MPCExpert):
+    """An ``MPCExpert`` that keeps every observation it was asked to act on."""
+
+    observations: list = []
+
+    def act(self, observation):
+        RecordingExpert.observations.append(observation)
+        return super().act(observation)
+
+
+def record_closed_loop() -> tuple[list, list, list[int], float, float]:
+    """Drive KNOWN × 1 with the expert; the problems, observations, episode starts, sim
+    time and wall time."""
+    expert = RecordingExpert(style_seed=0)
     expert.mpc = RecordingMPC(expert.params, expert.config, expert.style.weights)
     vehicle = KinematicSim(render=False)
     starts, simulated = [], 0.0
@@ -48,13 +67,17 @@ def record_closed_loop() -> tuple[list, list[int], float, float]:
     for situation in KNOWN:
         starts.append(len(RecordingMPC.problems))
         simulated += run_episode(expert, vehicle, situation, seed=0).duration
-    return RecordingMPC.problems, starts, simulated, time.perf_counter() - wall
+    assert len(RecordingExpert.observations) == len(RecordingMPC.problems)
+    problems, observations = RecordingMPC.problems, RecordingExpert.observations
+    return problems, observations, starts, simulated, time.perf_counter() - wall
 
 
 def replay(problems: list, starts: list[int], configs: dict[str, MPCConfig]) -> dict[str, dict]:
     """Solve every recorded problem with each configuration, interleaved; times and iterations."""
     solvers = {name: PathTrackingMPC(config=config) for name, config in configs.items()}
-    results = {name: {"times": [], "iterations": [], "failures": 0} for name in configs}
+    results = {
+        name: {"times": [], "iterations": [], "failures": 0, "first": []} for name in configs
+    }
     episode_starts = set(starts)
     for index, (state, reference, weights) in enumerate(problems):
         for name, mpc in solvers.items():
@@ -64,11 +87,42 @@ def replay(problems: list, starts: list[int], configs: dict[str, MPCConfig]) -> 
             results[name]["times"].append(solution.solve_time)
             results[name]["iterations"].append(solution.iterations)
             results[name]["failures"] += not solution.ok
+            results[name]["first"].append(solution.controls[0])
     return results
 
 
+def whole_act(observations: list, starts: list[int], experts: dict) -> dict[str, np.ndarray]:
+    """Seconds of each expert's ``act`` on every recorded observation. Episode by episode
+    the experts take turns (the order alternating), each driving the whole episode's
+    observations as its own control loop would, with its own caches warm."""
+    times = {name: [] for name in experts}
+    bounds = [*starts, len(observations)]
+    for episode, (begin, end) in enumerate(zip(bounds[:-1], bounds[1:])):
+        order = list(experts) if episode % 2 == 0 else list(reversed(experts))
+        for name in order:
+            expert = experts[name]
+            expert.reset()
+            for observation in observations[begin:end]:
+                start = time.perf_counter()
+                expert.act(observation)
+                times[name].append(time.perf_counter() - start)
+    return {name: np.array(t) for name, t in times.items()}
+
+
+def acados_line() -> str:
+    """What acados gives on this machine: it is never a forkctl requirement."""
+    try:
+        import acados_template  # noqa: F401
+    except ImportError:
+        return (
+            "acados: not installed here (its Python package needs the acados C library "
+            "built from source; pip has no wheel): not measured"
+        )
+    return "acados: installed, but this benchmark has no acados transcription yet"
+
+
 def main() -> None:
-    problems, starts, simulated, wall = record_closed_loop()
+    problems, observations, starts, simulated, wall = record_closed_loop()
     steps = len(problems)
     print(
         f"closed loop, expert + simulator, KNOWN × 1: {steps} control steps, "
@@ -79,6 +133,7 @@ def main() -> None:
     configs = {
         "FATROP (JIT)": MPCConfig(),
         "IPOPT (JIT)": MPCConfig(solver="ipopt"),
+        "RTI (qpOASES, JIT)": MPCConfig(solver="rti"),
         "FATROP (VM, no JIT)": MPCConfig(jit=False),
     }
     results = replay(problems, starts, configs)
@@ -98,17 +153,41 @@ def main() -> None:
         f"FATROP is {ipopt / fatrop:.1f}× faster than IPOPT (medians), "
         f"{p99['IPOPT (JIT)'] / p99['FATROP (JIT)']:.1f}× at p99"
     )
-
-    start = time.perf_counter()
-    result = evaluate(
-        MPCExpert, partial(KinematicSim, render=False), KNOWN, attempts=5, progress=False
+    difference = np.abs(
+        np.array(results["RTI (qpOASES, JIT)"]["first"])
+        - np.array(results["FATROP (JIT)"]["first"])
     )
-    elapsed = time.perf_counter() - start
     print(
-        f"\nKNOWN × 5 through the default process pool: {len(result.records)} runs "
-        f"in {elapsed:.1f} s wall, "
-        f"success {100 * result.success_rate:.1f} %, clean {100 * result.clean_success_rate:.1f} %"
+        "RTI's first control against FATROP's converged one: median "
+        f"{np.median(difference[:, 0]):.1e} m/s² and {np.median(difference[:, 1]):.1e} rad/s, "
+        f"p99 {np.percentile(difference[:, 0], 99):.1e} and "
+        f"{np.percentile(difference[:, 1], 99):.1e}"
     )
+
+    acts = whole_act(
+        observations, starts, {"FATROP": MPCExpert(style_seed=0), "RTI": rti_expert(style_seed=0)}
+    )
+    print(f"\nwhole act per control step over the same {steps} observations, turn by turn")
+    for name, t in acts.items():
+        t = 1e3 * t
+        print(
+            f"{name:<8}median {np.median(t):.3f} ms  p99 {np.percentile(t, 99):.3f} ms  "
+            f"max {t.max():.2f} ms"
+        )
+    print(f"RTI act is {np.median(acts['FATROP']) / np.median(acts['RTI']):.2f}× faster (medians)")
+    print(acados_line())
+
+    for name, factory in (("MPCExpert", MPCExpert), ("rti_expert", rti_expert)):
+        start = time.perf_counter()
+        result = evaluate(
+            factory, partial(KinematicSim, render=False), KNOWN, attempts=5, progress=False
+        )
+        elapsed = time.perf_counter() - start
+        print(
+            f"\n{name}: KNOWN × 5 through the default process pool: {len(result.records)} runs "
+            f"in {elapsed:.1f} s wall, success {100 * result.success_rate:.1f} %, "
+            f"clean {100 * result.clean_success_rate:.1f} %"
+        )
 
 
 if __name__ == "__main__":

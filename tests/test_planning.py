@@ -101,6 +101,63 @@ def test_infeasible_request_returns_a_typed_status_not_an_exception():
     assert mpc.solve(np.zeros(5), straight_reference(16)).ok  # and the next solve works again
 
 
+def test_rti_agrees_with_the_converged_solve_where_it_starts_and_on_a_closed_loop():
+    state = np.array([0.3, 0.0, -math.pi / 2 + 0.1, 0.2, 0.0])
+    rti = PathTrackingMPC(config=MPCConfig(solver="rti"))
+    fatrop = PathTrackingMPC()
+    first, converged = (
+        rti.solve(state, straight_reference(16)),
+        fatrop.solve(state, straight_reference(16)),
+    )
+    assert first.ok and first.iterations == MPCConfig().rti_start_iterations
+    assert np.allclose(first.states, converged.states, atol=2e-3)
+    assert first.cost == pytest.approx(converged.cost, rel=1e-3)  # the same objective
+    # One iteration a step along a closed loop the converged expert drove.
+    expert = MPCExpert(style_seed=0)
+    problems = []
+    solve = expert.mpc.solve
+    expert.mpc.solve = lambda *args: problems.append(args) or solve(*args)
+    for situation in REPRESENTATIVE[:3]:
+        run_episode(expert, KinematicSim(render=False), situation, seed=0)
+        problems.append(None)  # an episode ends: both solvers start afresh
+    rti, fatrop, differences = (
+        PathTrackingMPC(config=MPCConfig(solver="rti")),
+        PathTrackingMPC(),
+        [],
+    )
+    for problem in problems:
+        if problem is None:
+            rti.reset(), fatrop.reset()
+            continue
+        a, b = rti.solve(*problem), fatrop.solve(*problem)
+        assert a.ok and a.iterations in (1, MPCConfig().rti_start_iterations)
+        differences.append(np.abs(a.controls[0] - b.controls[0]))
+    differences = np.array(differences)
+    assert len(differences) > 300
+    assert np.all(np.median(differences, axis=0) < [1e-3, 2e-3])  # m/s², rad/s
+    assert np.all(np.percentile(differences, 95, axis=0) < [0.02, 0.05])
+
+
+def test_a_failed_real_time_iteration_is_a_typed_status_and_the_next_one_starts_afresh():
+    mpc = PathTrackingMPC(config=MPCConfig(solver="rti"))
+    solution = mpc.solve(np.array([0.0, 0.0, -math.pi / 2, 5.0, 0.0]), straight_reference(16))
+    assert solution.status is SolveStatus.FAILED and "violates its bounds" in solution.message
+    assert not solution.ok and math.isnan(solution.cost)
+    bad = mpc.solve(np.array([0.0, 0.0, math.nan, 0.0, 0.0]), straight_reference(16))
+    assert bad.status is SolveStatus.NOT_FINITE
+    again = mpc.solve(np.zeros(5), straight_reference(16))
+    assert again.ok and again.iterations == MPCConfig().rti_start_iterations
+
+
+def test_the_rti_expert_is_clean_on_a_fixed_sample():
+    from forkctl.planning.expert import rti_expert
+
+    situations = [*GRIDS["known"], *DOMAIN.sample(20, seed=0)]
+    result = evaluate(rti_expert, partial(KinematicSim, render=False), situations, progress=False)
+    assert len(result.records) == 385  # 5 attempts each
+    assert result.success_rate == 1.0 and result.clean_success_rate == 1.0
+
+
 def test_expert_without_iterations_falls_back_and_stops_safely():
     expert = MPCExpert(config=MPCConfig(max_iterations=0, jit=False))
     record = run_episode(expert, KinematicSim(render=False), Situation(0.0, -10.0, 0.0), seed=0)
@@ -339,3 +396,15 @@ def test_experts_in_threads_of_one_process_share_the_solver_safely():
     with ThreadPoolExecutor(4) as pool:
         together = list(pool.map(drive, situations))
     assert together == alone and all(ok for ok, _ in alone)
+
+
+def test_the_command_line_drives_the_rti_expert_by_name_and_by_option(tmp_path, capsys):
+    import json
+
+    from forkctl.cli import main
+
+    argv = ["--grid", "domain", "--samples", "1", "--workers", "0", "--no-progress"]
+    assert main(["eval", "--policy", "mpc-rti", *argv, "--attempts", "1"]) == 0
+    assert "success 100.0 %" in capsys.readouterr().out
+    assert main(["demos", *argv, "--mpc-solver", "rti", "--out", str(tmp_path / "ds")]) == 0
+    assert len(json.loads((tmp_path / "ds" / "dataset.json").read_text())["runs"]) == 5

@@ -29,6 +29,7 @@ POLICIES = Registry(
     {
         "stop": "forkctl.bench.baselines:StopPolicy",
         "mpc": "forkctl.planning.expert:MPCExpert",
+        "mpc-rti": "forkctl.planning.expert:rti_expert",
         "mpc-feedback": "forkctl.planning.expert:state_feedback_expert",
         "qhebb": "forkctl.learning.hebbian.policy:qhebb_policy",
         "solar": "forkctl.learning.hebbian.policy:solar_policy",

@@ -200,8 +200,15 @@ def workers(default: str = "all cores") -> argparse.ArgumentParser:
 
 
 def state_feedback() -> argparse.ArgumentParser:
-    """The MPC expert's ``--state-feedback`` and ``--staging-lead``."""
+    """The MPC expert's ``--state-feedback``, ``--staging-lead`` and ``--mpc-solver``."""
     group = _group()
+    group.add_argument(
+        "--mpc-solver",
+        choices=["fatrop", "ipopt", "rti"],
+        default="fatrop",
+        help="the expert's MPC: converged by FATROP (default) or IPOPT, or one real-time "
+        "iteration a step (rti: about 3x faster, first control within ~1e-3 of FATROP's)",
+    )
     group.add_argument(
         "--state-feedback",
         action="store_true",
@@ -221,14 +228,18 @@ def state_feedback() -> argparse.ArgumentParser:
 
 
 def expert_options(args: argparse.Namespace) -> dict:
-    """``MPCExpert`` keywords of ``--state-feedback`` and ``--staging-lead``."""
+    """``MPCExpert`` keywords of ``--state-feedback``, ``--staging-lead`` and
+    ``--mpc-solver``."""
+    from forkctl.planning import MPCConfig
+
+    chosen = {} if args.mpc_solver == "fatrop" else {"config": MPCConfig(solver=args.mpc_solver)}
     if args.staging_lead is None:
-        return {"state_feedback": args.state_feedback}
+        return {"state_feedback": args.state_feedback, **chosen}
     if not args.state_feedback:
         raise UserError("--staging-lead needs --state-feedback")
     if not args.staging_lead > 0:
         raise UserError(f"--staging-lead must be > 0 m, got {args.staging_lead:g}")
-    return {"state_feedback": True, "staging_lead": args.staging_lead}
+    return {"state_feedback": True, "staging_lead": args.staging_lead, **chosen}
 
 
 def ema() -> argparse.ArgumentParser:

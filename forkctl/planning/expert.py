@@ -263,8 +263,8 @@ class MPCExpert:
 
     def _send(self, speed: float, swivel: float) -> Command:
         """Clip the set-points to the truck's limits, advance the observer, make the command."""
-        speed = float(np.clip(speed, -self.params.max_speed, self.params.max_speed))
-        swivel = float(np.clip(swivel, -self.params.max_swivel, self.params.max_swivel))
+        speed = _clipped(speed, self.params.max_speed)
+        swivel = _clipped(swivel, self.params.max_swivel)
         self._before_send = (self.actuators.speed, self.actuators.swivel)
         self.actuators.respond([speed], [swivel])
         return setpoint_command(speed, swivel, self.params)
@@ -279,9 +279,24 @@ class MPCExpert:
         self.mpc.reset()
 
 
+def _clipped(value: float, limit: float) -> float:
+    """``value`` within ``±limit`` (NaN stays NaN): ``np.clip`` without its cost per scalar."""
+    return min(max(float(value), -limit), limit)
+
+
 def state_feedback_expert(**kwargs) -> MPCExpert:
     """``MPCExpert(state_feedback=True)``: replans from the truck's pose every step."""
     return MPCExpert(state_feedback=True, **kwargs)
 
 
 state_feedback_expert.uses_image = False  # type: ignore[attr-defined]
+
+
+def rti_expert(**kwargs) -> MPCExpert:
+    """``MPCExpert`` whose MPC takes one real-time iteration a step
+    (``MPCConfig(solver="rti")``) instead of a converged FATROP solve."""
+    config = replace(kwargs.pop("config", MPCConfig()), solver="rti")
+    return MPCExpert(config=config, **kwargs)
+
+
+rti_expert.uses_image = False  # type: ignore[attr-defined]

@@ -1,4 +1,5 @@
-"""A CasADi path-tracking MPC on the one truck model, solved by FATROP (default) or IPOPT.
+"""A CasADi path-tracking MPC on the one truck model: converged by FATROP (default) or IPOPT,
+or one real-time iteration per control step (``rti``).
 
 State ``[x, y, yaw, v, δ]`` (front-axle pose, wheel-speed and swivel set-points),
 control ``[acceleration, swivel rate]``; the dynamics are ``state_derivative`` from
@@ -15,6 +16,16 @@ Cost (one stage, against a reference ``[x_r, y_r, ψ_r, v_r]`` from ``ReferenceP
 with the position error split along and across the reference heading; the terminal
 stage carries ``terminal`` times the state terms. A solve never raises: it returns an
 ``MPCSolution`` whose ``status`` says what happened.
+
+The real-time iteration (``MPCConfig(solver="rti")``, Diehl's RTI as in acados and
+ACADO) takes one Gauss-Newton SQP step per control step from the previous solution
+shifted by one stage. The cost above is a sum of squares (``2(1 − cos d) = (2 sin(d/2))²``),
+so the Gauss-Newton Hessian is the exact cost's curvature and the iteration has the
+converged solve's fixed point. The states are condensed out (the QP's variables are the
+30 controls; the speed and swivel bounds become 30 rows) by generated, compiled code;
+qpOASES solves the dense QP, warm-started from the previous multipliers; the whole step
+(linearization, condensing, QP, expansion) is one CasADi function called through its
+buffer interface, without a Python object per call.
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ from forkctl.kinematics.params import ForkliftParams
 from forkctl.types import CONTROL_PERIOD
 
 N_STATE, N_CONTROL, N_REF = 5, 2, 4
+SOLVERS = ("fatrop", "ipopt", "rti")
 
 
 class SolveStatus(enum.Enum):
@@ -98,11 +110,13 @@ class MPCConfig:
     integrator: str = "midpoint"
     """``rk4`` or ``midpoint`` discretization of the model over a stage."""
     solver: str = "fatrop"
-    """``fatrop`` or ``ipopt``."""
+    """``fatrop`` or ``ipopt`` (converged), or ``rti`` (one real-time iteration a step)."""
     max_iterations: int = 30
     tolerance: float = 1e-4
     mu_init: float = 1e-3
     """Initial barrier parameter: small, because every solve is warm-started."""
+    rti_start_iterations: int = 10
+    """``rti``: iterations of the first solve after a reset (no previous solution)."""
     jit: bool = True
     """Compile the NLP's functions to machine code (system C compiler) instead of CasADi's
     virtual machine: about twice as fast per solve. Compiled once per configuration and
@@ -118,8 +132,10 @@ class MPCConfig:
             raise ValueError(
                 f"MPCConfig.integrator must be 'rk4' or 'midpoint', got {self.integrator!r}"
             )
-        if self.solver not in ("fatrop", "ipopt"):
-            raise ValueError(f"MPCConfig.solver must be 'fatrop' or 'ipopt', got {self.solver!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(
+                f"MPCConfig.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"
+            )
         if self.horizon < 2 or self.dt <= 0:
             raise ValueError("MPCConfig: horizon must be at least 2 and dt positive")
 
@@ -181,15 +197,33 @@ def _cache_key(params: ForkliftParams, config: MPCConfig) -> str:
 
 
 @lru_cache(maxsize=8)
-def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
-    """The NLP and its solver, once per process and configuration (compiled ones from disk)."""
-    nlp, lbg, ubg, equality = _transcribe(params, config)
-    lbg, ubg = ca.DM(lbg), ca.DM(ubg)
-    options = _solver_options(config, equality)
-    name = f"forkctl_mpc_{config.solver}"
+def _build(params: ForkliftParams, config: MPCConfig) -> _Problem | _RTIProblem:
+    """The solver, once per process and configuration (compiled ones from disk)."""
     n_variables = N_STATE * (config.horizon + 1) + N_CONTROL * config.horizon
+    if config.solver == "rti":
+        name = "forkctl_mpc_rti"
+        make = lambda jit: _rti_function(params, config, jit)  # noqa: E731
+
+        def wrap(function: ca.Function) -> _RTIProblem:
+            parts = (function.find_function(f"forkctl_rti_{p}") for p in ("condense", "expand"))
+            return _RTIProblem.around(_rti_assemble(config, *parts), config)
+
+    else:
+        nlp, lbg, ubg, equality = _transcribe(params, config)
+        lbg, ubg = ca.DM(lbg), ca.DM(ubg)
+        options = _solver_options(config, equality)
+        name = f"forkctl_mpc_{config.solver}"
+
+        def make(jit: dict) -> ca.Function:
+            if not jit:
+                return ca.nlpsol(name, config.solver, nlp, options)
+            extra = {**jit, "common_options": {"final_options": jit}}
+            return ca.nlpsol(name, config.solver, nlp, {**options, **extra})
+
+        wrap = lambda function: _Problem(function, lbg, ubg, n_variables)  # noqa: E731
     if not config.jit:
-        return _Problem(ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables)
+        with _quiet_stdout():
+            return wrap(make({}))
     path = (cache_dir() / f"{name}-{_cache_key(params, config)}.casadi").resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     # CasADi writes its C sources and objects to the working directory, and a load unpacks
@@ -200,16 +234,14 @@ def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
     with _BUILD_LOCK, open(path.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one process compiles or unpacks, the others wait
         scratch.mkdir(exist_ok=True)
-        with _working_directory(str(scratch)):
+        with _working_directory(str(scratch)), _quiet_stdout():
             for attempt in range(2):
                 if not _valid_solver_file(path):
-                    solver = _compile(name, config, nlp, options, path)
+                    solver = _compile(make, path)
                     if solver is None:  # no compiler: the virtual machine still works
-                        return _Problem(
-                            ca.nlpsol(name, config.solver, nlp, options), lbg, ubg, n_variables
-                        )
+                        return wrap(make({}))
                 try:
-                    return _Problem(ca.Function.load(str(path)), lbg, ubg, n_variables)
+                    return wrap(ca.Function.load(str(path)))
                 except RuntimeError as error:
                     if attempt:
                         raise
@@ -225,9 +257,10 @@ def _build(params: ForkliftParams, config: MPCConfig) -> _Problem:
 _BUILD_LOCK = threading.Lock()
 
 
-def _compile(name: str, config: MPCConfig, nlp: dict, options: dict, path: Path):
-    """Compile the solver (in the working directory) and save it to ``path`` atomically,
-    with its SHA-256 beside it; ``None`` (and a warning) without a working compiler."""
+def _compile(make, path: Path):
+    """Compile the solver ``make(jit options)`` builds (in the working directory) and save it
+    to ``path`` atomically, with its SHA-256 beside it; ``None`` (and a warning) without a
+    working compiler."""
     jit = {
         "jit": True,
         "compiler": "shell",
@@ -235,9 +268,7 @@ def _compile(name: str, config: MPCConfig, nlp: dict, options: dict, path: Path)
         "jit_options": {"flags": ["-O1"], "verbose": False},
     }
     try:
-        solver = ca.nlpsol(
-            name, config.solver, nlp, {**options, **jit, "common_options": {"final_options": jit}}
-        )
+        solver = make(jit)
     except RuntimeError as error:
         warnings.warn(f"MPC: JIT compilation failed ({error}); using CasADi's VM", stacklevel=4)
         return None
@@ -272,6 +303,35 @@ def _working_directory(path: str):
         yield
     finally:
         os.chdir(previous)
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence the C libraries' own printing to standard output in the block (qpOASES prints
+    its licence banner whenever a solver is made); Python's output is flushed first."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no standard output to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        _flush_c_stdio()  # what the C library printed goes to the null device, not later
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _flush_c_stdio() -> None:
+    """``fflush(NULL)``: write out the C library's buffered output now."""
+    import ctypes
+    import ctypes.util
+
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        ctypes.CDLL(ctypes.util.find_library("c") or None).fflush(None)
 
 
 def _transcribe(params: ForkliftParams, config: MPCConfig):
@@ -340,6 +400,169 @@ def _transcribe(params: ForkliftParams, config: MPCConfig):
     return nlp, np.array(lbg), np.array(ubg), equality
 
 
+def _state_residuals(x, r, w):
+    """The state terms of the stage cost as residuals: their squares sum to
+    ``_transcribe``'s ``state_cost`` (``2(1 − cos d) = (2 sin(d/2))²``)."""
+    c, s = ca.cos(r[2]), ca.sin(r[2])
+    ex, ey = x[0] - r[0], x[1] - r[1]
+    return ca.vertcat(
+        ca.sqrt(w[0]) * (c * ex + s * ey),
+        ca.sqrt(w[1]) * (-s * ex + c * ey),
+        ca.sqrt(w[2]) * 2 * ca.sin((x[2] - r[2]) / 2),
+        ca.sqrt(w[3]) * (x[3] - r[3]),
+    )
+
+
+def _rti_layout(config: MPCConfig) -> tuple[int, int, int]:
+    """Sizes of the RTI function's packed input ``[w̄, p, λ]``: variables, parameters and
+    QP multipliers (controls' bounds, then the stages' speed and swivel rows)."""
+    N = config.horizon
+    n_variables = N_STATE * (N + 1) + N_CONTROL * N
+    return n_variables, N_STATE + N_REF * (N + 1) + 7, N_CONTROL * N + 2 * N
+
+
+def _rti_function(params: ForkliftParams, config: MPCConfig, jit: dict) -> ca.Function:
+    """One real-time iteration as one function: ``[w̄, p, λ] → [w, λ, cost, violation]``.
+
+    Linearizes the dynamics and the residuals at ``w̄`` (the previous solution, shifted),
+    condenses the states out (``Δx_k = G_k Δu + h_k`` with ``Δx_0 = x_init − x̄_0``, so
+    the initial-state gap closes in one step), solves the Gauss-Newton QP in the
+    controls with qpOASES from the multipliers ``λ``, and expands the step. ``cost`` is
+    the objective at the new iterate; ``violation`` the largest bound violation of the
+    QP's answer (a failed QP shows there). The linearization, condensing and expansion
+    are compiled (``jit``) when given."""
+    N, dt, NX, NU = config.horizon, config.dt, N_STATE, N_CONTROL
+    n_variables, n_parameters, n_multipliers = _rti_layout(config)
+    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    integrate = rk4 if config.integrator == "rk4" else midpoint
+    moved = integrate(lambda s, a: state_derivative(s, a, params.wheelbase), x, u, dt)
+    step = ca.Function("F", [x, u], [moved, ca.jacobian(moved, x), ca.jacobian(moved, u)])
+    w_bar, p = ca.SX.sym("w", n_variables), ca.SX.sym("p", n_parameters)
+    x_init, ref, w = p[:NX], ca.reshape(p[NX : NX + N_REF * (N + 1)], N_REF, N + 1), p[-7:]
+    X = [w_bar[k * (NX + NU) : k * (NX + NU) + NX] for k in range(N)] + [w_bar[N * (NX + NU) :]]
+    U = [w_bar[k * (NX + NU) + NX : (k + 1) * (NX + NU)] for k in range(N)]
+    G, h = [ca.SX.zeros(NX, NU * N)], [x_init - X[0]]
+    for k in range(N):
+        moved_k, A_k, B_k = step(X[k], U[k])
+        G_next = A_k @ G[k]
+        G_next[:, k * NU : (k + 1) * NU] += B_k
+        G.append(G_next)
+        h.append(A_k @ h[k] + moved_k - X[k + 1])
+    hessian, gradient = ca.SX.zeros(NU * N, NU * N), ca.SX.zeros(NU * N, 1)
+    for k in range(N + 1):
+        scale = 1 if k < N else ca.sqrt(w[6])
+        residual = scale * _state_residuals(X[k], ref[:, k], w)
+        J_x = ca.jacobian(residual, X[k])
+        J = J_x @ G[k]
+        hessian += J.T @ J
+        gradient += J.T @ (residual + J_x @ h[k])
+    for k in range(N):
+        for j in range(NU):
+            i = k * NU + j
+            hessian[i, i] += w[4 + j]
+            gradient[i] += w[4 + j] * U[k][j]
+    rows, low, high = [], [], []
+    x_low = ca.DM([-config.reverse_speed_limit, -config.swivel_limit])
+    x_high = ca.DM([params.max_speed, config.swivel_limit])
+    for k in range(1, N + 1):
+        rows.append(G[k][3:5, :])
+        base = X[k][3:5] + h[k][3:5]
+        low.append(x_low - base)
+        high.append(x_high - base)
+    controls = ca.vertcat(*U)
+    u_low = ca.repmat(ca.DM([-config.acceleration_limit, -config.swivel_rate_limit]), N)
+    u_high = ca.repmat(ca.DM([config.acceleration_limit, config.swivel_rate_limit]), N)
+    condense = ca.Function(
+        "forkctl_rti_condense",
+        [w_bar, p],
+        [
+            ca.densify(hessian),
+            gradient,
+            ca.densify(ca.vertcat(*rows)),
+            ca.vertcat(*low),
+            ca.vertcat(*high),
+            u_low - controls,
+            u_high - controls,
+        ],
+        jit,
+    )
+    du = ca.SX.sym("du", NU * N)
+    new = []
+    for k in range(N):
+        new += [X[k] + G[k] @ du + h[k], U[k] + du[k * NU : (k + 1) * NU]]
+    new.append(X[N] + G[N] @ du + h[N])
+    new = ca.vertcat(*new)
+    cost = 0
+    for k in range(N + 1):
+        x_k = new[k * (NX + NU) : k * (NX + NU) + NX]
+        cost += (1 if k < N else w[6]) * ca.sumsqr(_state_residuals(x_k, ref[:, k], w))
+        if k < N:
+            u_k = new[k * (NX + NU) + NX : (k + 1) * (NX + NU)]
+            cost += w[4] * u_k[0] ** 2 + w[5] * u_k[1] ** 2
+    expand = ca.Function("forkctl_rti_expand", [w_bar, p, du], [new, cost], jit)
+    return _rti_assemble(config, condense, expand)
+
+
+def _rti_assemble(config: MPCConfig, condense: ca.Function, expand: ca.Function) -> ca.Function:
+    """``_rti_function`` around its two compiled parts, with a fresh qpOASES solver: a
+    loaded function brings its compiled parts, not the QP solver's options (qpOASES would
+    print every iteration), so the solver is made anew in every process."""
+    N, NU = config.horizon, N_CONTROL
+    n_variables, n_parameters, n_multipliers = _rti_layout(config)
+    qp = ca.conic(
+        "forkctl_rti_qp",
+        "qpoases",
+        {"h": ca.Sparsity.dense(NU * N, NU * N), "a": ca.Sparsity.dense(2 * N, NU * N)},
+        {"printLevel": "none", "sparse": False, "error_on_fail": False},
+    )
+    packed = ca.MX.sym("z", n_variables + n_parameters + n_multipliers)
+    w_in = packed[:n_variables]
+    p_in = packed[n_variables : n_variables + n_parameters]
+    lam_in = packed[n_variables + n_parameters :]
+    H, g, A, a_low, a_high, du_low, du_high = condense(w_in, p_in)
+    answer = qp(
+        h=H, g=g, a=A, lba=a_low, uba=a_high, lbx=du_low, ubx=du_high,
+        lam_x0=lam_in[: NU * N], lam_a0=lam_in[NU * N :],
+    )  # fmt: skip
+    du_out = answer["x"]
+    rows_out = ca.mtimes(A, du_out)
+    violation = ca.mmax(
+        ca.vertcat(du_low - du_out, du_out - du_high, a_low - rows_out, rows_out - a_high)
+    )
+    new_w, new_cost = expand(w_in, p_in, du_out)
+    out = ca.vertcat(new_w, answer["lam_x"], answer["lam_a"], new_cost, violation)
+    return ca.Function("forkctl_mpc_rti", [packed], [out])
+
+
+@dataclass(frozen=True)
+class _RTIProblem:
+    """The RTI function and the buffers it is called through: the packed input and output
+    are numpy arrays it reads and writes in place (no CasADi object per call)."""
+
+    function: ca.Function
+    packed_in: np.ndarray
+    packed_out: np.ndarray
+    evaluate: object  # the buffer's trigger: call it to run the function
+    buffer: object  # keeps the buffer (which points into the arrays) alive
+    n_variables: int
+    lock: threading.Lock = field(default_factory=threading.Lock, compare=False)
+
+    @staticmethod
+    def around(function: ca.Function, config: MPCConfig) -> _RTIProblem:
+        packed_in, packed_out = np.zeros(function.nnz_in(0)), np.zeros(function.nnz_out(0))
+        buffer, evaluate = function.buffer()
+        buffer.set_arg(0, memoryview(packed_in))
+        buffer.set_res(0, memoryview(packed_out))
+        # qpOASES prints its banner on its first solve: one on a plain problem (at rest on
+        # the reference, unit weights), silenced.
+        n_variables, n_parameters, _ = _rti_layout(config)
+        packed_in[n_variables + n_parameters - 7 : n_variables + n_parameters] = 1.0
+        with _quiet_stdout(), contextlib.suppress(RuntimeError):
+            evaluate()
+        packed_in[:] = 0.0
+        return _RTIProblem(function, packed_in, packed_out, evaluate, buffer, n_variables)
+
+
 def _solver_options(config: MPCConfig, equality: list[bool]) -> dict:
     options: dict = {"expand": True, "print_time": False}
     if config.solver == "fatrop":
@@ -399,6 +622,7 @@ class PathTrackingMPC:
         self._guess: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
+        self._multipliers: np.ndarray | None = None  # the RTI's QP multipliers
 
     def _initial_guess(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
         if self._guess is not None:
@@ -420,11 +644,13 @@ class PathTrackingMPC:
     ) -> MPCSolution:
         """Plan from ``state`` along ``reference``; never raises."""
         weights = weights or self.weights
-        if not (np.all(np.isfinite(state)) and np.all(np.isfinite(reference))):
+        if not math.isfinite(float(state.sum()) + float(reference.sum())):  # NaN, inf: either
             empty = self._unpack(np.zeros(self._problem.n_variables))
             return MPCSolution(SolveStatus.NOT_FINITE, *empty, 0, 0.0, message="non-finite input")
         guess = self._initial_guess(state, reference)
         parameters = np.concatenate([state, reference.T.ravel(order="F"), weights.as_array()])
+        if self.config.solver == "rti":
+            return self._iterate(guess, parameters)
         arguments = {
             "x0": guess,
             "p": parameters,
@@ -474,6 +700,54 @@ class PathTrackingMPC:
             elapsed,
             cost if status is SolveStatus.SOLVED else math.nan,
             message,
+        )
+
+    def _iterate(self, guess: np.ndarray, parameters: np.ndarray) -> MPCSolution:
+        """The real-time iteration: one step from the shifted previous solution (or
+        ``rti_start_iterations`` from the reference after a reset)."""
+        problem = self._problem
+        n, n_parameters, n_multipliers = _rti_layout(self.config)
+        iterations = 1 if self._multipliers is not None else self.config.rti_start_iterations
+        start = time.perf_counter()
+        with problem.lock:
+            packed, out = problem.packed_in, problem.packed_out
+            packed[:n] = guess
+            packed[n : n + n_parameters] = parameters
+            packed[n + n_parameters :] = 0.0 if self._multipliers is None else self._multipliers
+            try:
+                for _ in range(iterations):
+                    problem.evaluate()
+                    packed[:n] = out[:n]
+                    packed[n + n_parameters :] = out[n : n + n_multipliers]
+            except RuntimeError as error:  # ill-posed data, evaluation errors
+                failure = str(error).splitlines()[-1]
+            else:
+                failure = ""
+            solution, multipliers = out[:n].copy(), out[n : n + n_multipliers].copy()
+            cost, violation = float(out[-2]), float(out[-1])
+        elapsed = time.perf_counter() - start
+        status = SolveStatus.SOLVED
+        if failure or violation > 1e-6:
+            failure = failure or f"the QP's answer violates its bounds by {violation:.2g}"
+            status = SolveStatus.FAILED
+        if not math.isfinite(float(solution.sum()) + cost):
+            status, failure = SolveStatus.NOT_FINITE, "non-finite iterate"
+        if status is SolveStatus.SOLVED:
+            self._guess = np.concatenate(
+                [solution[self._stride :], solution[-N_STATE - N_CONTROL :]]
+            )
+            self._multipliers = multipliers
+        else:
+            self.reset()
+        states, controls = self._unpack(solution if status is SolveStatus.SOLVED else guess)
+        return MPCSolution(
+            status,
+            states,
+            controls,
+            iterations,
+            elapsed,
+            cost if status is SolveStatus.SOLVED else math.nan,
+            failure,
         )
 
     def _unpack(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
