@@ -35,7 +35,7 @@ from forkctl.data.recorder import DatasetError, DatasetLockedError
 from forkctl.kinematics.actuators import ControllerLayer
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.pool import InProcessExecutor
-from forkctl.types import CheckpointError
+from forkctl.types import CheckpointError, UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 _T = TYPESTORE.types
@@ -676,16 +676,24 @@ def test_10_a_staging_lead_without_state_feedback_is_one_line(tmp_path, argv, sa
     assert not (tmp_path / "x").exists()  # refused before anything was written
 
 
-def test_the_staging_lead_reaches_the_expert():
+def test_the_expert_options_reach_the_expert(capsys):
     from argparse import Namespace
 
     from forkctl.cli.options import expert_options as _expert_options
+    from forkctl.planning import MPCConfig
 
-    options = _expert_options(Namespace(state_feedback=True, staging_lead=0.25))
-    assert options == {"state_feedback": True, "staging_lead": 0.25}
-    assert _expert_options(Namespace(state_feedback=False, staging_lead=None)) == {
-        "state_feedback": False
-    }
+    def given(**chosen):
+        defaults = {"state_feedback": False, "staging_lead": None, "hold_lateral": None}
+        return Namespace(**(defaults | {"mpc_solver": "fatrop"} | chosen))
+
+    options = _expert_options(given(state_feedback=True, staging_lead=0.5))
+    assert options == {"state_feedback": True, "staging_lead": 0.5}
+    assert _expert_options(given()) == {"state_feedback": False}
+    held = _expert_options(given(state_feedback=True, hold_lateral=0.0))
+    assert held == {"state_feedback": True, "hold_lateral_within": 0.0}
+    assert _expert_options(given(mpc_solver="rti"))["config"] == MPCConfig(solver="rti")
+    with pytest.raises(UserError, match="--hold-lateral needs --state-feedback"):
+        _expert_options(given(hold_lateral=1.0))
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,7 @@ from forkctl.planning import (
     PathTrackingMPC,
     ReferencePath,
     SolveStatus,
+    TrackingWeights,
     final_pose,
 )
 from forkctl.rollout import run_episode
@@ -138,13 +139,21 @@ def test_rti_agrees_with_the_converged_solve_where_it_starts_and_on_a_closed_loo
     assert np.all(np.percentile(differences, 95, axis=0) < [0.02, 0.05])
 
 
-def test_a_failed_real_time_iteration_is_a_typed_status_and_the_next_one_starts_afresh():
+def test_the_real_time_iteration_brakes_a_truck_beyond_its_limits_and_fails_typed():
     mpc = PathTrackingMPC(config=MPCConfig(solver="rti"))
+    # 5 m/s now, capped at 1.6: the bound is out of reach for 43 stages, so the QP widens it
+    # to what braking reaches, and the plan brakes as hard as allowed (FATROP fails here).
     solution = mpc.solve(np.array([0.0, 0.0, -math.pi / 2, 5.0, 0.0]), straight_reference(16))
-    assert solution.status is SolveStatus.FAILED and "violates its bounds" in solution.message
-    assert not solution.ok and math.isnan(solution.cost)
-    bad = mpc.solve(np.array([0.0, 0.0, math.nan, 0.0, 0.0]), straight_reference(16))
-    assert bad.status is SolveStatus.NOT_FINITE
+    assert solution.ok
+    assert np.allclose(solution.controls[:, 0], -MPCConfig().acceleration_limit, atol=1e-6)
+    mpc.reset()
+    bad = mpc.solve(
+        np.zeros(5), straight_reference(16), replace(TrackingWeights(), lateral=math.nan)
+    )
+    assert bad.status in (SolveStatus.FAILED, SolveStatus.NOT_FINITE) and bad.message
+    assert not bad.ok and math.isnan(bad.cost)
+    nan = mpc.solve(np.array([0.0, 0.0, math.nan, 0.0, 0.0]), straight_reference(16))
+    assert nan.status is SolveStatus.NOT_FINITE
     again = mpc.solve(np.zeros(5), straight_reference(16))
     assert again.ok and again.iterations == MPCConfig().rti_start_iterations
 
@@ -379,6 +388,41 @@ def test_state_feedback_expert_holds_still_at_the_final_pose():
     assert expert.act(observation).speed == 0.0
 
 
+def test_state_feedback_expert_keeps_its_lateral_offset_once_the_tines_are_near():
+    situation = Situation(0.0, -10.0, 20.0)
+    expert = MPCExpert(style_seed=None, state_feedback=True)
+    goal = final_pose(situation.pallet_pose, expert.style.shape, ForkliftParams(), EuroPallet())
+    normal = (-math.sin(goal.yaw), math.cos(goal.yaw))
+
+    def planned_end(distance: float, expert: MPCExpert) -> float:
+        """The lateral offset from the axis at the end of the path planned for a truck
+        ``distance`` before the final pose and 2 cm beside the axis."""
+        back = (goal.x - distance * math.cos(goal.yaw), goal.y - distance * math.sin(goal.yaw))
+        start = Pose2D(back[0] + 0.02 * normal[0], back[1] + 0.02 * normal[1], goal.yaw)
+        expert.reset()
+        expert.act(KinematicSim(render=False).reset(situation, seed=0, start=start))
+        path = expert.path
+        return (path.x[-1] - goal.x) * normal[0] + (path.y[-1] - goal.y) * normal[1]
+
+    assert planned_end(1.5, expert) == pytest.approx(0.02, abs=1e-9)  # heading only
+    assert planned_end(2.5, expert) == pytest.approx(0.0, abs=1e-9)  # further out: onto the axis
+    correcting = MPCExpert(style_seed=None, state_feedback=True, hold_lateral_within=0.0)
+    assert planned_end(1.5, correcting) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("grid", sorted(GRIDS))
+def test_state_feedback_expert_is_clean_on_every_grid_of_the_paper(grid):
+    result = evaluate(
+        partial(MPCExpert, state_feedback=True),
+        partial(KinematicSim, render=False),
+        GRIDS[grid],
+        attempts=5,
+        progress=False,
+    )
+    assert result.success_rate == 1.0 and result.clean_success_rate == 1.0
+
+
 def test_experts_in_threads_of_one_process_share_the_solver_safely():
     """Every MPC of a process shares one compiled solver; a thread pool of experts (demos and
     evaluations with --workers 0 and more threads) must neither crash nor mix their solves."""
@@ -408,3 +452,16 @@ def test_the_command_line_drives_the_rti_expert_by_name_and_by_option(tmp_path, 
     assert "success 100.0 %" in capsys.readouterr().out
     assert main(["demos", *argv, "--mpc-solver", "rti", "--out", str(tmp_path / "ds")]) == 0
     assert len(json.loads((tmp_path / "ds" / "dataset.json").read_text())["runs"]) == 5
+
+
+def test_the_reference_is_sampled_as_numpy_interpolates_bit_for_bit():
+    rng = np.random.default_rng(0)
+    for situation in DOMAIN.sample(20, seed=1):
+        path = ReferencePath.plan(START_POSE, situation.pallet_pose)
+        at = rng.integers(0, len(path.s), 50)
+        s = np.concatenate([rng.uniform(-1, path.length + 1, 300), path.s[at], [0, path.length]])
+        columns = (path.x, path.y, path.yaw, path.speed)
+        expected = np.column_stack(
+            [np.interp(np.clip(s, 0, path.length), path.s, c) for c in columns]
+        )
+        assert np.array_equal(path.sample(s).view(np.int64), expected.view(np.int64))

@@ -221,8 +221,15 @@ def state_feedback() -> argparse.ArgumentParser:
         type=number(float, 0.0, 10.0),
         metavar="M",
         help="with --state-feedback: the staging pose lies at least M metres ahead of the "
-        "truck's projection onto the pallet's axis (default 0.5; 0.25 straightens the "
-        "truck before the tines enter)",
+        "truck's projection onto the pallet's axis (default 0.25)",
+    )
+    group.add_argument(
+        "--hold-lateral",
+        type=number(float, 0.0, 10.0),
+        metavar="M",
+        help="with --state-feedback: closer than M metres to the final pose the expert "
+        "keeps its lateral offset and corrects only its heading, so the tines never swing "
+        "into the blocks (default 1.8; 0 corrects to the end)",
     )
     return group
 
@@ -233,6 +240,10 @@ def expert_options(args: argparse.Namespace) -> dict:
     from forkctl.planning import MPCConfig
 
     chosen = {} if args.mpc_solver == "fatrop" else {"config": MPCConfig(solver=args.mpc_solver)}
+    if args.hold_lateral is not None:
+        if not args.state_feedback:
+            raise UserError("--hold-lateral needs --state-feedback")
+        chosen["hold_lateral_within"] = args.hold_lateral
     if args.staging_lead is None:
         return {"state_feedback": args.state_feedback, **chosen}
     if not args.state_feedback:

@@ -108,6 +108,11 @@ class MPCExpert:
             ahead of the truck's projection onto the pallet's axis, m.
         arrival_distance: with ``state_feedback``, the expert stops once the truck is
             this close to the final pose along the pallet's axis (or past it), m.
+        hold_lateral_within: with ``state_feedback``, closer than this to the final pose
+            along the pallet's axis (the tines about to enter or in the pockets) the
+            expert no longer corrects its lateral offset, only its heading: a lane change
+            with the tines in the pockets swings them into the blocks. ``0`` corrects to
+            the end, m.
         odometry_gain: weight of the measured speed against the observer's prediction.
 
     >>> from forkctl import KinematicSim, Situation
@@ -131,8 +136,9 @@ class MPCExpert:
         replan_heading_deg: float = 35.0,
         odometry_gain: float = 0.5,
         state_feedback: bool = False,
-        staging_lead: float = 0.5,
+        staging_lead: float = 0.25,
         arrival_distance: float = 0.01,
+        hold_lateral_within: float = 1.8,
     ) -> None:
         self.style_seed = style_seed
         self.params, self.pallet, self.config = params, pallet, config
@@ -143,6 +149,7 @@ class MPCExpert:
         self.state_feedback = state_feedback
         self.staging_lead = staging_lead
         self.arrival_distance = arrival_distance
+        self.hold_lateral_within = hold_lateral_within
         self.mpc = PathTrackingMPC(params, config, nominal_style.weights)
         self.actuators = ActuatorLags(params, config.dt)
         self._lead_speed = config.dt / 2 + params.drive_time_constant
@@ -186,6 +193,14 @@ class MPCExpert:
             if to_goal < self.arrival_distance:  # at (or past) the final pose: hold still
                 self._plan = None
                 return self._send(0.0, self.actuators.swivel)
+            if to_goal < self.hold_lateral_within:  # the axis through the truck, not the pallet's
+                normal = (-math.sin(goal.yaw), math.cos(goal.yaw))
+                offset = (truck.x - goal.x) * normal[0] + (truck.y - goal.y) * normal[1]
+                pallet_pose = Pose2D(
+                    pallet_pose.x + offset * normal[0],
+                    pallet_pose.y + offset * normal[1],
+                    pallet_pose.yaw,
+                )
             self.path = ReferencePath.plan(
                 truck,
                 pallet_pose,

@@ -464,11 +464,17 @@ def _rti_function(params: ForkliftParams, config: MPCConfig, jit: dict) -> ca.Fu
     rows, low, high = [], [], []
     x_low = ca.DM([-config.reverse_speed_limit, -config.swivel_limit])
     x_high = ca.DM([params.max_speed, config.swivel_limit])
+    rates = ca.DM([config.acceleration_limit, config.swivel_rate_limit])
     for k in range(1, N + 1):
         rows.append(G[k][3:5, :])
         base = X[k][3:5] + h[k][3:5]
-        low.append(x_low - base)
-        high.append(x_high - base)
+        # Speed and swivel integrate their controls: from x_init they reach at most
+        # k·dt·limit in k stages, so a bound out of that reach (a truck already faster
+        # than allowed) is widened to it. The QP is then always feasible, and the expert
+        # brakes as hard as allowed instead of failing.
+        reach = k * dt * rates
+        low.append(ca.fmin(x_low, x_init[3:5] + reach) - base)
+        high.append(ca.fmax(x_high, x_init[3:5] - reach) - base)
     controls = ca.vertcat(*U)
     u_low = ca.repmat(ca.DM([-config.acceleration_limit, -config.swivel_rate_limit]), N)
     u_high = ca.repmat(ca.DM([config.acceleration_limit, config.swivel_rate_limit]), N)
@@ -534,33 +540,38 @@ def _rti_assemble(config: MPCConfig, condense: ca.Function, expand: ca.Function)
     return ca.Function("forkctl_mpc_rti", [packed], [out])
 
 
-@dataclass(frozen=True)
 class _RTIProblem:
-    """The RTI function and the buffers it is called through: the packed input and output
-    are numpy arrays it reads and writes in place (no CasADi object per call)."""
+    """The RTI function and the buffer it is called through: the packed input and output
+    are numpy arrays it reads and writes in place (no CasADi object per call). The buffer
+    holds the QP solver's memory (qpOASES hot-starts from its last answer), so a failed
+    solve ``renew``s it: a failure never poisons the solves after it."""
 
-    function: ca.Function
-    packed_in: np.ndarray
-    packed_out: np.ndarray
-    evaluate: object  # the buffer's trigger: call it to run the function
-    buffer: object  # keeps the buffer (which points into the arrays) alive
-    n_variables: int
-    lock: threading.Lock = field(default_factory=threading.Lock, compare=False)
+    def __init__(self, function: ca.Function, config: MPCConfig) -> None:
+        self.function, self.config = function, config
+        self.n_variables = _rti_layout(config)[0]
+        self.packed_in = np.zeros(function.nnz_in(0))
+        self.packed_out = np.zeros(function.nnz_out(0))
+        self.lock = threading.Lock()  # one solver memory: threads solve one at a time
+        self.renew()
 
     @staticmethod
     def around(function: ca.Function, config: MPCConfig) -> _RTIProblem:
-        packed_in, packed_out = np.zeros(function.nnz_in(0)), np.zeros(function.nnz_out(0))
-        buffer, evaluate = function.buffer()
-        buffer.set_arg(0, memoryview(packed_in))
-        buffer.set_res(0, memoryview(packed_out))
+        return _RTIProblem(function, config)
+
+    def renew(self) -> None:
+        """A fresh buffer, and so a fresh QP solver memory, for the same arrays."""
+        self.buffer, self.evaluate = self.function.buffer()
+        self.buffer.set_arg(0, memoryview(self.packed_in))
+        self.buffer.set_res(0, memoryview(self.packed_out))
         # qpOASES prints its banner on its first solve: one on a plain problem (at rest on
         # the reference, unit weights), silenced.
-        n_variables, n_parameters, _ = _rti_layout(config)
-        packed_in[n_variables + n_parameters - 7 : n_variables + n_parameters] = 1.0
+        kept = self.packed_in.copy()
+        n_variables, n_parameters, _ = _rti_layout(self.config)
+        self.packed_in[:] = 0.0
+        self.packed_in[n_variables + n_parameters - 7 : n_variables + n_parameters] = 1.0
         with _quiet_stdout(), contextlib.suppress(RuntimeError):
-            evaluate()
-        packed_in[:] = 0.0
-        return _RTIProblem(function, packed_in, packed_out, evaluate, buffer, n_variables)
+            self.evaluate()
+        self.packed_in[:] = kept
 
 
 def _solver_options(config: MPCConfig, equality: list[bool]) -> dict:
@@ -644,11 +655,12 @@ class PathTrackingMPC:
     ) -> MPCSolution:
         """Plan from ``state`` along ``reference``; never raises."""
         weights = weights or self.weights
-        if not math.isfinite(float(state.sum()) + float(reference.sum())):  # NaN, inf: either
+        weights_array = weights.as_array()
+        if not math.isfinite(float(state.sum()) + float(reference.sum()) + weights_array.sum()):
             empty = self._unpack(np.zeros(self._problem.n_variables))
             return MPCSolution(SolveStatus.NOT_FINITE, *empty, 0, 0.0, message="non-finite input")
         guess = self._initial_guess(state, reference)
-        parameters = np.concatenate([state, reference.T.ravel(order="F"), weights.as_array()])
+        parameters = np.concatenate([state, reference.T.ravel(order="F"), weights_array])
         if self.config.solver == "rti":
             return self._iterate(guess, parameters)
         arguments = {
@@ -714,17 +726,21 @@ class PathTrackingMPC:
             packed[:n] = guess
             packed[n : n + n_parameters] = parameters
             packed[n + n_parameters :] = 0.0 if self._multipliers is None else self._multipliers
+            failure = ""
             try:
                 for _ in range(iterations):
                     problem.evaluate()
+                    if problem.buffer.ret():  # the QP failed: the outputs were not written
+                        failure = "the QP solver failed (infeasible or ill-posed)"
+                        break
                     packed[:n] = out[:n]
                     packed[n + n_parameters :] = out[n : n + n_multipliers]
             except RuntimeError as error:  # ill-posed data, evaluation errors
                 failure = str(error).splitlines()[-1]
-            else:
-                failure = ""
             solution, multipliers = out[:n].copy(), out[n : n + n_multipliers].copy()
             cost, violation = float(out[-2]), float(out[-1])
+            if failure or not math.isfinite(float(out.sum())):
+                problem.renew()  # its hot start would begin from this failure
         elapsed = time.perf_counter() - start
         status = SolveStatus.SOLVED
         if failure or violation > 1e-6:

@@ -131,6 +131,10 @@ class ReferencePath:
         if self.time is None:
             pace = 1.0 / np.maximum(0.5 * (self.speed[1:] + self.speed[:-1]), MIN_PROGRESS_SPEED)
             self.time = np.concatenate([[0.0], np.cumsum(np.diff(self.s) * pace)])
+        # What ``sample`` interpolates, side by side, and each interval's slopes.
+        self._rows = np.column_stack([self.x, self.y, self.yaw, self.speed])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self._slopes = np.diff(self._rows, axis=0) / np.diff(self.s)[:, None]
 
     @property
     def length(self) -> float:
@@ -218,11 +222,18 @@ class ReferencePath:
         return lo + int(np.argmin(d2))
 
     def sample(self, s: np.ndarray) -> np.ndarray:
-        """``(len(s), 4)`` rows ``[x, y, yaw, speed]`` at arc lengths ``s`` (clipped)."""
-        s = np.clip(s, 0.0, self.s[-1])
-        return np.column_stack(
-            [np.interp(s, self.s, a) for a in (self.x, self.y, self.yaw, self.speed)]
-        )
+        """``(len(s), 4)`` rows ``[x, y, yaw, speed]`` at arc lengths ``s`` (clipped).
+
+        ``np.interp`` of each column, bit for bit (its formula, ``slope·(s − s_j) + f_j``
+        with ``f_j`` itself at a sample and at the end), in one pass over the four."""
+        s = np.minimum(np.maximum(s, 0.0), self.s[-1])
+        j = np.searchsorted(self.s, s, side="right") - 1
+        last = len(self.s) - 1
+        inner = np.minimum(j, last - 1)
+        rows = self._slopes[inner] * (s - self.s[inner])[:, None] + self._rows[inner]
+        exact = (j >= last) | (self.s[np.minimum(j, last)] == s)
+        rows[exact] = self._rows[np.minimum(j, last)[exact]]
+        return rows
 
     def walk(self, index: int, dt: float, steps: int) -> np.ndarray:
         """``(steps + 1, 4)`` references from sample ``index`` on, ``dt`` apart in time."""

@@ -24,8 +24,12 @@ mirror-averaged rollouts (``DOMAIN.stratified(200, seed=7)``), as the registered
 drives. The 900 demonstrations
 and the labels come from the state-feedback expert with a 0.25 m staging lead
 (``--staging-lead 0.25``), which straightens the truck before the tines enter: with the
-default 0.5 m and the driving style drawn per run, the demonstrations touch the pallet
-more often (the figures are on the MPC result page).
+0.5 m lead of the other steps and the driving style drawn per run, the demonstrations
+touch the pallet more often (the figures are on the MPC result page). Every step names
+the expert it was made with (``--hold-lateral 0``: the lateral offset corrected to the
+end, as the expert did then), so a rebuild makes the shipped files again; today's
+default expert (a 0.25 m lead, the offset kept in the last 1.8 m) is clean in every run
+and would record other demonstrations.
 """
 
 from __future__ import annotations
@@ -148,6 +152,7 @@ def _online(round_: int, beta: float) -> Step:
         "--init",
         f"{{work}}/qhebb_r{round_ - 1}.npz",
         "--state-feedback",
+        *_AS_SHIPPED,
         "--grid",
         "domain",
         "--samples",
@@ -179,14 +184,20 @@ def _demos(name: str, samples: int, folder: str, expert: tuple[str, ...] = ()) -
 
 
 _TRAIN_COMMON = ("--epochs", "20", "--rollout-domain", "full", "--seed", "0")
-_LABELLER = ("--staging-lead", "0.25")
+_LABELLER = ("--staging-lead", "0.25", "--hold-lateral", "0")
 """The state-feedback expert that teaches the CNN-LSTM's controller: it straightens the
-truck before the tines enter (its clean share is on the MPC result page)."""
+truck before the tines enter (its clean share is on the MPC result page). It corrected
+its lateral offset to the end (``--hold-lateral 0``), as the expert did when the shipped
+files were made; today's default keeps the offset in the last 1.8 m and is cleaner."""
+_AS_SHIPPED = ("--staging-lead", "0.5", "--hold-lateral", "0")
+"""The state-feedback expert of the other shipped files' demonstrations and labels: the
+0.5 m staging lead and the lateral correction to the end of the expert they were made
+with."""
 _DAGGER_BEST = "{work}/cnn_lstm_dagger/best.pt"  # the round kept for its clean success
 _AVERAGED_BEST = "{work}/cnn_lstm_averaged/best.pt"  # what ships as cnn_lstm.pt
 
 REBUILD: tuple[Step, ...] = (
-    _demos("demonstrations", 300, "domain_fb"),
+    _demos("demonstrations", 300, "domain_fb", _AS_SHIPPED),
     Step(
         "cnn-lstm",
         ("train", "{work}/domain_fb", "--recipe", "pose-lstm", *_TRAIN_COMMON)
@@ -258,6 +269,7 @@ REBUILD: tuple[Step, ...] = (
             "--features",
             "pallet-pose",
             "--state-feedback",
+            *_AS_SHIPPED,
             "--grid",
             "domain",
             "--samples",
