@@ -1,6 +1,7 @@
 """Exports for other frameworks, read back against the published layouts."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -236,6 +237,24 @@ def test_an_interrupted_export_leaves_the_earlier_one_and_no_partial_under_its_n
         export.EXPORTERS[fmt](dataset, out, force=True, progress=False)
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
+
+
+def test_what_a_killed_export_left_inside_its_folder_is_cleared_by_the_next(dataset, tmp_path):
+    import subprocess
+    import sys
+
+    import forkctl.data.export as export
+
+    dataset, _ = dataset
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a process id that no process holds now
+    out = tmp_path / "out"
+    (out / f".export.{dead.pid}-1.partial" / "data").mkdir(parents=True)
+    (out / f".export.{dead.pid}-1.replaced").mkdir()
+    alive = out / f".export.{os.getpid()}-2.partial"  # a live writer's: never touched
+    alive.mkdir()
+    export.export_robomimic(dataset, out, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == [alive.name, "forkctl.hdf5"]
 
 
 @pytest.mark.parametrize("fmt", ["lerobot", "robomimic"])

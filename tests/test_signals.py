@@ -135,5 +135,12 @@ def test_a_signal_stops_a_data_or_training_command_and_leaves_nothing_half_writt
         "train": ["train", str(recorded), "--out", str(out), "--epochs", "30"],
     }[command]
     _signal_and_check(argv, tmp_path, signum, 0.3 if when == "early" else 3.0)
-    if command == "export":  # written whole or not at all
-        assert not out.exists()
+    if command == "export":  # written whole or not at all: no export under its name
+        from forkctl.files import user_entries
+
+        assert not out.exists() or user_entries(out) == []
+        if out.exists():  # a killed export's staging is cleared by the next one
+            subprocess.run(
+                [sys.executable, "-m", "forkctl.cli", *argv, "--no-progress"], check=True
+            )
+            assert [p.name for p in out.iterdir()] == ["forkctl.hdf5"]

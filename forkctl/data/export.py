@@ -40,7 +40,7 @@ from tqdm.auto import tqdm
 
 from forkctl.data.reader import RunData, read_run
 from forkctl.data.recorder import Topics, read_dataset_index, run_digest
-from forkctl.files import refuse_overlap, temporary_beside, user_entries
+from forkctl.files import own_entries, refuse_overlap, temporary_beside, user_entries
 from forkctl.signals import raise_if_interrupted
 from forkctl.types import UserError
 
@@ -137,6 +137,8 @@ def _staged(out: Path, force: bool, dataset: str | Path) -> Iterator[Path]:
     if out.exists() and user_entries(out) and not force:
         raise ExportError(f"{out} is not empty; pass --force to replace it")
     created = not out.exists()
+    if not created:
+        _clear_dead_staging(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
         staged = temporary_beside(out / "export")
@@ -157,6 +159,21 @@ def _staged(out: Path, force: bool, dataset: str | Path) -> Iterator[Path]:
         if created:
             with contextlib.suppress(OSError):  # empty: the export did not happen
                 out.rmdir()
+
+
+def _clear_dead_staging(out: Path) -> None:
+    """Remove what an export killed outright (``kill -9``, a power cut) left in ``out``: its
+    hidden ``.export.PID-….partial`` and ``.replaced`` folders, when process PID is gone."""
+    for name in own_entries(out):
+        if not name.startswith(".export."):
+            continue
+        try:
+            pid = int(name.split(".")[2].split("-")[0])
+            os.kill(pid, 0)  # signal 0: only asks whether the process exists
+        except ProcessLookupError:
+            shutil.rmtree(out / name, ignore_errors=True)
+        except (ValueError, IndexError, PermissionError, OSError):
+            continue  # not ours to judge, or another user's live process
 
 
 def _swap_in(out: Path, staged: Path) -> None:

@@ -22,7 +22,8 @@ ACADO) takes one Gauss-Newton SQP step per control step from the previous soluti
 shifted by one stage. The cost above is a sum of squares (``2(1 − cos d) = (2 sin(d/2))²``),
 so the Gauss-Newton Hessian is the exact cost's curvature and the iteration has the
 converged solve's fixed point. The states are condensed out (the QP's variables are the
-30 controls; the speed and swivel bounds become 30 rows) by generated, compiled code;
+controls, 30 with the default horizon; the stages' speed and swivel bounds become as many
+rows) by generated, compiled code;
 qpOASES solves the dense QP, warm-started from the previous multipliers; the whole step
 (linearization, condensing, QP, expansion) is one CasADi function called through its
 buffer interface, without a Python object per call.
@@ -138,6 +139,8 @@ class MPCConfig:
             )
         if self.horizon < 2 or self.dt <= 0:
             raise ValueError("MPCConfig: horizon must be at least 2 and dt positive")
+        if self.rti_start_iterations < 1:
+            raise ValueError("MPCConfig.rti_start_iterations must be at least 1")
 
 
 @dataclass(frozen=True)
