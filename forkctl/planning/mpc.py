@@ -629,6 +629,9 @@ class PathTrackingMPC:
         self.params, self.config, self.weights = params, config, weights
         self._problem = _build(params, config)
         self._stride = N_STATE + N_CONTROL
+        stages = self._stride * np.arange(config.horizon + 1)[:, None]
+        self._state_index = stages + np.arange(N_STATE)  # (N + 1, 5) into the variables
+        self._control_index = stages[:-1] + N_STATE + np.arange(N_CONTROL)  # (N, 2)
         self.reset()
 
     def reset(self) -> None:
@@ -732,8 +735,9 @@ class PathTrackingMPC:
             failure = ""
             try:
                 for _ in range(iterations):
+                    out[-1] = math.nan  # a failed evaluation writes no output: this stays
                     problem.evaluate()
-                    if problem.buffer.ret():  # the QP failed: the outputs were not written
+                    if math.isnan(out[-1]):  # (also a NaN bound violation)
                         failure = "the QP solver failed (infeasible or ill-posed)"
                         break
                     packed[:n] = out[:n]
@@ -770,10 +774,8 @@ class PathTrackingMPC:
         )
 
     def _unpack(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        N = self.config.horizon
-        body = flat[: N * self._stride].reshape(N, self._stride)
-        states = np.vstack([body[:, :N_STATE], flat[N * self._stride :][None, :]])
-        return states, body[:, N_STATE:].copy()
+        """``(N + 1, 5)`` states and ``(N, 2)`` controls of the interleaved variables."""
+        return flat[self._state_index], flat[self._control_index]
 
 
 def _status(stats: dict) -> SolveStatus:
