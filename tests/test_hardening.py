@@ -468,6 +468,9 @@ CONFINED = {  # command: its argv, and the places it names (inputs under {in})
     "cache": (["cache", "{out}/ds"], ["ds"]),
     "train": (["train", "{out}/ds", "--out", "{out}/t", "--epochs", "1", "--rollouts", "0"],
               ["ds", "t"]),
+    "dagger": (["dagger", "--checkpoint", "{ckpt}", "--demos", "{out}/ds", "--grid", "domain",
+                "--samples", "1", "--rounds", "1", "--episodes-per-round", "1",
+                "--epochs-per-round", "1", "--rollouts", "0", "--out", "{out}/d"], ["ds", "d"]),
     "export lerobot": (["export", "{in}/ds", "--format", "lerobot", "--out", "{out}/lr"],
                        ["lr"]),
     "export robomimic": (["export", "{in}/ds", "--format", "robomimic", "--out", "{out}/rm"],
@@ -496,7 +499,7 @@ def test_8_a_command_writes_renames_and_removes_only_inside_the_places_it_was_gi
 
     inputs, outputs, scratch = tmp_path / "in", tmp_path / "out", tmp_path / "scratch"
     _small_dataset(inputs / "ds")
-    if command in ("cache", "train"):  # a dataset given as input is also theirs to cache in
+    if command in ("cache", "train", "dagger"):  # a dataset given is theirs to cache in
         _small_dataset(outputs / "ds")
     scratch.mkdir()
     outputs.mkdir(exist_ok=True)  # where the user points; what lies in it is named below
