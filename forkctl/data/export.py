@@ -172,7 +172,7 @@ def _clear_dead_staging(out: Path) -> None:
             os.kill(pid, 0)  # signal 0: only asks whether the process exists
         except ProcessLookupError:
             shutil.rmtree(out / name, ignore_errors=True)
-        except (ValueError, IndexError, PermissionError, OSError):
+        except (ValueError, IndexError, OSError):  # OSError: PermissionError too
             continue  # not ours to judge, or another user's live process
 
 

@@ -202,14 +202,14 @@ def _cache_key(params: ForkliftParams, config: MPCConfig) -> str:
 @lru_cache(maxsize=8)
 def _build(params: ForkliftParams, config: MPCConfig) -> _Problem | _RTIProblem:
     """The solver, once per process and configuration (compiled ones from disk)."""
-    n_variables = N_STATE * (config.horizon + 1) + N_CONTROL * config.horizon
+    n_variables = _rti_layout(config)[0]  # the same interleaved variables for every solver
     if config.solver == "rti":
         name = "forkctl_mpc_rti"
         make = lambda jit: _rti_function(params, config, jit)  # noqa: E731
 
         def wrap(function: ca.Function) -> _RTIProblem:
             parts = (function.find_function(f"forkctl_rti_{p}") for p in ("condense", "expand"))
-            return _RTIProblem.around(_rti_assemble(config, *parts), config)
+            return _RTIProblem(_rti_assemble(config, *parts), config)
 
     else:
         nlp, lbg, ubg, equality = _transcribe(params, config)
@@ -417,8 +417,9 @@ def _state_residuals(x, r, w):
 
 
 def _rti_layout(config: MPCConfig) -> tuple[int, int, int]:
-    """Sizes of the RTI function's packed input ``[w̄, p, λ]``: variables, parameters and
-    QP multipliers (controls' bounds, then the stages' speed and swivel rows)."""
+    """Sizes of the RTI function's packed input ``[w̄, p, λ]``: variables (interleaved
+    ``x0, u0, …, xN``, as every solver here has them), parameters and QP multipliers
+    (controls' bounds, then the stages' speed and swivel rows)."""
     N = config.horizon
     n_variables = N_STATE * (N + 1) + N_CONTROL * N
     return n_variables, N_STATE + N_REF * (N + 1) + 7, N_CONTROL * N + 2 * N
@@ -479,8 +480,8 @@ def _rti_function(params: ForkliftParams, config: MPCConfig, jit: dict) -> ca.Fu
         low.append(ca.fmin(x_low, x_init[3:5] + reach) - base)
         high.append(ca.fmax(x_high, x_init[3:5] - reach) - base)
     controls = ca.vertcat(*U)
-    u_low = ca.repmat(ca.DM([-config.acceleration_limit, -config.swivel_rate_limit]), N)
-    u_high = ca.repmat(ca.DM([config.acceleration_limit, config.swivel_rate_limit]), N)
+    u_high = ca.repmat(rates, N)
+    u_low = -u_high
     condense = ca.Function(
         "forkctl_rti_condense",
         [w_bar, p],
@@ -550,16 +551,13 @@ class _RTIProblem:
     solve ``renew``s it: a failure never poisons the solves after it."""
 
     def __init__(self, function: ca.Function, config: MPCConfig) -> None:
-        self.function, self.config = function, config
-        self.n_variables = _rti_layout(config)[0]
+        self.function = function
+        self.layout = _rti_layout(config)  # variables, parameters, multipliers
+        self.n_variables = self.layout[0]
         self.packed_in = np.zeros(function.nnz_in(0))
         self.packed_out = np.zeros(function.nnz_out(0))
         self.lock = threading.Lock()  # one solver memory: threads solve one at a time
         self.renew()
-
-    @staticmethod
-    def around(function: ca.Function, config: MPCConfig) -> _RTIProblem:
-        return _RTIProblem(function, config)
 
     def renew(self) -> None:
         """A fresh buffer, and so a fresh QP solver memory, for the same arrays."""
@@ -569,7 +567,7 @@ class _RTIProblem:
         # qpOASES prints its banner on its first solve: one on a plain problem (at rest on
         # the reference, unit weights), silenced.
         kept = self.packed_in.copy()
-        n_variables, n_parameters, _ = _rti_layout(self.config)
+        n_variables, n_parameters, _ = self.layout
         self.packed_in[:] = 0.0
         self.packed_in[n_variables + n_parameters - 7 : n_variables + n_parameters] = 1.0
         with _quiet_stdout(), contextlib.suppress(RuntimeError):
@@ -699,32 +697,18 @@ class PathTrackingMPC:
             status = SolveStatus.NOT_FINITE
         iterations = int(stats.get("iter_count", -1))
         message = "" if status is SolveStatus.SOLVED else str(stats.get("return_status", ""))
-        if status is SolveStatus.SOLVED:
-            # Shift by one stage for the next call: drop (x0, u0), repeat the last control.
-            self._guess = np.concatenate(
-                [solution[self._stride :], solution[-N_STATE - N_CONTROL :]]
-            )
-            if self.config.solver == "ipopt":  # FATROP cannot use multipliers to warm-start
-                self._lam_x = np.asarray(result["lam_x"]).ravel()
-                self._lam_g = np.asarray(result["lam_g"]).ravel()
-        else:
-            self.reset()
-        states, controls = self._unpack(solution if status is not SolveStatus.NOT_FINITE else guess)
-        return MPCSolution(
-            status,
-            states,
-            controls,
-            iterations,
-            elapsed,
-            cost if status is SolveStatus.SOLVED else math.nan,
-            message,
-        )
+        shown = solution if status is not SolveStatus.NOT_FINITE else guess
+        answer = self._finish(status, solution, shown, iterations, elapsed, cost, message)
+        if answer.ok and self.config.solver == "ipopt":  # FATROP cannot warm-start from them
+            self._lam_x = np.asarray(result["lam_x"]).ravel()
+            self._lam_g = np.asarray(result["lam_g"]).ravel()
+        return answer
 
     def _iterate(self, guess: np.ndarray, parameters: np.ndarray) -> MPCSolution:
         """The real-time iteration: one step from the shifted previous solution (or
         ``rti_start_iterations`` from the reference after a reset)."""
         problem = self._problem
-        n, n_parameters, n_multipliers = _rti_layout(self.config)
+        n, n_parameters, n_multipliers = problem.layout
         iterations = 1 if self._multipliers is not None else self.config.rti_start_iterations
         start = time.perf_counter()
         with problem.lock:
@@ -755,22 +739,35 @@ class PathTrackingMPC:
             status = SolveStatus.FAILED
         if not math.isfinite(float(solution.sum()) + cost):
             status, failure = SolveStatus.NOT_FINITE, "non-finite iterate"
+        shown = solution if status is SolveStatus.SOLVED else guess
+        answer = self._finish(status, solution, shown, iterations, elapsed, cost, failure)
+        if answer.ok:
+            self._multipliers = multipliers
+        return answer
+
+    def _finish(
+        self,
+        status: SolveStatus,
+        solution: np.ndarray,
+        shown: np.ndarray,
+        iterations: int,
+        elapsed: float,
+        cost: float,
+        message: str,
+    ) -> MPCSolution:
+        """The ``MPCSolution`` showing ``shown``; a solved ``solution``, shifted by one
+        stage (drop ``(x0, u0)``, repeat the last control), is the next call's warm start,
+        and any other status forgets the warm start."""
         if status is SolveStatus.SOLVED:
             self._guess = np.concatenate(
                 [solution[self._stride :], solution[-N_STATE - N_CONTROL :]]
             )
-            self._multipliers = multipliers
         else:
             self.reset()
-        states, controls = self._unpack(solution if status is SolveStatus.SOLVED else guess)
+        states, controls = self._unpack(shown)
+        solved = status is SolveStatus.SOLVED
         return MPCSolution(
-            status,
-            states,
-            controls,
-            iterations,
-            elapsed,
-            cost if status is SolveStatus.SOLVED else math.nan,
-            failure,
+            status, states, controls, iterations, elapsed, cost if solved else math.nan, message
         )
 
     def _unpack(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
