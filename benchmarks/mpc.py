@@ -5,12 +5,13 @@
 1. Closed loop: the MPC expert drives KNOWN × 1 on the simulator; every control
    step's problem (state, reference, weights) and every observation is recorded.
 2. The recorded problems are solved again, in order, by FATROP and IPOPT (converged,
-   compiled) and by the real-time iteration (``rti``), each warm-started from its own
+   compiled) and by the real-time iteration (``rti``, with DAQP and with qpOASES as its
+   QP solver), each warm-started from its own
    shifted previous solution, interleaved problem by problem in this one process;
    FATROP on CasADi's virtual machine (no JIT) runs beside them for reference. The
    RTI's first control is compared with FATROP's converged one.
 3. The whole ``act``: the recorded observations are fed to the FATROP expert and to
-   the RTI expert (path, observer, solve and command: what a control loop pays),
+   the RTI experts (path, observer, solve and command: what a control loop pays),
    taking turns episode by episode.
 4. acados on the same problem where its Python package is installed (optional, never a
    requirement of forkctl); otherwise the line says so.
@@ -133,7 +134,8 @@ def main() -> None:
     configs = {
         "FATROP (JIT)": MPCConfig(),
         "IPOPT (JIT)": MPCConfig(solver="ipopt"),
-        "RTI (qpOASES, JIT)": MPCConfig(solver="rti"),
+        "RTI (DAQP, JIT)": MPCConfig(solver="rti"),
+        "RTI (qpOASES, JIT)": MPCConfig(solver="rti", rti_qp="qpoases"),
         "FATROP (VM, no JIT)": MPCConfig(jit=False),
     }
     results = replay(problems, starts, configs)
@@ -153,25 +155,29 @@ def main() -> None:
         f"FATROP is {ipopt / fatrop:.1f}× faster than IPOPT (medians), "
         f"{p99['IPOPT (JIT)'] / p99['FATROP (JIT)']:.1f}× at p99"
     )
-    difference = np.abs(
-        np.array(results["RTI (qpOASES, JIT)"]["first"])
-        - np.array(results["FATROP (JIT)"]["first"])
-    )
-    print(
-        "RTI's first control against FATROP's converged one: median "
-        f"{np.median(difference[:, 0]):.1e} m/s² and {np.median(difference[:, 1]):.1e} rad/s, "
-        f"p99 {np.percentile(difference[:, 0], 99):.1e} and "
-        f"{np.percentile(difference[:, 1], 99):.1e}"
-    )
+    for name in ("RTI (DAQP, JIT)", "RTI (qpOASES, JIT)"):
+        difference = np.abs(
+            np.array(results[name]["first"]) - np.array(results["FATROP (JIT)"]["first"])
+        )
+        print(
+            f"{name}: first control against FATROP's converged one: median "
+            f"{np.median(difference[:, 0]):.1e} m/s² and {np.median(difference[:, 1]):.1e} "
+            f"rad/s, p99 {np.percentile(difference[:, 0], 99):.1e} and "
+            f"{np.percentile(difference[:, 1], 99):.1e}"
+        )
 
-    acts = whole_act(
-        observations, starts, {"FATROP": MPCExpert(style_seed=0), "RTI": rti_expert(style_seed=0)}
-    )
+    qpoases = MPCConfig(solver="rti", rti_qp="qpoases")
+    experts = {
+        "FATROP": MPCExpert(style_seed=0),
+        "RTI": rti_expert(style_seed=0),
+        "RTI (qpOASES)": rti_expert(style_seed=0, config=qpoases),
+    }
+    acts = whole_act(observations, starts, experts)
     print(f"\nwhole act per control step over the same {steps} observations, turn by turn")
     for name, t in acts.items():
         t = 1e3 * t
         print(
-            f"{name:<8}median {np.median(t):.3f} ms  p99 {np.percentile(t, 99):.3f} ms  "
+            f"{name:<15}median {np.median(t):.3f} ms  p99 {np.percentile(t, 99):.3f} ms  "
             f"max {t.max():.2f} ms"
         )
     print(f"RTI act is {np.median(acts['FATROP']) / np.median(acts['RTI']):.2f}× faster (medians)")

@@ -21,6 +21,7 @@ from forkctl.planning import (
     TrackingWeights,
     final_pose,
 )
+from forkctl.planning.mpc import RTI_QP_SOLVERS
 from forkctl.rollout import run_episode
 from forkctl.world import START_POSE, EuroPallet, check_success
 
@@ -102,9 +103,10 @@ def test_infeasible_request_returns_a_typed_status_not_an_exception():
     assert mpc.solve(np.zeros(5), straight_reference(16)).ok  # and the next solve works again
 
 
-def test_rti_agrees_with_the_converged_solve_where_it_starts_and_on_a_closed_loop():
+@pytest.mark.parametrize("qp", RTI_QP_SOLVERS)
+def test_rti_agrees_with_the_converged_solve_where_it_starts_and_on_a_closed_loop(qp):
     state = np.array([0.3, 0.0, -math.pi / 2 + 0.1, 0.2, 0.0])
-    rti = PathTrackingMPC(config=MPCConfig(solver="rti"))
+    rti = PathTrackingMPC(config=MPCConfig(solver="rti", rti_qp=qp))
     fatrop = PathTrackingMPC()
     first, converged = (
         rti.solve(state, straight_reference(16)),
@@ -122,7 +124,7 @@ def test_rti_agrees_with_the_converged_solve_where_it_starts_and_on_a_closed_loo
         run_episode(expert, KinematicSim(render=False), situation, seed=0)
         problems.append(None)  # an episode ends: both solvers start afresh
     rti, fatrop, differences = (
-        PathTrackingMPC(config=MPCConfig(solver="rti")),
+        PathTrackingMPC(config=MPCConfig(solver="rti", rti_qp=qp)),
         PathTrackingMPC(),
         [],
     )
@@ -139,8 +141,9 @@ def test_rti_agrees_with_the_converged_solve_where_it_starts_and_on_a_closed_loo
     assert np.all(np.percentile(differences, 95, axis=0) < [0.02, 0.05])
 
 
-def test_the_real_time_iteration_brakes_a_truck_beyond_its_limits_and_fails_typed():
-    mpc = PathTrackingMPC(config=MPCConfig(solver="rti"))
+@pytest.mark.parametrize("qp", RTI_QP_SOLVERS)
+def test_the_real_time_iteration_brakes_a_truck_beyond_its_limits_and_fails_typed(qp):
+    mpc = PathTrackingMPC(config=MPCConfig(solver="rti", rti_qp=qp))
     # 5 m/s now, capped at 1.6: the bound is out of reach for 43 stages, so the QP widens it
     # to what braking reaches, and the plan brakes as hard as allowed (FATROP fails here).
     solution = mpc.solve(np.array([0.0, 0.0, -math.pi / 2, 5.0, 0.0]), straight_reference(16))

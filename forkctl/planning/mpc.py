@@ -23,10 +23,9 @@ shifted by one stage. The cost above is a sum of squares (``2(1 − cos d) = (2 
 so the Gauss-Newton Hessian is the exact cost's curvature and the iteration has the
 converged solve's fixed point. The states are condensed out (the QP's variables are the
 controls, 30 with the default horizon; the stages' speed and swivel bounds become as many
-rows) by generated, compiled code;
-qpOASES solves the dense QP, warm-started from the previous multipliers; the whole step
-(linearization, condensing, QP, expansion) is one CasADi function called through its
-buffer interface, without a Python object per call.
+rows) by generated, compiled code; DAQP (or qpOASES) solves the dense QP; the compiled
+expansion takes its step. The three are chained through CasADi's buffer interface: each
+writes numpy arrays the next one reads, without a Python object per call.
 """
 
 from __future__ import annotations
@@ -56,6 +55,7 @@ from forkctl.types import CONTROL_PERIOD
 
 N_STATE, N_CONTROL, N_REF = 5, 2, 4
 SOLVERS = ("fatrop", "ipopt", "rti")
+RTI_QP_SOLVERS = ("daqp", "qpoases")
 
 
 class SolveStatus(enum.Enum):
@@ -118,6 +118,9 @@ class MPCConfig:
     """Initial barrier parameter: small, because every solve is warm-started."""
     rti_start_iterations: int = 10
     """``rti``: iterations of the first solve after a reset (no previous solution)."""
+    rti_qp: str = "daqp"
+    """``rti``: the dense QP solver, ``daqp`` (a dual active-set method made for MPC) or
+    ``qpoases`` (online active set, hot-started); both ship with CasADi."""
     jit: bool = True
     """Compile the NLP's functions to machine code (system C compiler) instead of CasADi's
     virtual machine: about twice as fast per solve. Compiled once per configuration and
@@ -141,6 +144,10 @@ class MPCConfig:
             raise ValueError("MPCConfig: horizon must be at least 2 and dt positive")
         if self.rti_start_iterations < 1:
             raise ValueError("MPCConfig.rti_start_iterations must be at least 1")
+        if self.rti_qp not in RTI_QP_SOLVERS:
+            raise ValueError(
+                f"MPCConfig.rti_qp must be one of {', '.join(RTI_QP_SOLVERS)}, got {self.rti_qp!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -209,7 +216,7 @@ def _build(params: ForkliftParams, config: MPCConfig) -> _Problem | _RTIProblem:
 
         def wrap(function: ca.Function) -> _RTIProblem:
             parts = (function.find_function(f"forkctl_rti_{p}") for p in ("condense", "expand"))
-            return _RTIProblem(_rti_assemble(config, *parts), config)
+            return _RTIProblem(*parts, config)
 
     else:
         nlp, lbg, ubg, equality = _transcribe(params, config)
@@ -416,27 +423,27 @@ def _state_residuals(x, r, w):
     )
 
 
-def _rti_layout(config: MPCConfig) -> tuple[int, int, int]:
-    """Sizes of the RTI function's packed input ``[w̄, p, λ]``: variables (interleaved
-    ``x0, u0, …, xN``, as every solver here has them), parameters and QP multipliers
-    (controls' bounds, then the stages' speed and swivel rows)."""
+def _rti_layout(config: MPCConfig) -> tuple[int, int]:
+    """Sizes of the RTI's inputs: variables (interleaved ``x0, u0, …, xN``, as every solver
+    here has them) and parameters (initial state, reference, weights)."""
     N = config.horizon
-    n_variables = N_STATE * (N + 1) + N_CONTROL * N
-    return n_variables, N_STATE + N_REF * (N + 1) + 7, N_CONTROL * N + 2 * N
+    return N_STATE * (N + 1) + N_CONTROL * N, N_STATE + N_REF * (N + 1) + 7
 
 
 def _rti_function(params: ForkliftParams, config: MPCConfig, jit: dict) -> ca.Function:
-    """One real-time iteration as one function: ``[w̄, p, λ] → [w, λ, cost, violation]``.
+    """The real-time iteration's two compiled halves around its QP, in one function to
+    save: ``forkctl_rti_condense`` ``[w̄, p] → [H, g, A, lba, uba, lbx, ubx]`` and
+    ``forkctl_rti_expand`` ``[w̄, p, Δu, A, lba, uba, lbx, ubx] → [w, cost, violation]``.
 
-    Linearizes the dynamics and the residuals at ``w̄`` (the previous solution, shifted),
-    condenses the states out (``Δx_k = G_k Δu + h_k`` with ``Δx_0 = x_init − x̄_0``, so
-    the initial-state gap closes in one step), solves the Gauss-Newton QP in the
-    controls with qpOASES from the multipliers ``λ``, and expands the step. ``cost`` is
-    the objective at the new iterate; ``violation`` the largest bound violation of the
-    QP's answer (a failed QP shows there). The linearization, condensing and expansion
-    are compiled (``jit``) when given."""
+    The condensing linearizes the dynamics and the residuals at ``w̄`` (the previous
+    solution, shifted) and condenses the states out (``Δx_k = G_k Δu + h_k`` with
+    ``Δx_0 = x_init − x̄_0``, so the initial-state gap closes in one step): the
+    Gauss-Newton QP in the controls, ``min ½ΔuᵀHΔu + gᵀΔu`` with ``lbx ≤ Δu ≤ ubx`` and
+    ``lba ≤ AΔu ≤ uba`` (the stages' speed and swivel). The expansion takes the QP's
+    step to the new iterate, its cost, and the QP answer's largest bound violation (a
+    failed QP shows there)."""
     N, dt, NX, NU = config.horizon, config.dt, N_STATE, N_CONTROL
-    n_variables, n_parameters, n_multipliers = _rti_layout(config)
+    n_variables, n_parameters = _rti_layout(config)
     x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
     integrate = rk4 if config.integrator == "rk4" else midpoint
     moved = integrate(lambda s, a: state_derivative(s, a, params.wheelbase), x, u, dt)
@@ -481,22 +488,21 @@ def _rti_function(params: ForkliftParams, config: MPCConfig, jit: dict) -> ca.Fu
         high.append(ca.fmax(x_high, x_init[3:5] - reach) - base)
     controls = ca.vertcat(*U)
     u_high = ca.repmat(rates, N)
-    u_low = -u_high
-    condense = ca.Function(
-        "forkctl_rti_condense",
-        [w_bar, p],
-        [
-            ca.densify(hessian),
-            gradient,
-            ca.densify(ca.vertcat(*rows)),
-            ca.vertcat(*low),
-            ca.vertcat(*high),
-            u_low - controls,
-            u_high - controls,
-        ],
-        jit,
-    )
+    qp_data = [
+        ca.densify(hessian),
+        gradient,
+        ca.densify(ca.vertcat(*rows)),
+        ca.vertcat(*low),
+        ca.vertcat(*high),
+        -u_high - controls,
+        u_high - controls,
+    ]
+    condense = ca.Function("forkctl_rti_condense", [w_bar, p], qp_data, jit)
     du = ca.SX.sym("du", NU * N)
+    a = ca.SX.sym("a", 2 * N, NU * N)
+    bounds = [ca.SX.sym(name, n) for name, n in (("lba", 2 * N), ("uba", 2 * N))]
+    bounds += [ca.SX.sym(name, NU * N) for name in ("lbx", "ubx")]
+    a_low, a_high, du_low, du_high = bounds
     new = []
     for k in range(N):
         new += [X[k] + G[k] @ du + h[k], U[k] + du[k * NU : (k + 1) * NU]]
@@ -509,70 +515,87 @@ def _rti_function(params: ForkliftParams, config: MPCConfig, jit: dict) -> ca.Fu
         if k < N:
             u_k = new[k * (NX + NU) + NX : (k + 1) * (NX + NU)]
             cost += w[4] * u_k[0] ** 2 + w[5] * u_k[1] ** 2
-    expand = ca.Function("forkctl_rti_expand", [w_bar, p, du], [new, cost], jit)
-    return _rti_assemble(config, condense, expand)
-
-
-def _rti_assemble(config: MPCConfig, condense: ca.Function, expand: ca.Function) -> ca.Function:
-    """``_rti_function`` around its two compiled parts, with a fresh qpOASES solver: a
-    loaded function brings its compiled parts, not the QP solver's options (qpOASES would
-    print every iteration), so the solver is made anew in every process."""
-    N, NU = config.horizon, N_CONTROL
-    n_variables, n_parameters, n_multipliers = _rti_layout(config)
-    qp = ca.conic(
-        "forkctl_rti_qp",
-        "qpoases",
-        {"h": ca.Sparsity.dense(NU * N, NU * N), "a": ca.Sparsity.dense(2 * N, NU * N)},
-        {"printLevel": "none", "sparse": False, "error_on_fail": False},
+    rows_du = a @ du
+    violation = ca.mmax(ca.vertcat(du_low - du, du - du_high, a_low - rows_du, rows_du - a_high))
+    expand = ca.Function(
+        "forkctl_rti_expand", [w_bar, p, du, a, *bounds], [new, cost, violation], jit
     )
-    packed = ca.MX.sym("z", n_variables + n_parameters + n_multipliers)
-    w_in = packed[:n_variables]
-    p_in = packed[n_variables : n_variables + n_parameters]
-    lam_in = packed[n_variables + n_parameters :]
-    H, g, A, a_low, a_high, du_low, du_high = condense(w_in, p_in)
-    answer = qp(
-        h=H, g=g, a=A, lba=a_low, uba=a_high, lbx=du_low, ubx=du_high,
-        lam_x0=lam_in[: NU * N], lam_a0=lam_in[NU * N :],
-    )  # fmt: skip
-    du_out = answer["x"]
-    rows_out = ca.mtimes(A, du_out)
-    violation = ca.mmax(
-        ca.vertcat(du_low - du_out, du_out - du_high, a_low - rows_out, rows_out - a_high)
+    # Saved together (``find_function`` takes them apart): one file per configuration.
+    w_in, p_in, du_in = (
+        ca.MX.sym("w", n_variables),
+        ca.MX.sym("p", n_parameters),
+        ca.MX.sym("du", NU * N),
     )
-    new_w, new_cost = expand(w_in, p_in, du_out)
-    out = ca.vertcat(new_w, answer["lam_x"], answer["lam_a"], new_cost, violation)
-    return ca.Function("forkctl_mpc_rti", [packed], [out])
+    data = condense(w_in, p_in)
+    return ca.Function(
+        "forkctl_mpc_rti", [w_in, p_in, du_in], [*data, *expand(w_in, p_in, du_in, *data[2:])]
+    )
 
 
 class _RTIProblem:
-    """The RTI function and the buffer it is called through: the packed input and output
-    are numpy arrays it reads and writes in place (no CasADi object per call). The buffer
-    holds the QP solver's memory (qpOASES hot-starts from its last answer), so a failed
-    solve ``renew``s it: a failure never poisons the solves after it."""
+    """One real-time iteration as three compiled calls chained through their buffers:
+    the condensing writes the QP's data into the arrays the QP solver (``rti_qp``) reads,
+    whose step the expansion reads in turn: numpy arrays read and written in place, no
+    CasADi object and no graph between them per call. ``guess`` and ``parameters`` are
+    the inputs; ``new``, ``cost`` and ``violation`` the outputs. The QP's buffer holds
+    the solver's memory (qpOASES hot-starts from its last answer), so a failed solve
+    ``renew``s it: a failure never poisons the solves after it."""
 
-    def __init__(self, function: ca.Function, config: MPCConfig) -> None:
-        self.function = function
-        self.layout = _rti_layout(config)  # variables, parameters, multipliers
-        self.n_variables = self.layout[0]
-        self.packed_in = np.zeros(function.nnz_in(0))
-        self.packed_out = np.zeros(function.nnz_out(0))
+    def __init__(self, condense: ca.Function, expand: ca.Function, config: MPCConfig) -> None:
+        N, NU = config.horizon, N_CONTROL
+        self.n_variables, self.n_parameters = _rti_layout(config)
+        self.guess, self.parameters = np.zeros(self.n_variables), np.zeros(self.n_parameters)
+        self.data = [np.zeros(condense.nnz_out(i)) for i in range(condense.n_out())]
+        self.new, self.cost, self.violation = np.zeros(self.n_variables), np.zeros(1), np.zeros(1)
+        self.condense, self.expand = condense.buffer(), expand.buffer()
+        _wire(self.condense[0], [self.guess, self.parameters], self.data)
+        self.step = np.zeros(NU * N)
+        _wire(
+            self.expand[0],
+            [self.guess, self.parameters, self.step, *self.data[2:]],
+            [self.new, self.cost, self.violation],
+        )
+        options = {"error_on_fail": False}
+        if config.rti_qp == "qpoases":
+            options.update(printLevel="none", sparse=False)
+        sparsity = {"h": ca.Sparsity.dense(NU * N, NU * N), "a": ca.Sparsity.dense(2 * N, NU * N)}
+        self.qp = ca.conic("forkctl_rti_qp", config.rti_qp, sparsity, options)
+        names = dict(zip(("h", "g", "a", "lba", "uba", "lbx", "ubx"), self.data))
+        self._qp_in = [names.get(n, np.zeros(self.qp.nnz_in(n))) for n in self.qp.name_in()]
+        self._qp_out = [
+            self.step if n == "x" else np.zeros(self.qp.nnz_out(n)) for n in self.qp.name_out()
+        ]
         self.lock = threading.Lock()  # one solver memory: threads solve one at a time
         self.renew()
 
     def renew(self) -> None:
         """A fresh buffer, and so a fresh QP solver memory, for the same arrays."""
-        self.buffer, self.evaluate = self.function.buffer()
-        self.buffer.set_arg(0, memoryview(self.packed_in))
-        self.buffer.set_res(0, memoryview(self.packed_out))
+        self.solve_qp = self.qp.buffer()
+        _wire(self.solve_qp[0], self._qp_in, self._qp_out)
         # qpOASES prints its banner on its first solve: one on a plain problem (at rest on
         # the reference, unit weights), silenced.
-        kept = self.packed_in.copy()
-        n_variables, n_parameters, _ = self.layout
-        self.packed_in[:] = 0.0
-        self.packed_in[n_variables + n_parameters - 7 : n_variables + n_parameters] = 1.0
+        kept = self.guess.copy(), self.parameters.copy()
+        self.guess[:], self.parameters[:] = 0.0, 0.0
+        self.parameters[-7:] = 1.0
         with _quiet_stdout(), contextlib.suppress(RuntimeError):
             self.evaluate()
-        self.packed_in[:] = kept
+        self.guess[:], self.parameters[:] = kept
+
+    def evaluate(self) -> None:
+        """One iteration from ``guess``: ``new``, its ``cost`` and the QP's ``violation``
+        (NaN where the QP solver wrote no answer)."""
+        self.condense[1]()
+        self.step[:] = math.nan  # a QP solver that fails may write nothing
+        self.solve_qp[1]()
+        self.expand[1]()
+
+
+def _wire(buffer, inputs: list[np.ndarray], outputs: list[np.ndarray]) -> None:
+    """Point a function buffer's inputs and outputs at numpy arrays (kept alive by the caller)."""
+    for i, array in enumerate(inputs):
+        buffer.set_arg(i, memoryview(array))
+    for i, array in enumerate(outputs):
+        buffer.set_res(i, memoryview(array))
 
 
 def _solver_options(config: MPCConfig, equality: list[bool]) -> dict:
@@ -630,6 +653,7 @@ class PathTrackingMPC:
         stages = self._stride * np.arange(config.horizon + 1)[:, None]
         self._state_index = stages + np.arange(N_STATE)  # (N + 1, 5) into the variables
         self._control_index = stages[:-1] + N_STATE + np.arange(N_CONTROL)  # (N, 2)
+        self._weights = weights, weights.as_array()  # the last weights and their array
         self.reset()
 
     def reset(self) -> None:
@@ -637,7 +661,6 @@ class PathTrackingMPC:
         self._guess: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
-        self._multipliers: np.ndarray | None = None  # the RTI's QP multipliers
 
     def _initial_guess(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
         if self._guess is not None:
@@ -659,12 +682,13 @@ class PathTrackingMPC:
     ) -> MPCSolution:
         """Plan from ``state`` along ``reference``; never raises."""
         weights = weights or self.weights
-        weights_array = weights.as_array()
-        if not math.isfinite(float(state.sum()) + float(reference.sum()) + weights_array.sum()):
+        if weights is not self._weights[0]:  # a style keeps its weights: one array each
+            self._weights = weights, weights.as_array()
+        parameters = np.concatenate([state, reference.ravel(), self._weights[1]])
+        if not math.isfinite(float(parameters.sum())):
             empty = self._unpack(np.zeros(self._problem.n_variables))
             return MPCSolution(SolveStatus.NOT_FINITE, *empty, 0, 0.0, message="non-finite input")
         guess = self._initial_guess(state, reference)
-        parameters = np.concatenate([state, reference.T.ravel(order="F"), weights_array])
         if self.config.solver == "rti":
             return self._iterate(guess, parameters)
         arguments = {
@@ -708,42 +732,36 @@ class PathTrackingMPC:
         """The real-time iteration: one step from the shifted previous solution (or
         ``rti_start_iterations`` from the reference after a reset)."""
         problem = self._problem
-        n, n_parameters, n_multipliers = problem.layout
-        iterations = 1 if self._multipliers is not None else self.config.rti_start_iterations
+        iterations = 1 if self._guess is not None else self.config.rti_start_iterations
         start = time.perf_counter()
         with problem.lock:
-            packed, out = problem.packed_in, problem.packed_out
-            packed[:n] = guess
-            packed[n : n + n_parameters] = parameters
-            packed[n + n_parameters :] = 0.0 if self._multipliers is None else self._multipliers
+            problem.guess[:], problem.parameters[:] = guess, parameters
             failure = ""
             try:
-                for _ in range(iterations):
-                    out[-1] = math.nan  # a failed evaluation writes no output: this stays
+                for iteration in range(iterations):
+                    if iteration:  # from the last iterate
+                        problem.guess[:] = problem.new
                     problem.evaluate()
-                    if math.isnan(out[-1]):  # (also a NaN bound violation)
-                        failure = "the QP solver failed (infeasible or ill-posed)"
+                    violation = float(problem.violation[0])
+                    if not violation <= 1e-6:  # (NaN: the QP solver wrote no answer)
+                        failure = (
+                            f"the QP's answer violates its bounds by {violation:.2g}"
+                            if math.isfinite(violation)
+                            else "the QP solver failed (infeasible or ill-posed)"
+                        )
                         break
-                    packed[:n] = out[:n]
-                    packed[n + n_parameters :] = out[n : n + n_multipliers]
             except RuntimeError as error:  # ill-posed data, evaluation errors
                 failure = str(error).splitlines()[-1]
-            solution, multipliers = out[:n].copy(), out[n : n + n_multipliers].copy()
-            cost, violation = float(out[-2]), float(out[-1])
-            if failure or not math.isfinite(float(out.sum())):
+            solution, cost = problem.new.copy(), float(problem.cost[0])
+            finite = math.isfinite(float(solution.sum()) + cost)
+            if failure or not finite:
                 problem.renew()  # its hot start would begin from this failure
         elapsed = time.perf_counter() - start
-        status = SolveStatus.SOLVED
-        if failure or violation > 1e-6:
-            failure = failure or f"the QP's answer violates its bounds by {violation:.2g}"
-            status = SolveStatus.FAILED
-        if not math.isfinite(float(solution.sum()) + cost):
+        status = SolveStatus.FAILED if failure else SolveStatus.SOLVED
+        if not finite and status is SolveStatus.SOLVED:
             status, failure = SolveStatus.NOT_FINITE, "non-finite iterate"
         shown = solution if status is SolveStatus.SOLVED else guess
-        answer = self._finish(status, solution, shown, iterations, elapsed, cost, failure)
-        if answer.ok:
-            self._multipliers = multipliers
-        return answer
+        return self._finish(status, solution, shown, iterations, elapsed, cost, failure)
 
     def _finish(
         self,

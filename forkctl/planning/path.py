@@ -131,10 +131,6 @@ class ReferencePath:
         if self.time is None:
             pace = 1.0 / np.maximum(0.5 * (self.speed[1:] + self.speed[:-1]), MIN_PROGRESS_SPEED)
             self.time = np.concatenate([[0.0], np.cumsum(np.diff(self.s) * pace)])
-        # What ``sample`` interpolates, side by side, and each interval's slopes.
-        self._rows = np.column_stack([self.x, self.y, self.yaw, self.speed])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self._slopes = np.diff(self._rows, axis=0) / np.diff(self.s)[:, None]
 
     @property
     def length(self) -> float:
@@ -219,20 +215,15 @@ class ReferencePath:
         lo = max(0, hint - 25)
         hi = min(len(self.s), hint + window)
         d2 = (self.x[lo:hi] - x) ** 2 + (self.y[lo:hi] - y) ** 2
-        return lo + int(np.argmin(d2))
+        return lo + int(d2.argmin())
 
     def sample(self, s: np.ndarray) -> np.ndarray:
-        """``(len(s), 4)`` rows ``[x, y, yaw, speed]`` at arc lengths ``s`` (clipped).
-
-        ``np.interp`` of each column, bit for bit (its formula, ``slope·(s − s_j) + f_j``
-        with ``f_j`` itself at a sample and at the end), in one pass over the four."""
-        s = np.minimum(np.maximum(s, 0.0), self.s[-1])
-        j = np.searchsorted(self.s, s, side="right") - 1
-        last = len(self.s) - 1
-        inner = np.minimum(j, last - 1)
-        rows = self._slopes[inner] * (s - self.s[inner])[:, None] + self._rows[inner]
-        exact = (j >= last) | (self.s[np.minimum(j, last)] == s)
-        rows[exact] = self._rows[np.minimum(j, last)[exact]]
+        """``(len(s), 4)`` rows ``[x, y, yaw, speed]`` at arc lengths ``s`` (clamped to the
+        path's ends): ``np.interp`` of each column, which for the horizon's few points
+        costs less than any one-pass formula."""
+        rows = np.empty((len(s), 4))
+        for column, values in enumerate((self.x, self.y, self.yaw, self.speed)):
+            rows[:, column] = np.interp(s, self.s, values)
         return rows
 
     def walk(self, index: int, dt: float, steps: int) -> np.ndarray:
