@@ -457,14 +457,27 @@ def test_the_command_line_drives_the_rti_expert_by_name_and_by_option(tmp_path, 
     assert len(json.loads((tmp_path / "ds" / "dataset.json").read_text())["runs"]) == 5
 
 
-def test_the_reference_is_sampled_as_numpy_interpolates_bit_for_bit():
-    rng = np.random.default_rng(0)
-    for situation in DOMAIN.sample(20, seed=1):
-        path = ReferencePath.plan(START_POSE, situation.pallet_pose)
-        at = rng.integers(0, len(path.s), 50)
-        s = np.concatenate([rng.uniform(-1, path.length + 1, 300), path.s[at], [0, path.length]])
-        columns = (path.x, path.y, path.yaw, path.speed)
-        expected = np.column_stack(
-            [np.interp(np.clip(s, 0, path.length), path.s, c) for c in columns]
-        )
-        assert np.array_equal(path.sample(s).view(np.int64), expected.view(np.int64))
+def test_the_path_lies_on_its_curve_uniformly_in_arc_length(monkeypatch):
+    import forkctl.planning.path as path_module
+
+    ds = 0.02
+    starts = [(START_POSE, situation.pallet_pose) for situation in DOMAIN.sample(10, seed=1)]
+    # A truck facing west beside a pallet that faces west too: the heading crosses ±π.
+    starts.append((Pose2D(0.0, 0.0, 3.0), Pose2D(-6.0, 2.0, -3.1)))
+    for start, pallet_pose in starts:
+        path = ReferencePath.plan(start, pallet_pose, ds=ds, staging_lead=0.25)
+        with monkeypatch.context() as patch:  # the arc length from 16 times finer chords
+            patch.setattr(path_module, "HERMITE_OVERSAMPLE", 32)
+            fine = ReferencePath.plan(start, pallet_pose, ds=ds, staging_lead=0.25)
+        assert len(fine.s) == len(path.s)
+        assert np.abs(np.c_[fine.x - path.x, fine.y - path.y]).max() < 2e-5  # m
+        steps = np.hypot(np.diff(path.x), np.diff(path.y))
+        assert np.all(np.abs(steps - np.diff(path.s)) < 1e-3 * ds)  # uniform in arc length
+        chord_heading = np.arctan2(np.diff(path.y), np.diff(path.x))
+        midway = 0.5 * (path.yaw[1:] + path.yaw[:-1])
+        assert np.abs(np.remainder(chord_heading - midway + np.pi, 2 * np.pi) - np.pi).max() < 1e-3
+        assert np.abs(np.diff(path.yaw)).max() < 0.05  # unwrapped: no 2π step
+        turning = np.diff(path.yaw) / ds
+        assert np.abs(turning - 0.5 * (path.curvature[1:] + path.curvature[:-1])).max() < 2e-2
+        assert path.yaw[0] == pytest.approx(start.yaw, abs=1e-9)
+        assert path.speed[-1] == 0.0 and np.all(path.speed[:-1] > 0.0)

@@ -27,6 +27,9 @@ from forkctl.world.pallet import EuroPallet
 MIN_PROGRESS_SPEED = 0.02
 """The reference never moves slower than this (m/s) until it has reached the end."""
 
+HERMITE_OVERSAMPLE = 2
+"""Chords per path sample ``ds`` that measure the curve's arc length."""
+
 
 @dataclass(frozen=True)
 class ApproachShape:
@@ -89,18 +92,15 @@ _HERMITE_FIRST = _HERMITE[1:] * _POWERS[1:, None]  # d/dt: coefficients of t⁰ 
 _HERMITE_SECOND = _HERMITE_FIRST[1:] * _POWERS[1:5, None]  # d²/dt²: of t⁰ … t³
 
 
-def _quintic_hermite(p0, t0, p1, t1, n: int, a0=0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points, first and second derivatives of the quintic Hermite curve, at ``n`` values
-    of its parameter spread evenly over [0, 1].
-
-    Its second derivative is ``a0`` at the start (zero by default) and zero at the end.
-    """
-    t = np.vander(np.linspace(0.0, 1.0, n), 6, increasing=True)  # (n, 6): t⁰ … t⁵
-    ends = np.stack(np.broadcast_arrays(p0, t0, a0, t1, p1)).astype(float)  # (5, 2)
-    points = t @ (_HERMITE @ ends)
-    first = t[:, :5] @ (_HERMITE_FIRST @ ends)
-    second = t[:, :4] @ (_HERMITE_SECOND @ ends)
-    return points, first, second
+def _powers(t: np.ndarray) -> np.ndarray:
+    """``(len(t), 6)``: ``t⁰ … t⁵`` (``np.vander(t, 6, increasing=True)``, column by column:
+    its accumulate costs several times as much)."""
+    powers = np.empty((len(t), 6))
+    powers[:, 0] = 1.0
+    powers[:, 1] = t
+    for power in range(2, 6):
+        np.multiply(powers[:, power - 1], t, out=powers[:, power])
+    return powers
 
 
 @dataclass
@@ -130,7 +130,7 @@ class ReferencePath:
     def __post_init__(self) -> None:
         if self.time is None:
             pace = 1.0 / np.maximum(0.5 * (self.speed[1:] + self.speed[:-1]), MIN_PROGRESS_SPEED)
-            self.time = np.concatenate([[0.0], np.cumsum(np.diff(self.s) * pace)])
+            self.time = _running_sum((self.s[1:] - self.s[:-1]) * pace)
 
     @property
     def length(self) -> float:
@@ -164,48 +164,57 @@ class ReferencePath:
                 the turn the truck is in instead of asking for a straight wheel first.
         """
         goal = final_pose(pallet_pose, shape, params, pallet)
-        heading = np.array([math.cos(goal.yaw), math.sin(goal.yaw)])
-        p0 = np.array([start.x, start.y])
+        ax, ay = math.cos(goal.yaw), math.sin(goal.yaw)  # the pallet's axis, inwards
         staging_distance = shape.staging_distance
         if staging_lead is not None:
-            to_goal = float(np.dot(np.array([goal.x, goal.y]) - p0, heading))
+            to_goal = (goal.x - start.x) * ax + (goal.y - start.y) * ay
             staging_distance = min(staging_distance, max(0.0, to_goal - staging_lead))
-        staging = np.array([goal.x, goal.y]) - staging_distance * heading
-        distance = float(np.linalg.norm(staging - p0))
-        pieces_xy, pieces_yaw, pieces_kappa = [], [], []
+        staging = (goal.x - staging_distance * ax, goal.y - staging_distance * ay)
+        distance = math.hypot(staging[0] - start.x, staging[1] - start.y)
+        curve_length = 0.0
         if distance > 1e-3:
             scale = shape.tangent_scale * distance
-            t0 = scale * np.array([math.cos(start.yaw), math.sin(start.yaw)])
-            t1 = scale * heading
-            a0 = start_curvature * scale**2 * np.array([-math.sin(start.yaw), math.cos(start.yaw)])
-            n = max(50, int(8 * distance / ds))
-            points, first, second = _quintic_hermite(p0, t0, staging, t1, n, a0)
-            speed = np.hypot(first[:, 0], first[:, 1])
-            kappa = (first[:, 0] * second[:, 1] - first[:, 1] * second[:, 0]) / np.maximum(
-                speed, 1e-9
-            ) ** 3
-            pieces_xy.append(points)
-            pieces_yaw.append(np.arctan2(first[:, 1], first[:, 0]))
-            pieces_kappa.append(kappa)
-        n_line = max(2, int(math.ceil(staging_distance / ds)) + 1)
-        line = staging + np.linspace(0.0, staging_distance, n_line)[:, None] * heading
-        pieces_xy.append(line if not pieces_xy else line[1:])
-        pieces_yaw.append(np.full(len(pieces_xy[-1]), goal.yaw))
-        pieces_kappa.append(np.zeros(len(pieces_xy[-1])))
-        xy = np.vstack(pieces_xy)
-        yaw = np.unwrap(np.concatenate(pieces_yaw))
+            c0, s0 = math.cos(start.yaw), math.sin(start.yaw)
+            bend = start_curvature * scale**2
+            ends = np.array(  # (5, 2): start, its tangent and second derivative, end tangent, end
+                [
+                    (start.x, start.y),
+                    (scale * c0, scale * s0),
+                    (-bend * s0, bend * c0),
+                    (scale * ax, scale * ay),
+                    staging,
+                ]
+            )
+            # Arc length along the curve from chords HERMITE_OVERSAMPLE times finer than ds
+            # (the Hermite parameter is not arc length) ...
+            t_raw = _grid(1.0, max(50, int(HERMITE_OVERSAMPLE * distance / ds)))
+            points = _powers(t_raw) @ (_HERMITE @ ends)
+            chords = np.hypot(*(points[1:] - points[:-1]).T)
+            s_curve = _running_sum(chords)
+            if not (chords > 1e-12).all():  # a standstill of the parameter: np.interp
+                keep = np.concatenate([[True], chords > 1e-12])  # needs rising samples
+                s_curve, t_raw = s_curve[keep], t_raw[keep]
+            curve_length = float(s_curve[-1])
+        length = curve_length + staging_distance
+        s = _grid(length, max(2, int(math.ceil(length / ds)) + 1))
+        n_curve = int(s.searchsorted(curve_length)) if curve_length else 0
+        x, y, yaw, kappa = np.empty((4, len(s)))
+        if n_curve:
+            # ... and the samples on the curve itself, where the parameter reaches their
+            # arc length: position, heading and curvature from the exact derivatives.
+            powers = _powers(np.interp(s[:n_curve], s_curve, t_raw))
+            x[:n_curve], y[:n_curve] = (powers @ (_HERMITE @ ends)).T
+            dx, dy = (powers[:, :5] @ (_HERMITE_FIRST @ ends)).T
+            ddx, ddy = (powers[:, :4] @ (_HERMITE_SECOND @ ends)).T
+            yaw[:n_curve] = np.arctan2(dy, dx)
+            kappa[:n_curve] = (dx * ddy - dy * ddx) / np.maximum(np.hypot(dx, dy), 1e-9) ** 3
+        along = s[n_curve:] - curve_length  # the straight run: from the staging pose on
+        x[n_curve:] = staging[0] + along * ax
+        y[n_curve:] = staging[1] + along * ay
+        yaw[n_curve:] = goal.yaw
+        kappa[n_curve:] = 0.0
+        yaw = _unwrap(yaw)
         yaw += 2 * math.pi * round((start.yaw - yaw[0]) / (2 * math.pi))
-        kappa = np.concatenate(pieces_kappa)
-        # Resample uniformly in arc length (the Hermite parameter is not arc length).
-        steps = np.hypot(*np.diff(xy, axis=0).T)
-        s_raw = np.concatenate([[0.0], np.cumsum(steps)])
-        keep = np.concatenate([[True], steps > 1e-9])
-        s_raw, xy, yaw, kappa = s_raw[keep], xy[keep], yaw[keep], kappa[keep]
-        s = np.linspace(0.0, s_raw[-1], max(2, int(math.ceil(s_raw[-1] / ds)) + 1))
-        x = np.interp(s, s_raw, xy[:, 0])
-        y = np.interp(s, s_raw, xy[:, 1])
-        yaw = np.interp(s, s_raw, yaw)
-        kappa = np.interp(s, s_raw, kappa)
         staging_s = float(s[-1] - staging_distance)
         speed = _speed_profile(s, kappa, staging_s, shape, start_speed)
         return ReferencePath(s, x, y, yaw, kappa, speed, staging_s)
@@ -239,6 +248,14 @@ class ReferencePath:
         return -s * dx + c * dy, heading
 
 
+def _unwrap(angles: np.ndarray) -> np.ndarray:
+    """``np.unwrap(angles)``, without its modulo where no step jumps by π or more (a
+    densely sampled heading, almost always)."""
+    if not (np.abs(angles[1:] - angles[:-1]) < math.pi).all():
+        return np.unwrap(angles)
+    return angles
+
+
 def _speed_profile(
     s: np.ndarray,
     kappa: np.ndarray,
@@ -246,26 +263,43 @@ def _speed_profile(
     shape: ApproachShape,
     start_speed: float = 0.15,
 ) -> np.ndarray:
-    """Cruise, slow in curves, creep on the insertion run, stop at the end; accel/decel bounded."""
-    limit = np.full_like(s, shape.cruise_speed)
-    limit = np.minimum(limit, np.sqrt(shape.lateral_acceleration / np.maximum(np.abs(kappa), 1e-9)))
-    straight = s >= staging_s
-    limit[straight] = np.minimum(limit[straight], shape.approach_speed)
-    creep = s >= s[-1] - (shape.target_depth + shape.creep_margin)
-    limit[creep] = np.minimum(limit[creep], shape.creep_speed)
+    """Cruise, slow in curves, creep on the insertion run, stop at the end; accel/decel
+    bounded. ``s`` rises, so each zone is a suffix of the samples."""
+    limit = np.sqrt(shape.lateral_acceleration / np.maximum(np.abs(kappa), 1e-9))
+    np.minimum(limit, shape.cruise_speed, out=limit)
+    for zone_start, zone_speed in (
+        (staging_s, shape.approach_speed),
+        (s[-1] - (shape.target_depth + shape.creep_margin), shape.creep_speed),
+    ):
+        zone = limit[s.searchsorted(zone_start) :]
+        np.minimum(zone, zone_speed, out=zone)
     limit[-1] = 0.0
-    ds = np.diff(s)
-    braking = np.where(
-        s[:-1] >= s[-1] - shape.target_depth, shape.stop_deceleration, shape.deceleration
-    )
+    ds = s[1:] - s[:-1]
+    braking = np.full(len(ds), shape.deceleration)
+    braking[s[:-1].searchsorted(s[-1] - shape.target_depth) :] = shape.stop_deceleration
     # Braking, v_i² ≤ v_{i+1}² + 2·a_i·ds_i from the end back, and then acceleration from
     # the start, v_i² ≤ v_{i−1}² + 2·a·ds_{i−1}, each a min-plus recurrence in v²: with
     # the budget's running sum B_i = Σ_{k<i} 2·a_k·ds_k, the first is
     # v_i² = min_{j ≥ i}(L_j² + B_j) − B_i and the second v_i² = min_{j ≤ i}(L_j² − B_j)
     # + B_i: a running minimum each, not a loop over the samples.
-    budget = np.concatenate([[0.0], np.cumsum(2 * braking * ds)])
+    budget = _running_sum(2 * braking * ds)
     squared = np.minimum.accumulate((limit**2 + budget)[::-1])[::-1] - budget
     squared[0] = min(squared[0], start_speed**2)
-    budget = np.concatenate([[0.0], np.cumsum(2 * shape.acceleration * ds)])
+    budget = _running_sum(2 * shape.acceleration * ds)
     squared = np.minimum.accumulate(squared - budget) + budget
     return np.sqrt(np.maximum(squared, 0.0))
+
+
+def _running_sum(steps: np.ndarray) -> np.ndarray:
+    """``[0, steps₀, steps₀ + steps₁, …]``: one longer than ``steps``."""
+    total = np.empty(len(steps) + 1)
+    total[0] = 0.0
+    steps.cumsum(out=total[1:])
+    return total
+
+
+def _grid(stop: float, n: int) -> np.ndarray:
+    """``np.linspace(0.0, stop, n)``, bit for bit, without its argument handling."""
+    grid = np.arange(n) * (stop / (n - 1))
+    grid[-1] = stop
+    return grid
