@@ -15,11 +15,15 @@
    taking turns episode by episode.
 4. acados on the same problem where its Python package is installed (optional, never a
    requirement of forkctl); otherwise the line says so.
-5. The protocol: ``evaluate`` of both experts on KNOWN × 5 through the default process
+5. The state-feedback expert (``mpc-feedback``, a new path from the truck's pose every
+   step) and the plain expert, each driving KNOWN × 1 closed loop, taking turns episode
+   by episode: each ``act``, and the share of it that ``ReferencePath.plan`` takes.
+6. The protocol: ``evaluate`` of both experts on KNOWN × 5 through the default process
    pool, wall time and success.
 
 Goals: FATROP median ≤ 1 ms and p99 ≤ 5 ms per control step, ≥ 5× faster than IPOPT;
 the RTI's whole act ≤ 0.15 ms median and ≤ 0.5 ms p99, ≥ 2.5× faster than FATROP's;
+the state-feedback step ≤ 2× the plain expert's, its replanning well under half of it;
 KNOWN × 5 (285 runs) in ≤ 30 s wall.
 """
 
@@ -32,8 +36,8 @@ import numpy as np
 
 from forkctl import KNOWN, KinematicSim
 from forkctl.bench import evaluate
-from forkctl.planning import MPCConfig, MPCExpert, PathTrackingMPC
-from forkctl.planning.expert import rti_expert
+from forkctl.planning import MPCConfig, MPCExpert, PathTrackingMPC, ReferencePath
+from forkctl.planning.expert import rti_expert, state_feedback_expert
 from forkctl.rollout import run_episode
 
 
@@ -110,6 +114,46 @@ def whole_act(observations: list, starts: list[int], experts: dict) -> dict[str,
     return {name: np.array(t) for name, t in times.items()}
 
 
+def feedback_loop() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each expert's act times and its planning times (s), driving KNOWN × 1 closed loop,
+    the two taking turns episode by episode."""
+    plan = ReferencePath.plan
+    planned: list[float] = []
+
+    def timed_plan(*args, **kwargs):
+        start = time.perf_counter()
+        path = plan(*args, **kwargs)
+        planned.append(time.perf_counter() - start)
+        return path
+
+    experts = {
+        "plain": MPCExpert(style_seed=0),
+        "state feedback": state_feedback_expert(style_seed=0),
+    }
+    times = {name: ([], []) for name in experts}
+    ReferencePath.plan = staticmethod(timed_plan)
+    try:
+        for episode, situation in enumerate(KNOWN):
+            for name in list(experts)[:: 1 if episode % 2 == 0 else -1]:
+                expert, (acts, plans) = experts[name], times[name]
+                act = expert.act
+
+                def timed_act(observation, act=act, acts=acts):
+                    start = time.perf_counter()
+                    command = act(observation)
+                    acts.append(time.perf_counter() - start)
+                    return command
+
+                expert.act = timed_act
+                planned.clear()
+                run_episode(expert, KinematicSim(render=False), situation, seed=0)
+                plans.extend(planned)
+                del expert.act
+    finally:
+        ReferencePath.plan = staticmethod(plan)
+    return {name: (np.array(a), np.array(p)) for name, (a, p) in times.items()}
+
+
 def acados_line() -> str:
     """What acados gives on this machine: it is never a forkctl requirement."""
     try:
@@ -182,6 +226,19 @@ def main() -> None:
         )
     print(f"RTI act is {np.median(acts['FATROP']) / np.median(acts['RTI']):.2f}× faster (medians)")
     print(acados_line())
+
+    loops = feedback_loop()
+    print("\nclosed loop on KNOWN × 1, the two experts taking turns episode by episode")
+    for name, (acts, plans) in loops.items():
+        print(
+            f"{name:<15}act median {1e3 * np.median(acts):.3f} ms, "
+            f"mean {1e3 * acts.mean():.3f} ms; "
+            f"{len(plans)} plans, median {1e3 * np.median(plans):.3f} ms, "
+            f"{100 * plans.sum() / acts.sum():.0f} % of its act time"
+        )
+    plain, feedback = (loops[name][0] for name in ("plain", "state feedback"))
+    ratio = np.mean(feedback) / np.mean(plain)
+    print(f"the state-feedback step costs {ratio:.2f}× the plain one (means)")
 
     for name, factory in (("MPCExpert", MPCExpert), ("rti_expert", rti_expert)):
         start = time.perf_counter()

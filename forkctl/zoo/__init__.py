@@ -176,7 +176,10 @@ def _online(round_: int, beta: float) -> Step:
 def _demos(name: str, samples: int, folder: str, expert: tuple[str, ...] = ()) -> Step:
     """State-feedback MPC demonstrations, one run each on ``DOMAIN.sample(samples, seed=1)``;
     ``expert`` adds options of the expert (``--staging-lead``). Raw images, as the shipped
-    files' demonstrations were recorded (their checksums are in the provenance)."""
+    files' demonstrations were recorded (their checksums are in the provenance). The
+    expert's paths differ from those of the shipped recording by up to 2e-5 m (the arc
+    length is measured on coarser chords since), so a rebuild's demonstrations, and
+    their checksums, differ slightly from the shipped ones."""
     argv = ("demos", "--grid", "domain", "--samples", str(samples), "--sample-seed", "1")
     argv += ("--runs-per-situation", "1", "--state-feedback", *expert)
     argv += ("--image-format", "raw", "--out", f"{{work}}/{folder}")
