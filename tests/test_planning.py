@@ -161,6 +161,28 @@ def test_the_real_time_iteration_brakes_a_truck_beyond_its_limits_and_fails_type
     assert again.ok and again.iterations == MPCConfig().rti_start_iterations
 
 
+@pytest.mark.parametrize("qp", RTI_QP_SOLVERS)
+def test_a_failed_qp_is_a_typed_failure_and_the_next_solve_starts_afresh(qp, monkeypatch):
+    mpc = PathTrackingMPC(config=MPCConfig(solver="rti", rti_qp=qp))
+    problem, state, reference = mpc._problem, np.zeros(5), straight_reference(16)
+    assert mpc.solve(state, reference).ok
+    monkeypatch.setattr(problem, "solve_qp", (None, lambda: None))  # writes no answer
+    silent = mpc.solve(state, reference)
+    assert silent.status is SolveStatus.FAILED and "QP solver failed" in silent.message
+    assert math.isnan(silent.cost)
+    again = mpc.solve(state, reference)  # a fresh QP memory, from the reference
+    assert again.ok and again.iterations == MPCConfig().rti_start_iterations
+
+    def overshoot() -> None:  # an answer far outside the controls' bounds
+        problem.step[:] = 10.0
+
+    monkeypatch.setattr(problem, "solve_qp", (None, overshoot))
+    wild = mpc.solve(state, reference)
+    assert wild.status is SolveStatus.FAILED and "violates its bounds by" in wild.message
+    assert not wild.ok and math.isnan(wild.cost)
+    assert mpc.solve(state, reference).ok
+
+
 def test_the_rti_expert_is_clean_on_a_fixed_sample():
     from forkctl.planning.expert import rti_expert
 
