@@ -1,0 +1,110 @@
+"""The batch set-point shaper: lane for lane what ``SetpointShaper`` (ruckig) gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forkctl import KNOWN, KinematicSim
+from forkctl.kinematics import ForkliftParams, SetpointShaper, actuators
+from forkctl.kinematics.shaping import BatchSetpointShaper
+from forkctl.planning import MPCExpert
+from forkctl.planning.expert import state_feedback_expert
+from forkctl.rollout import run_episode
+
+DT, STEPS = 0.01, 10
+
+
+@pytest.fixture(scope="module")
+def target_sequences():
+    """Each control period's set-point targets of the experts' runs, one run per lane."""
+    runs, current = [], []
+    profile = actuators.SetpointShaper.profile
+
+    def recording(self, speed_target, swivel_target, steps):
+        current.append((speed_target, swivel_target))
+        return profile(self, speed_target, swivel_target, steps)
+
+    actuators.SetpointShaper.profile = recording
+    try:
+        for factory in (MPCExpert, state_feedback_expert):
+            for situation in KNOWN[::4]:
+                current = []
+                run_episode(factory(style_seed=0), KinematicSim(render=False), situation, seed=3)
+                runs.append(current)
+    finally:
+        actuators.SetpointShaper.profile = profile
+    return runs
+
+
+def test_every_lane_is_the_single_shaper_over_whole_runs(target_sequences):
+    params = ForkliftParams()
+    lanes = len(target_sequences)
+    batch = BatchSetpointShaper(params, DT, lanes)
+    singles = [SetpointShaper(params, DT) for _ in range(lanes)]
+    longest = max(len(run) for run in target_sequences)
+    worst, periods = 0.0, 0
+    for period in range(longest):
+        # A finished run holds its last targets, as a truck at rest would.
+        targets = np.array([run[min(period, len(run) - 1)] for run in target_sequences])
+        speeds, swivels = batch.profile(targets[:, 0], targets[:, 1], STEPS)
+        for lane, single in enumerate(singles):
+            expected_speeds, expected_swivels = single.profile(*targets[lane], STEPS)
+            worst = max(
+                worst,
+                np.abs(speeds[:, lane] - expected_speeds).max(),
+                np.abs(swivels[:, lane] - expected_swivels).max(),
+            )
+        periods += lanes
+    assert periods > 4000
+    assert worst < 1e-12, worst
+    assert batch.handed_to_ruckig < 0.01 * periods  # the closed forms carry the runs
+
+
+def test_states_the_closed_forms_do_not_cover_go_to_ruckig_and_stay_exact():
+    params, lanes = ForkliftParams(), 400
+    rng = np.random.default_rng(0)
+    batch = BatchSetpointShaper(params, DT, lanes)
+    batch.speed[:] = rng.uniform(-0.6, params.max_speed, lanes)
+    batch.drive_acceleration[:] = rng.uniform(-1.2, 1.2, lanes) * params.acceleration_limit
+    batch.swivel[:] = rng.uniform(-1.2, 1.2, lanes)
+    batch.swivel_rate[:] = rng.uniform(-1.0, 1.0, lanes) * params.swivel_rate_limit
+    batch.swivel_acceleration[:] = rng.uniform(-1.0, 1.0, lanes) * params.swivel_acceleration_limit
+    batch.swivel_rate[:50] = 0.0  # some at rest on their target
+    batch.swivel_acceleration[:50] = 0.0
+    speed_targets = rng.uniform(-0.6, params.max_speed, lanes)
+    swivel_targets = rng.uniform(-1.5, 1.5, lanes)
+    swivel_targets[:50] = batch.swivel[:50]
+    speed_targets[:50], batch.speed[:50], batch.drive_acceleration[:50] = 0.0, 0.0, 0.0
+    start = [
+        (batch.speed[i], batch.swivel[i], batch.swivel_rate[i], batch.drive_acceleration[i])
+        for i in range(lanes)
+    ]
+    start_acc = batch.swivel_acceleration.copy()
+    speeds, swivels = batch.profile(speed_targets, swivel_targets, STEPS)
+    for lane in range(lanes):
+        single = SetpointShaper(params, DT)
+        speed, swivel, rate, acceleration = start[lane]
+        single.speed, single.swivel = speed, swivel
+        single._rates, single._accelerations = [speed, rate], [acceleration, start_acc[lane]]
+        expected_speeds, expected_swivels = single.profile(
+            speed_targets[lane], swivel_targets[lane], STEPS
+        )
+        assert np.allclose(speeds[:, lane], expected_speeds, rtol=0, atol=1e-12), lane
+        assert np.allclose(swivels[:, lane], expected_swivels, rtol=0, atol=1e-12), lane
+        assert batch.swivel_rate[lane] == pytest.approx(single._rates[1], abs=1e-12)
+    assert 0 < batch.handed_to_ruckig < lanes  # some beyond the limits, most in closed form
+
+
+def test_without_jerk_limits_it_is_the_rate_limiter():
+    params, lanes = ForkliftParams(), 5
+    batch = BatchSetpointShaper(params, DT, lanes, jerk_limited=False)
+    singles = [SetpointShaper(params, DT, jerk_limited=False) for _ in range(lanes)]
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        targets = rng.uniform(-1.0, 1.0, (lanes, 2))
+        speeds, swivels = batch.profile(targets[:, 0], targets[:, 1], STEPS)
+        for lane, single in enumerate(singles):
+            expected = single.profile(*targets[lane], STEPS)
+            assert np.array_equal(speeds[:, lane], expected[0])
+            assert np.array_equal(swivels[:, lane], expected[1])
