@@ -108,3 +108,34 @@ def test_without_jerk_limits_it_is_the_rate_limiter():
             expected = single.profile(*targets[lane], STEPS)
             assert np.array_equal(speeds[:, lane], expected[0])
             assert np.array_equal(swivels[:, lane], expected[1])
+
+
+def _single_at(batch: BatchSetpointShaper, lane: int) -> SetpointShaper:
+    """A ``SetpointShaper`` in the state of ``batch``'s ``lane``."""
+    single = SetpointShaper(batch.params, batch.dt)
+    single.speed, single.swivel = float(batch.speed[lane]), float(batch.swivel[lane])
+    single._rates = [single.speed, float(batch.swivel_rate[lane])]
+    single._accelerations = [
+        float(batch.drive_acceleration[lane]),
+        float(batch.swivel_acceleration[lane]),
+    ]
+    return single
+
+
+def test_long_swivel_moves_are_solved_in_closed_form_as_ruckig_solves_them():
+    # From rest to far targets and back mid-motion: the acceleration limit held both ways,
+    # the velocity limit reached. Each period against ruckig from the batch's own state:
+    # at the velocity limit ruckig's choice jumps with the last bit of the state, so two
+    # shapers that drift apart by round-off need not agree there (module docstring).
+    params = ForkliftParams()
+    targets = np.array([0.05, -0.2, 0.4, -0.55, 0.8, -1.1, 1.4, -1.5])
+    lanes = len(targets)
+    batch = BatchSetpointShaper(params, DT, lanes)
+    for period in range(12):
+        swivel_targets = targets if period < 6 else -targets
+        singles = [_single_at(batch, lane) for lane in range(lanes)]
+        speeds, swivels = batch.profile(np.zeros(lanes), swivel_targets, STEPS)
+        for lane, single in enumerate(singles):
+            expected = single.profile(0.0, swivel_targets[lane], STEPS)
+            assert np.allclose(swivels[:, lane], expected[1], rtol=0, atol=1e-12), (period, lane)
+    assert batch.handed_to_ruckig <= 0.2 * 12 * lanes

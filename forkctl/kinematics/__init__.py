@@ -4,6 +4,7 @@ from forkctl.lazy import lazy_exports
 
 _EXPORTS = {
     "ActuatorLags": "forkctl.kinematics.actuators",
+    "BatchSetpointShaper": "forkctl.kinematics.shaping",
     "ControllerLayer": "forkctl.kinematics.actuators",
     "DriveTrain": "forkctl.kinematics.actuators",
     "ForkliftParams": "forkctl.kinematics.params",

@@ -9,22 +9,29 @@ closed form, for the profiles a truck's control loop meets:
 
 - drive: one jerk ramp to a peak acceleration and one back to zero, with a constant
   acceleration between them where the peak would pass the acceleration limit;
-- swivel: three jerk ramps (+j, −j, +j or mirrored) with no limit reached, or the same
-  with the acceleration limit held on the way down: each a quartic in one duration
-  (derived from the end conditions; its roots from the companion matrix, polished by
-  Newton steps), the valid profile of least duration kept, as ruckig keeps it.
+- swivel: three jerk ramps (+j, −j, +j or mirrored) with no limit reached, or with the
+  acceleration limit held on the way down (each a quartic in one duration, derived from
+  the end conditions; its roots by Ferrari's method, polished by Newton steps); the
+  acceleration limit held both ways (a quadratic in the peak velocity); the velocity
+  limit reached (two changes of velocity as the drive's around a cruise). The valid
+  profile of least duration is kept, as ruckig keeps it.
 
-A lane whose motion is none of these (a velocity-limited swivel, an acceleration
-held on the way up, a state beyond the limits that needs braking first) is handed to
-ruckig itself, so every lane is what ``SetpointShaper`` gives: to about 1e-16 where
-the closed forms apply, bit for bit where ruckig solved it (``tests/test_shaping.py``).
-Over 8,131 control periods of the MPC experts' runs, 15 needed ruckig.
+A lane whose motion is none of these (the acceleration held on the way up alone, a
+state beyond the limits that needs braking first), whose closed form does not end
+exactly at its target, or whose swivel is on the brink of its velocity limit, is handed
+to ruckig itself. Every lane is then what ``SetpointShaper`` gives from the same state:
+to about 1e-15 where the closed forms apply, bit for bit where ruckig solved it
+(``tests/test_shaping.py``). The brink: a swivel whose acceleration, ramped to zero,
+just reaches the velocity limit. There ruckig's profile jumps with the last bit of the
+state (0.55 s or 0.71 s for the same move in one case), so two shapers whose states
+drift apart by round-off can part there, whichever computes the profiles. The MPC
+experts' runs never reach it; a policy that swings the swivel hard does.
 
-Speed: the quartics' roots come from ``numpy.linalg.eigvals`` on the companion
-matrices, which costs most of a call: 8,131 lanes take 0.16 s (51,000 lane-periods/s on
-one core), where ruckig one lane at a time does 138,000 periods/s. A closed-form
-quartic, or Newton steps from the previous period's durations, is what the batch
-simulator still needs from here.
+``python benchmarks/shaping.py`` (4,096 lanes on the targets of the MPC experts' runs,
+staggered so that many lanes start a run mid-way): 26.8 ms a period, 153,000
+lane-periods/s on one core against 83,500 for ruckig one lane at a time (1.8×); 0.74 %
+of the lane-periods went to ruckig. Most of a call is the four quartics and the
+sampling at the internal steps.
 """
 
 from __future__ import annotations
@@ -96,8 +103,13 @@ class BatchSetpointShaper:
             p.swivel_acceleration_limit,
             p.swivel_jerk_limit,
         )
-        _, speeds, drive_accelerations = _sample(drive, times)
-        swivels, swivel_rates, swivel_accelerations = _sample(swivel, times)
+        _, speeds, drive_accelerations, (_, drive_end, drive_rate) = _sample(drive, times)
+        swivels, swivel_rates, swivel_accelerations, swivel_end = _sample(swivel, times)
+        # Each profile must end where it was asked to: else ruckig solves the lane.
+        drive_ok &= (np.abs(drive_end - speed_targets) <= 1e-12) & (np.abs(drive_rate) <= 1e-9)
+        end_swivel, end_rate, end_acceleration = swivel_end
+        swivel_ok &= np.abs(end_swivel - swivel_targets) <= 1e-12
+        swivel_ok &= (np.abs(end_rate) <= 1e-9) & (np.abs(end_acceleration) <= 1e-7)
         for lane in np.flatnonzero(~(drive_ok & swivel_ok)):
             self._by_ruckig(lane, speed_targets[lane], swivel_targets[lane], steps, speeds, swivels)
             swivel_rates[-1, lane] = self._single._rates[1]
@@ -147,47 +159,56 @@ class _Profile:
         self.jerks = np.zeros((lanes, segments))
         self.total = np.full(lanes, np.inf)
 
-    def keep(self, durations: np.ndarray, jerks: np.ndarray, valid: np.ndarray) -> None:
-        """Take the candidate where it is valid and shorter than what each lane has."""
+    def keep(self, valid, columns, jerks, v0=None, a0=None, v_max=None) -> None:
+        """Take a candidate where it is valid, keeps within ``±v_max`` (when given) and is
+        shorter than what each lane has. ``columns``: its segments' durations, one
+        ``(lanes,)`` array or number each; ``jerks``: one row for every lane or
+        ``(lanes, segments)``. Only the lanes where it is valid are looked at further."""
+        index = np.flatnonzero(valid)
+        if not index.size:
+            return
+        lanes = len(valid)
+        durations = np.stack(
+            [np.maximum(np.broadcast_to(c, (lanes,))[index], 0.0) for c in columns], axis=1
+        )
+        jerks = jerks[index] if np.ndim(jerks) == 2 else np.broadcast_to(jerks, durations.shape)
+        if v_max is not None:
+            ok = _within_velocity(v0[index], a0[index], durations, jerks, v_max)
+            index, durations, jerks = index[ok], durations[ok], jerks[ok]
         total = durations.sum(axis=1)
-        take = valid & (total < self.total)
-        self.total[take] = total[take]
-        self.durations[take] = durations[take]
-        self.jerks[take] = jerks[take]
+        better = total < self.total[index]
+        index = index[better]
+        self.total[index] = total[better]
+        self.durations[index] = durations[better]
+        self.jerks[index] = jerks[better]
 
 
 def _sample(profile: _Profile, times: np.ndarray):
     """Position, velocity and acceleration of each lane at ``times`` (``(len(times), lanes)``
     each), as ruckig evaluates its profiles: from the state at the start of the segment
-    each time falls in, and after the last one at the final velocity."""
+    each time falls in, and after the last one at the final velocity; and the final
+    state ``(position, velocity, acceleration)``, ``(lanes,)`` each."""
     durations, jerks = profile.durations, profile.jerks
     lanes, segments = durations.shape
-    p, v, a = (np.asarray(x, dtype=float).copy() for x in profile.start)
-    starts_p, starts_v, starts_a, starts_t = [p], [v], [a], [np.zeros(lanes)]
+    p, v, a = (np.asarray(x, dtype=float) for x in profile.start)
+    # The state at each segment's start, and after the last (held: jerk and acceleration 0).
+    states = np.empty((4, lanes, segments + 1))  # position, velocity, acceleration, jerk
+    starts = np.zeros((lanes, segments + 1))
     for i in range(segments):
-        t, j = durations[:, i], jerks[:, i]
-        p = p + t * (v + t * (a / 2 + t * j / 6))
-        v = v + t * (a + t * j / 2)
-        a = a + t * j
-        starts_p.append(p), starts_v.append(v), starts_a.append(a)
-        starts_t.append(starts_t[-1] + t)
-    shape = (len(times), lanes)
-    positions, velocities, accelerations = np.empty(shape), np.empty(shape), np.empty(shape)
-    for k, time in enumerate(times):
-        after = time - starts_t[-1]
-        position, velocity = starts_p[-1] + after * starts_v[-1], starts_v[-1].copy()
-        acceleration = np.zeros(lanes)
-        for i in range(segments - 1, -1, -1):
-            inside = (time >= starts_t[i]) & (time < starts_t[i + 1])
-            if not inside.any():
-                continue
-            tau, j = time - starts_t[i], jerks[:, i]
-            pi, vi, ai = starts_p[i], starts_v[i], starts_a[i]
-            position = np.where(inside, pi + tau * (vi + tau * (ai / 2 + tau * j / 6)), position)
-            velocity = np.where(inside, vi + tau * (ai + tau * j / 2), velocity)
-            acceleration = np.where(inside, ai + tau * j, acceleration)
-        positions[k], velocities[k], accelerations[k] = position, velocity, acceleration
-    return positions, velocities, accelerations
+        states[0, :, i], states[1, :, i], states[2, :, i] = p, v, a
+        states[3, :, i] = jerks[:, i]
+        d, j = durations[:, i], jerks[:, i]
+        p, v, a = p + d * (v + d * (a / 2 + d * j / 6)), v + d * (a + d * j / 2), a + d * j
+        starts[:, i + 1] = starts[:, i] + d
+    states[0, :, segments], states[1, :, segments], states[2:, :, segments] = p, v, 0.0
+    index = (times[None, :, None] >= starts[:, None, 1:]).sum(axis=2)  # (lanes, times)
+    at = [np.take_along_axis(state, index, axis=1) for state in states]
+    tau = times[None, :] - np.take_along_axis(starts, index, axis=1)
+    p_i, v_i, a_i, j_i = at
+    positions = p_i + tau * (v_i + tau * (a_i / 2 + tau * j_i / 6))
+    velocities = v_i + tau * (a_i + tau * j_i / 2)
+    accelerations = a_i + tau * j_i
+    return positions.T, velocities.T, accelerations.T, (p, v, a)
 
 
 def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
@@ -199,21 +220,18 @@ def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore"):
         for sign in (1.0, -1.0):
             j = sign * j_max
-            jerks = np.tile([j, 0.0, -j], (lanes, 1))
+            jerks = np.array([j, 0.0, -j])
             # No plateau: the peak acceleration j·T2 is reached at T1 = T2 − a0/j.
             t2 = np.sqrt((vf - v0) / j + a0 * a0 / (2 * j_max * j_max))
             t1 = t2 - a0 / j
             valid = np.isfinite(t2) & (t1 >= -_TOLERANCE) & (j_max * t2 <= a_max + _TOLERANCE)
-            durations = np.stack([np.maximum(t1, 0.0), np.zeros(lanes), t2], axis=1)
-            profile.keep(durations, jerks, valid)
+            profile.keep(valid, [t1, 0.0, t2], jerks)
             # A plateau at ±a_max between the ramps.
             up = (sign * a_max - a0) / j
-            down = np.full(lanes, a_max / j_max)
             gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
             hold = (vf - v0 - gained) / (sign * a_max)
             valid = (up >= -_TOLERANCE) & (hold >= -_TOLERANCE)
-            durations = np.stack([np.maximum(up, 0.0), np.maximum(hold, 0.0), down], axis=1)
-            profile.keep(durations, jerks, valid)
+            profile.keep(valid, [up, hold, a_max / j_max], jerks)
     solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE)
     return profile, solved
 
@@ -222,7 +240,7 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     """The time-optimal jerk-limited motion from ``(p0, v0, a0)`` to rest at ``pf``, where
     it is one of two kinds (module docstring). Also which lanes it solved."""
     lanes = len(p0)
-    profile = _Profile(p0, v0, a0, 4)
+    profile = _Profile(p0, v0, a0, 7)
     distance = pf - p0
     zeros = np.zeros(lanes)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -239,7 +257,7 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 4 * (a0**3 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j**3),
                 -w * w / (4 * j**4),
             )
-            jerks = np.tile([j, -j, j, 0.0], (lanes, 1))
+            jerks = np.array([j, -j, j, 0.0, 0.0, 0.0, 0.0])
             for t in roots.T:
                 first = (j * t * t - 2 * a0 * t + c) / (2 * j * t)
                 last = (j * t * t - c) / (2 * j * t)
@@ -248,9 +266,7 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 valid &= (np.abs(peak) <= a_max + _TOLERANCE) & (
                     np.abs(trough) <= a_max + _TOLERANCE
                 )
-                durations = np.maximum(np.stack([first, t, last, zeros], axis=1), 0.0)
-                valid &= _within_velocity(v0, a0, durations, jerks, v_max)
-                profile.keep(durations, jerks, valid)
+                profile.keep(valid, [first, t, last, 0, 0, 0, 0], jerks, v0, a0, v_max)
             # Jerk j for u, −j down to −sign·a_max, held for T5, j back to zero in a_max/j_max.
             c3 = 2 * (sign * a_max + 2 * a0) / j
             c2 = (a_max**2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j**2
@@ -275,7 +291,7 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 + 12 * a0 * a0 * j * v0
                 + 12 * j * j * v0 * v0
             ) / (12 * j**4)
-            jerks = np.tile([j, -j, 0.0, j], (lanes, 1))
+            jerks = np.array([j, -j, 0.0, j, 0.0, 0.0, 0.0])
             for u in _quartic_roots(c3, c2, c1, c0).T:
                 down = u + (a0 + sign * a_max) / j
                 hold = (
@@ -283,16 +299,70 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 ) / (2 * a_max * j * sign)
                 valid = (u >= -_TOLERANCE) & (down >= -_TOLERANCE) & (hold >= -_TOLERANCE)
                 valid &= np.abs(a0 + j * u) <= a_max + _TOLERANCE
-                durations = np.maximum(
-                    np.stack([u, down, hold, np.full(lanes, a_max / j_max)], axis=1), 0.0
-                )
-                valid &= _within_velocity(v0, a0, durations, jerks, v_max)
-                profile.keep(durations, jerks, valid)
-    at_rest = (distance == 0) & (v0 == 0) & (a0 == 0)
+                columns = [u, down, hold, a_max / j_max, 0, 0, 0]
+                profile.keep(valid, columns, jerks, v0, a0, v_max)
+            # At the velocity limit on the way: to ±v_max and back to rest, each a change of
+            # velocity as the drive's, with a cruise between them for the rest of the way.
+            cruise_speed = np.full(lanes, sign * v_max)
+            speed_up, up_ok = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
+            slow_down, down_ok = _velocity_profile(cruise_speed, zeros, zeros, a_max, j_max)
+            covered = _travel(speed_up, v0, a0) + _travel(slow_down, cruise_speed, zeros)
+            cruise = (distance - covered) / cruise_speed
+            columns = [*speed_up.durations.T, cruise, *slow_down.durations.T]
+            jerks = np.concatenate([speed_up.jerks, zeros[:, None], slow_down.jerks], axis=1)
+            valid = up_ok & down_ok & (cruise >= -_TOLERANCE)
+            profile.keep(valid, columns, jerks, v0, a0, v_max)
+
+            # The acceleration limit held both ways, the peak velocity v below the limit:
+            # the distance is a quadratic in v, known from three of its values.
+            def both_held(peak, sign=sign):
+                up = _held_phase(v0, a0, peak, sign, a_max, j_max)
+                down = _held_phase(peak, zeros, zeros, -sign, a_max, j_max)
+                return up, down, _travel(up, v0, a0) + _travel(down, peak, zeros)
+
+            at = [both_held(np.full(lanes, x * v_max))[2] for x in (-1.0, 0.0, 1.0)]
+            curvature, slope = (at[0] + at[2]) / 2 - at[1], (at[2] - at[0]) / 2
+            offset = at[1] - distance
+            root = np.sqrt(slope * slope - 4 * curvature * offset)
+            for branch in (1.0, -1.0):
+                peak = v_max * (-slope + branch * root) / (2 * curvature)
+                up, down, _ = both_held(peak)
+                durations = np.concatenate([up.durations, zeros[:, None], down.durations], axis=1)
+                jerks = np.concatenate([up.jerks, zeros[:, None], down.jerks], axis=1)
+                valid = (durations >= -_TOLERANCE).all(axis=1) & (np.abs(peak) <= v_max)
+                profile.keep(valid, list(durations.T), jerks, v0, a0, v_max)
+    # At rest on the target (to round-off): nothing to do, and no quartic to trust.
+    at_rest = (np.abs(distance) < 1e-13) & (np.abs(v0) < 1e-13) & (np.abs(a0) < 1e-12)
     profile.total[at_rest] = 0.0
     profile.durations[at_rest] = 0.0
-    solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE)
+    # A swivel whose acceleration, ramped to zero, just reaches the velocity limit is on a
+    # knife's edge where ruckig's own round-off decides its profile: ruckig takes it.
+    brink = np.abs(np.abs(v0 + a0 * np.abs(a0) / (2 * j_max)) - v_max) < 1e-9
+    brink &= np.abs(a0) > 1e-9
+    solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE) & ~brink
     return profile, solved
+
+
+def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Profile:
+    """From ``(v0, a0)`` to ``(vf, 0)`` through the acceleration ``sign·a_max`` held: a ramp,
+    the hold, a ramp back (durations as the formulas give them, negative where the phase
+    does not exist)."""
+    j = sign * j_max
+    up = (sign * a_max - a0) / j
+    gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
+    hold = (vf - v0 - gained) / (sign * a_max)
+    phase = _Profile(np.zeros(len(v0)), v0, a0, 3)
+    phase.durations = np.stack([up, hold, np.full(len(v0), a_max / j_max)], axis=1)
+    phase.jerks = np.tile([j, 0.0, -j], (len(v0), 1))
+    return phase
+
+
+def _travel(profile: _Profile, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
+    """The distance a velocity profile covers from ``(v0, a0)``."""
+    p, v, a = np.zeros(len(v0)), v0, a0
+    for d, j in zip(profile.durations.T, profile.jerks.T):
+        p, v, a = p + d * (v + d * (a / 2 + d * j / 6)), v + d * (a + d * j / 2), a + d * j
+    return p
 
 
 def _within_velocity(v0, a0, durations, jerks, v_max) -> np.ndarray:
@@ -314,20 +384,39 @@ def _within_velocity(v0, a0, durations, jerks, v_max) -> np.ndarray:
 
 def _quartic_roots(c3, c2, c1, c0) -> np.ndarray:
     """``(lanes, 4)`` real roots of ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN where a root is
-    complex): the companion matrices' eigenvalues, each polished by three Newton steps."""
-    companion = np.zeros((len(c0), 4, 4))
-    companion[:, 0, :] = -np.stack([c3, c2, c1, c0], axis=1)
-    companion[:, 1, 0] = companion[:, 2, 1] = companion[:, 3, 2] = 1.0
-    finite = np.isfinite(companion).all(axis=(1, 2))
-    companion[~finite] = 0.0
-    eigenvalues = np.linalg.eigvals(companion)
-    roots = np.where(
-        np.abs(eigenvalues.imag) < 1e-7 * (1 + np.abs(eigenvalues.real)), eigenvalues.real, np.nan
-    )
-    roots[~finite] = np.nan
-    c3, c2, c1, c0 = (c[:, None] for c in (c3, c2, c1, c0))
-    for _ in range(3):
-        value = (((roots + c3) * roots + c2) * roots + c1) * roots + c0
-        slope = ((4 * roots + 3 * c3) * roots + 2 * c2) * roots + c1
-        roots = roots - np.where(slope != 0, value / slope, 0.0)
+    complex), by Ferrari's method in real arithmetic, each polished by four Newton steps.
+
+    With ``x = y − c3/4`` the quartic is ``y⁴ + p·y² + q·y + r``; its resolvent cubic
+    ``m³ + p·m² + (p²/4 − r)·m − q²/8`` always has a root ``m ≥ 0`` (negative at zero,
+    rising for large ``m``), and with it the quartic splits into the two quadratics
+    ``y² ∓ √(2m)·y + p/2 + m ± √(2m)·q/(4m)``. ``q = 0`` is the biquadratic case."""
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        shift, square = c3 / 4, c3 * c3
+        p = c2 - 3 * square / 8
+        q = c1 - c3 * c2 / 2 + square * c3 / 8
+        r = c0 - c3 * c1 / 4 + square * c2 / 16 - 3 * square * square / 256
+        # The resolvent's largest real root, from its depressed form z³ + P·z + Q.
+        P, Q = -p * p / 12 - r, -(p**3) / 108 + p * r / 3 - q * q / 8
+        discriminant = (Q / 2) ** 2 + (P / 3) ** 3
+        root = np.sqrt(np.maximum(discriminant, 0.0))
+        one_real = np.cbrt(-Q / 2 + root) + np.cbrt(-Q / 2 - root)
+        cosine = np.clip(1.5 * Q / P * np.sqrt(np.maximum(-3 / P, 0.0)), -1.0, 1.0)
+        three_real = 2 * np.sqrt(np.maximum(-P / 3, 0.0)) * np.cos(np.arccos(cosine) / 3)
+        m = np.maximum(np.where(discriminant >= 0, one_real, three_real) - p / 3, 0.0)
+        w = np.sqrt(2 * m)
+        roots = np.empty((len(c0), 4))
+        for k, sign in enumerate((1.0, -1.0)):
+            spread = np.sqrt(-2 * p - 2 * m - sign * q * w / m)
+            roots[:, 2 * k], roots[:, 2 * k + 1] = (sign * w + spread) / 2, (sign * w - spread) / 2
+        biquadratic = m < 1e-300
+        if biquadratic.any():
+            spread = np.sqrt(p * p - 4 * r)
+            halves = np.sqrt(np.stack([(-p + spread) / 2, (-p - spread) / 2], axis=1))
+            roots[biquadratic] = np.concatenate([halves, -halves], axis=1)[biquadratic]
+        roots -= shift[:, None]
+        c3, c2, c1, c0 = (c[:, None] for c in (c3, c2, c1, c0))
+        for _ in range(4):
+            value = (((roots + c3) * roots + c2) * roots + c1) * roots + c0
+            slope = ((4 * roots + 3 * c3) * roots + 2 * c2) * roots + c1
+            roots = roots - np.where(slope != 0, value / slope, 0.0)
     return roots
