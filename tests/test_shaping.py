@@ -15,6 +15,18 @@ from forkctl.rollout import run_episode
 DT, STEPS = 0.01, 10
 
 
+def _single_at(batch: BatchSetpointShaper, lane: int) -> SetpointShaper:
+    """A ``SetpointShaper`` in the state of ``batch``'s ``lane``."""
+    single = SetpointShaper(batch.params, batch.dt)
+    single.speed, single.swivel = float(batch.speed[lane]), float(batch.swivel[lane])
+    single._rates = [single.speed, float(batch.swivel_rate[lane])]
+    single._accelerations = [
+        float(batch.drive_acceleration[lane]),
+        float(batch.swivel_acceleration[lane]),
+    ]
+    return single
+
+
 @pytest.fixture(scope="module")
 def target_sequences():
     """Each control period's set-point targets of the experts' runs, one run per lane."""
@@ -76,17 +88,9 @@ def test_states_the_closed_forms_do_not_cover_go_to_ruckig_and_stay_exact():
     swivel_targets = rng.uniform(-1.5, 1.5, lanes)
     swivel_targets[:50] = batch.swivel[:50]
     speed_targets[:50], batch.speed[:50], batch.drive_acceleration[:50] = 0.0, 0.0, 0.0
-    start = [
-        (batch.speed[i], batch.swivel[i], batch.swivel_rate[i], batch.drive_acceleration[i])
-        for i in range(lanes)
-    ]
-    start_acc = batch.swivel_acceleration.copy()
+    singles = [_single_at(batch, lane) for lane in range(lanes)]
     speeds, swivels = batch.profile(speed_targets, swivel_targets, STEPS)
-    for lane in range(lanes):
-        single = SetpointShaper(params, DT)
-        speed, swivel, rate, acceleration = start[lane]
-        single.speed, single.swivel = speed, swivel
-        single._rates, single._accelerations = [speed, rate], [acceleration, start_acc[lane]]
+    for lane, single in enumerate(singles):
         expected_speeds, expected_swivels = single.profile(
             speed_targets[lane], swivel_targets[lane], STEPS
         )
@@ -108,18 +112,6 @@ def test_without_jerk_limits_it_is_the_rate_limiter():
             expected = single.profile(*targets[lane], STEPS)
             assert np.array_equal(speeds[:, lane], expected[0])
             assert np.array_equal(swivels[:, lane], expected[1])
-
-
-def _single_at(batch: BatchSetpointShaper, lane: int) -> SetpointShaper:
-    """A ``SetpointShaper`` in the state of ``batch``'s ``lane``."""
-    single = SetpointShaper(batch.params, batch.dt)
-    single.speed, single.swivel = float(batch.speed[lane]), float(batch.swivel[lane])
-    single._rates = [single.speed, float(batch.swivel_rate[lane])]
-    single._accelerations = [
-        float(batch.drive_acceleration[lane]),
-        float(batch.swivel_acceleration[lane]),
-    ]
-    return single
 
 
 def test_long_swivel_moves_are_solved_in_closed_form_as_ruckig_solves_them():
