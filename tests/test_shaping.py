@@ -16,15 +16,8 @@ DT, STEPS = 0.01, 10
 
 
 def _single_at(batch: BatchSetpointShaper, lane: int) -> SetpointShaper:
-    """A ``SetpointShaper`` in the state of ``batch``'s ``lane``."""
-    single = SetpointShaper(batch.params, batch.dt)
-    single.speed, single.swivel = float(batch.speed[lane]), float(batch.swivel[lane])
-    single._rates = [single.speed, float(batch.swivel_rate[lane])]
-    single._accelerations = [
-        float(batch.drive_acceleration[lane]),
-        float(batch.swivel_acceleration[lane]),
-    ]
-    return single
+    """A fresh ``SetpointShaper`` in the state of ``batch``'s ``lane``."""
+    return batch.single_at(lane, SetpointShaper(batch.params, batch.dt))
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +89,7 @@ def test_states_the_closed_forms_do_not_cover_go_to_ruckig_and_stay_exact():
         )
         assert np.allclose(speeds[:, lane], expected_speeds, rtol=0, atol=1e-12), lane
         assert np.allclose(swivels[:, lane], expected_swivels, rtol=0, atol=1e-12), lane
-        assert batch.swivel_rate[lane] == pytest.approx(single._rates[1], abs=1e-12)
+        assert batch.swivel_rate[lane] == pytest.approx(single.swivel_rate, abs=1e-12)
     assert 0 < batch.handed_to_ruckig < lanes  # some beyond the limits, most in closed form
 
 

@@ -116,11 +116,34 @@ class SetpointShaper:
             self._input.max_jerk = [params.jerk_limit, params.swivel_jerk_limit]
         self.reset()
 
-    def reset(self, speed: float = 0.0, swivel: float = 0.0) -> None:
-        """Start at the given speed and swivel angle, not accelerating."""
+    def reset(
+        self,
+        speed: float = 0.0,
+        swivel: float = 0.0,
+        swivel_rate: float = 0.0,
+        drive_acceleration: float = 0.0,
+        swivel_acceleration: float = 0.0,
+    ) -> None:
+        """Start at the given speed and swivel angle (not accelerating, unless told the
+        set-points' rates)."""
         self.speed, self.swivel = speed, swivel
-        self._rates = [0.0, 0.0]  # (speed rate, swivel rate) for the shaper's next start
-        self._accelerations = [0.0, 0.0]
+        self._rates = [speed, swivel_rate]  # (speed, swivel rate) for the shaper's next start
+        self._accelerations = [drive_acceleration, swivel_acceleration]
+
+    @property
+    def swivel_rate(self) -> float:
+        """The swivel set-point's rate now, rad/s."""
+        return self._rates[1]
+
+    @property
+    def drive_acceleration(self) -> float:
+        """The speed set-point's rate now, m/s²."""
+        return self._accelerations[0]
+
+    @property
+    def swivel_acceleration(self) -> float:
+        """The swivel set-point's second derivative now, rad/s²."""
+        return self._accelerations[1]
 
     def profile(
         self, speed_target: float, swivel_target: float, steps: int

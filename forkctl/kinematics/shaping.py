@@ -112,9 +112,9 @@ class BatchSetpointShaper:
         swivel_ok &= (np.abs(end_rate) <= 1e-9) & (np.abs(end_acceleration) <= 1e-7)
         for lane in np.flatnonzero(~(drive_ok & swivel_ok)):
             self._by_ruckig(lane, speed_targets[lane], swivel_targets[lane], steps, speeds, swivels)
-            swivel_rates[-1, lane] = self._single._rates[1]
-            drive_accelerations[-1, lane] = self._single._accelerations[0]
-            swivel_accelerations[-1, lane] = self._single._accelerations[1]
+            swivel_rates[-1, lane] = self._single.swivel_rate
+            drive_accelerations[-1, lane] = self._single.drive_acceleration
+            swivel_accelerations[-1, lane] = self._single.swivel_acceleration
         self.speed[:], self.swivel[:] = speeds[-1], swivels[-1]
         self.drive_acceleration[:] = drive_accelerations[-1]
         self.swivel_rate[:], self.swivel_acceleration[:] = (
@@ -123,14 +123,20 @@ class BatchSetpointShaper:
         )
         return speeds, swivels
 
-    def _by_ruckig(self, lane, speed_target, swivel_target, steps, speeds, swivels) -> None:
-        single = self._single
-        single.speed, single.swivel = float(self.speed[lane]), float(self.swivel[lane])
-        single._rates = [single.speed, float(self.swivel_rate[lane])]
-        single._accelerations = [
+    def single_at(self, lane: int, shaper: SetpointShaper | None = None) -> SetpointShaper:
+        """``shaper`` (by default this batch's own ruckig one) put in ``lane``'s state."""
+        shaper = shaper or self._single
+        shaper.reset(
+            float(self.speed[lane]),
+            float(self.swivel[lane]),
+            float(self.swivel_rate[lane]),
             float(self.drive_acceleration[lane]),
             float(self.swivel_acceleration[lane]),
-        ]
+        )
+        return shaper
+
+    def _by_ruckig(self, lane, speed_target, swivel_target, steps, speeds, swivels) -> None:
+        single = self.single_at(lane)
         lane_speeds, lane_swivels = single.profile(float(speed_target), float(swivel_target), steps)
         speeds[:, lane], swivels[:, lane] = lane_speeds, lane_swivels
         self.handed_to_ruckig += 1
@@ -197,17 +203,13 @@ def _sample(profile: _Profile, times: np.ndarray):
     for i in range(segments):
         states[0, :, i], states[1, :, i], states[2, :, i] = p, v, a
         states[3, :, i] = jerks[:, i]
-        d, j = durations[:, i], jerks[:, i]
-        p, v, a = p + d * (v + d * (a / 2 + d * j / 6)), v + d * (a + d * j / 2), a + d * j
-        starts[:, i + 1] = starts[:, i] + d
+        p, v, a = _advance(p, v, a, durations[:, i], jerks[:, i])
+        starts[:, i + 1] = starts[:, i] + durations[:, i]
     states[0, :, segments], states[1, :, segments], states[2:, :, segments] = p, v, 0.0
     index = (times[None, :, None] >= starts[:, None, 1:]).sum(axis=2)  # (lanes, times)
     at = [np.take_along_axis(state, index, axis=1) for state in states]
     tau = times[None, :] - np.take_along_axis(starts, index, axis=1)
-    p_i, v_i, a_i, j_i = at
-    positions = p_i + tau * (v_i + tau * (a_i / 2 + tau * j_i / 6))
-    velocities = v_i + tau * (a_i + tau * j_i / 2)
-    accelerations = a_i + tau * j_i
+    positions, velocities, accelerations = _advance(*at[:3], tau, at[3])
     return positions.T, velocities.T, accelerations.T, (p, v, a)
 
 
@@ -227,11 +229,10 @@ def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
             valid = np.isfinite(t2) & (t1 >= -_TOLERANCE) & (j_max * t2 <= a_max + _TOLERANCE)
             profile.keep(valid, [t1, 0.0, t2], jerks)
             # A plateau at ±a_max between the ramps.
-            up = (sign * a_max - a0) / j
-            gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
-            hold = (vf - v0 - gained) / (sign * a_max)
+            held = _held_phase(v0, a0, vf, sign, a_max, j_max)
+            up, hold, down = held.durations.T
             valid = (up >= -_TOLERANCE) & (hold >= -_TOLERANCE)
-            profile.keep(valid, [up, hold, a_max / j_max], jerks)
+            profile.keep(valid, [up, hold, down], jerks)
     solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE)
     return profile, solved
 
@@ -343,6 +344,15 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     return profile, solved
 
 
+def _advance(p, v, a, duration, jerk):
+    """The state ``(p, v, a)`` after ``duration`` at constant ``jerk``, as ruckig integrates."""
+    return (
+        p + duration * (v + duration * (a / 2 + duration * jerk / 6)),
+        v + duration * (a + duration * jerk / 2),
+        a + duration * jerk,
+    )
+
+
 def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Profile:
     """From ``(v0, a0)`` to ``(vf, 0)`` through the acceleration ``sign·a_max`` held: a ramp,
     the hold, a ramp back (durations as the formulas give them, negative where the phase
@@ -361,7 +371,7 @@ def _travel(profile: _Profile, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
     """The distance a velocity profile covers from ``(v0, a0)``."""
     p, v, a = np.zeros(len(v0)), v0, a0
     for d, j in zip(profile.durations.T, profile.jerks.T):
-        p, v, a = p + d * (v + d * (a / 2 + d * j / 6)), v + d * (a + d * j / 2), a + d * j
+        p, v, a = _advance(p, v, a, d, j)
     return p
 
 
