@@ -556,7 +556,8 @@ class _RTIProblem:
             [self.new, self.cost, self.violation],
         )
         options = {"error_on_fail": False}
-        if config.rti_qp == "qpoases":
+        self._banner = config.rti_qp == "qpoases"  # its first solve prints one
+        if self._banner:
             options.update(printLevel="none", sparse=False)
         sparsity = {"h": ca.Sparsity.dense(NU * N, NU * N), "a": ca.Sparsity.dense(2 * N, NU * N)}
         self.qp = ca.conic("forkctl_rti_qp", config.rti_qp, sparsity, options)
@@ -572,6 +573,8 @@ class _RTIProblem:
         """A fresh buffer, and so a fresh QP solver memory, for the same arrays."""
         self.solve_qp = self.qp.buffer()
         _wire(self.solve_qp[0], self._qp_in, self._qp_out)
+        if not self._banner:
+            return
         # qpOASES prints its banner on its first solve: one on a plain problem (at rest on
         # the reference, unit weights), silenced.
         kept = self.guess.copy(), self.parameters.copy()
