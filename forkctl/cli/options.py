@@ -207,7 +207,7 @@ def state_feedback() -> argparse.ArgumentParser:
         choices=["fatrop", "ipopt", "rti"],
         default="fatrop",
         help="the expert's MPC: converged by FATROP (default) or IPOPT, or one real-time "
-        "iteration a step (rti: about 3x faster, first control within ~1e-3 of FATROP's)",
+        "iteration a step (rti: about 4x faster, first control within ~1e-3 of FATROP's)",
     )
     group.add_argument(
         "--state-feedback",
