@@ -89,16 +89,27 @@ class SetpointShaper:
     ``swivel_jerk_limit``; the set-points are that motion sampled at the internal
     steps. With ``jerk_limited=False`` only the rate limits apply (a trapezoidal ramp).
 
+    With ``closed_form_brink`` (the default), a swivel on the brink of its velocity limit
+    (``on_velocity_brink``) is shaped by ``BatchSetpointShaper``'s closed forms instead of
+    ruckig, whose profile there jumps with the last bit of the state.
+
     Attributes:
         shaper_errors: ruckig calculations that failed and fell back to the rate
             limiter (zero unless the limits are inconsistent).
     """
 
-    def __init__(self, params: ForkliftParams, dt: float, jerk_limited: bool = True) -> None:
+    def __init__(
+        self,
+        params: ForkliftParams,
+        dt: float,
+        jerk_limited: bool = True,
+        closed_form_brink: bool = True,
+    ) -> None:
         self.params = params
         self.dt = dt
         self.jerk_limited = jerk_limited
         self.shaper_errors = 0
+        self._brink: object = None if closed_form_brink else False
         if jerk_limited:
             self._otg = Ruckig(2)
             self._trajectory = Trajectory(2)
@@ -149,6 +160,10 @@ class SetpointShaper:
         self, speed_target: float, swivel_target: float, steps: int
     ) -> tuple[list[float], list[float]]:
         """Set-points ``(speeds, swivels)``, ``steps`` each, at the next internal steps."""
+        if self.jerk_limited and self._brink is not False:
+            rate, acceleration = self._rates[1], self._accelerations[1]
+            if on_velocity_brink(rate, acceleration, self.params):
+                return self._closed_form(speed_target, swivel_target, steps)
         if self.jerk_limited:
             inp = self._input
             # DoF 0 (drive) runs in ruckig's velocity interface: its "position" is unused.
@@ -179,6 +194,42 @@ class SetpointShaper:
             swivels.append(self.swivel)
         self._rates, self._accelerations = [0.0, 0.0], [0.0, 0.0]
         return speeds, swivels
+
+    def _closed_form(self, speed_target: float, swivel_target: float, steps: int):
+        """The profile from a state on the velocity brink, by ``BatchSetpointShaper``'s closed
+        forms (one lane), which are continuous there where ruckig's choice is not."""
+        if self._brink is None:
+            from forkctl.kinematics.shaping import BatchSetpointShaper  # it builds on this class
+
+            self._brink = BatchSetpointShaper(self.params, self.dt, 1)
+        brink = self._brink
+        brink.speed[0], brink.swivel[0] = self.speed, self.swivel
+        brink.drive_acceleration[0], brink.swivel_acceleration[0] = self._accelerations
+        brink.swivel_rate[0] = self._rates[1]
+        speeds, swivels = brink.profile(np.array([speed_target]), np.array([swivel_target]), steps)
+        self.reset(
+            float(brink.speed[0]),
+            float(brink.swivel[0]),
+            float(brink.swivel_rate[0]),
+            float(brink.drive_acceleration[0]),
+            float(brink.swivel_acceleration[0]),
+        )
+        return speeds[:, 0].tolist(), swivels[:, 0].tolist()
+
+
+BRINK = 1e-9
+"""How near the velocity limit a swivel's acceleration, ramped to zero, must take it for
+the state to be on the brink (rad/s)."""
+
+
+def on_velocity_brink(rate, acceleration, params: ForkliftParams):
+    """Whether a swivel state ``(rate, acceleration)`` (floats or arrays) is on the brink of
+    its velocity limit: its acceleration, ramped to zero at the jerk limit, takes the rate
+    to the limit within ``BRINK``. A swivel ramping into its velocity limit passes such
+    states every period; there ruckig's profile jumps with the last bit of the state
+    (0.55 s or 0.71 s for the same move), so both shapers take the closed forms there."""
+    reached = rate + acceleration * np.abs(acceleration) / (2 * params.swivel_jerk_limit)
+    return np.abs(np.abs(reached) - params.swivel_rate_limit) < BRINK
 
 
 class ActuatorLags:

@@ -12,6 +12,8 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
+
 from forkctl.kinematics.model import body_rates
 
 # Below this half yaw change per step, sin(h)/h is taken from its Taylor series.
@@ -62,5 +64,26 @@ def exact_arc(
         heading = yaw + half
         x += chord * math.cos(heading)
         y += chord * math.sin(heading)
+        yaw += 2.0 * half
+    return x, y, yaw
+
+
+def exact_arc_lanes(x, y, yaw, v, delta, dt: float, wheelbase: float):
+    """``exact_arc`` for many trucks at once: ``x, y, yaw`` are ``(lanes,)`` arrays, ``v``
+    and ``delta`` ``(steps, lanes)`` (one row per step). The same arithmetic as
+    ``exact_arc``, in numpy; the batch simulator's lanes follow it."""
+    x, y, yaw = np.array(x, dtype=float), np.array(y, dtype=float), np.array(yaw, dtype=float)
+    speeds, yaw_rates = body_rates(
+        np.asarray(v, dtype=float), np.asarray(delta, dtype=float), wheelbase
+    )
+    for speed, yaw_rate in zip(speeds, yaw_rates):
+        half = 0.5 * yaw_rate * dt
+        small = np.abs(half) <= _SMALL_TURN
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(small, 1.0 - half * half / 6.0, np.sin(half) / half)
+        chord = speed * dt * ratio
+        heading = yaw + half
+        x += chord * np.cos(heading)
+        y += chord * np.sin(heading)
         yaw += 2.0 * half
     return x, y, yaw

@@ -17,15 +17,17 @@ closed form, for the profiles a truck's control loop meets:
   profile of least duration is kept, as ruckig keeps it.
 
 A lane whose motion is none of these (the acceleration held on the way up alone, a
-state beyond the limits that needs braking first), whose closed form does not end
-exactly at its target, or whose swivel is on the brink of its velocity limit, is handed
-to ruckig itself. Every lane is then what ``SetpointShaper`` gives from the same state:
-to about 1e-15 where the closed forms apply, bit for bit where ruckig solved it
-(``tests/test_shaping.py``). The brink: a swivel whose acceleration, ramped to zero,
-just reaches the velocity limit. There ruckig's profile jumps with the last bit of the
-state (0.55 s or 0.71 s for the same move in one case), so two shapers whose states
-drift apart by round-off can part there, whichever computes the profiles. The MPC
-experts' runs never reach it; a policy that swings the swivel hard does.
+state beyond the limits that needs braking first), or whose closed form does not end
+exactly at its target, is handed to ruckig itself. Every lane is then what
+``SetpointShaper`` gives from the same state: to about 1e-15 where the closed forms
+apply, bit for bit where ruckig solved it (``tests/test_shaping.py``).
+
+One edge is handled the other way round. A swivel whose acceleration, ramped to zero,
+just reaches its velocity limit (``on_velocity_brink``: a swivel ramping into the limit,
+or cruising at it) is a state where ruckig's profile jumps with the last bit (0.55 s or
+0.71 s for the same move in one case), so two shapers whose states differ by round-off
+would part there. On that brink ``SetpointShaper`` itself takes these closed forms,
+which are continuous there, and the two agree again.
 
 ``python benchmarks/shaping.py`` (4,096 lanes on the targets of the MPC experts' runs,
 staggered so that many lanes start a run mid-way): 26.8 ms a period, 153,000
@@ -66,7 +68,7 @@ class BatchSetpointShaper:
         self, params: ForkliftParams, dt: float, lanes: int, jerk_limited: bool = True
     ) -> None:
         self.params, self.dt, self.lanes, self.jerk_limited = params, dt, lanes, jerk_limited
-        self._single = SetpointShaper(params, dt, jerk_limited)  # ruckig, for the rest
+        self._single = SetpointShaper(params, dt, jerk_limited, closed_form_brink=False)
         self.handed_to_ruckig = 0
         self.speed, self.swivel = np.zeros(lanes), np.zeros(lanes)
         self.drive_acceleration = np.zeros(lanes)
@@ -336,11 +338,7 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     at_rest = (np.abs(distance) < 1e-13) & (np.abs(v0) < 1e-13) & (np.abs(a0) < 1e-12)
     profile.total[at_rest] = 0.0
     profile.durations[at_rest] = 0.0
-    # A swivel whose acceleration, ramped to zero, just reaches the velocity limit is on a
-    # knife's edge where ruckig's own round-off decides its profile: ruckig takes it.
-    brink = np.abs(np.abs(v0 + a0 * np.abs(a0) / (2 * j_max)) - v_max) < 1e-9
-    brink &= np.abs(a0) > 1e-9
-    solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE) & ~brink
+    solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE)
     return profile, solved
 
 

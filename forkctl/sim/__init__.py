@@ -3,6 +3,7 @@
 from forkctl.lazy import lazy_exports
 
 _EXPORTS = {
+    "BatchKinematicSim": "forkctl.sim.batch",
     "CameraColours": "forkctl.sim.camera",
     "KinematicSim": "forkctl.sim.kinematic",
     "NoiseConfig": "forkctl.sim.kinematic",

@@ -1,0 +1,378 @@
+"""``BatchKinematicSim``: many ``KinematicSim`` trucks stepped together in numpy.
+
+Lane ``i`` of a batch is ``KinematicSim`` with the same situation and seed: the same
+controller layer, the same set-point shaping (``BatchSetpointShaper``, which equals
+ruckig lane by lane), the same actuator lags, the same exact arc, the same noise
+(each lane's generator seeded as the single simulator seeds it, its draws taken for
+the whole run at reset) and the same success, contact, workspace and timeout rules,
+judged by the same functions. It is a batch of the one truck model, not a second
+physics: ``tests/test_batch.py`` drives lanes and single simulators side by side and
+holds them to 1e-9 m over whole runs.
+
+A lane whose run has ended keeps its pose and outcome until it is reset; stepping the
+batch moves only the running lanes.
+
+>>> import numpy as np
+>>> from forkctl import KNOWN
+>>> batch = BatchKinematicSim(3, noise=False)
+>>> observation = batch.reset([KNOWN[0], KNOWN[9], KNOWN[20]], seeds=[0, 1, 2])
+>>> for _ in range(20):
+...     result = batch.step(np.array([[0.5, 0.0]] * 3))
+>>> np.round(result.observation.twists[:, 0], 2).tolist()
+[0.8, 0.8, 0.8]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from forkctl.kinematics.integration import exact_arc_lanes
+from forkctl.kinematics.model import body_rates
+from forkctl.kinematics.params import ForkliftParams
+from forkctl.kinematics.shaping import BatchSetpointShaper
+from forkctl.sim.camera import TopViewCamera
+from forkctl.sim.kinematic import KinematicSim, NoiseConfig, Workspace
+from forkctl.types import (
+    CONTROL_RATE_HZ,
+    IMAGE_RESOLUTION,
+    TIMEOUT,
+    Observation,
+    Outcome,
+    Pose2D,
+    Privileged,
+    Twist,
+)
+from forkctl.world.pallet import EuroPallet
+from forkctl.world.situations import START_POSE, Situation, StartPerturbation
+from forkctl.world.success import (
+    STOP_SPEED,
+    check_contact,
+    check_placement,
+    check_success,
+    overlaps_pallet,
+)
+
+OUTCOMES: tuple[Outcome, ...] = tuple(Outcome)
+"""The outcome codes of a batch: ``OUTCOMES[code]``; code 0 is ``RUNNING``."""
+_RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (
+    OUTCOMES.index(o)
+    for o in (
+        Outcome.RUNNING,
+        Outcome.SUCCESS,
+        Outcome.TIMEOUT,
+        Outcome.OUT_OF_WORKSPACE,
+        Outcome.COLLISION,
+    )
+)
+
+
+@dataclass(frozen=True)
+class BatchObservation:
+    """What every lane observes, as arrays with the lanes first.
+
+    Attributes:
+        images: ``(lanes, R, R, 3) uint8`` top views, ``(lanes, 0, 0, 3)`` without rendering.
+        twists: ``(lanes, 2)`` measured ``(forward m/s, yaw rate rad/s)``, with sensor noise.
+        time: ``(lanes,)`` simulated time since each lane's reset, s.
+        trucks, pallets: ``(lanes, 3)`` true ``(x, y, yaw)`` of truck and pallet (privileged).
+    """
+
+    images: np.ndarray
+    twists: np.ndarray
+    time: np.ndarray
+    trucks: np.ndarray
+    pallets: np.ndarray
+
+    def lane(self, index: int) -> Observation:
+        """Lane ``index`` as the ``Observation`` ``KinematicSim`` gives."""
+        truck, pallet = self.trucks[index].tolist(), self.pallets[index].tolist()
+        return Observation(
+            self.images[index],
+            Twist(*self.twists[index].tolist()),
+            float(self.time[index]),
+            Privileged(Pose2D(*truck), Pose2D(*pallet)),
+        )
+
+
+@dataclass(frozen=True)
+class BatchStepResult:
+    """One step of every lane.
+
+    Attributes:
+        observation: after the step.
+        outcomes: ``(lanes,)`` codes into ``OUTCOMES`` (0: running).
+        ended: ``(lanes,)`` the lanes whose run ended at this step.
+        contact_area: ``(lanes,)`` the largest overlap with the pallet's solid parts so far
+            in each run, m² (0.0: never touched; the clean success's test).
+    """
+
+    observation: BatchObservation
+    outcomes: np.ndarray
+    ended: np.ndarray
+    contact_area: np.ndarray
+
+    def outcome(self, index: int) -> Outcome:
+        return OUTCOMES[int(self.outcomes[index])]
+
+    @property
+    def success(self) -> np.ndarray:
+        return self.outcomes == _SUCCESS
+
+
+class BatchKinematicSim:
+    """``lanes`` kinematic forklift simulators stepped together; lane ``i`` is a ``KinematicSim``.
+
+    Args:
+        lanes: how many trucks.
+        params, pallet, noise, control_rate, substeps, jerk_limited, timeout,
+        noise_config, perturbation, workspace, max_contact_area: as ``KinematicSim``'s,
+            the same for every lane.
+        render: whether observations carry top views (the same camera model, drawn
+            lane by lane).
+        resolution: the default camera's side, px (``camera`` overrides it).
+
+    Attributes:
+        outcomes: ``(lanes,)`` each lane's outcome code now (``OUTCOMES``).
+        steps, contact_steps, clipped_commands: ``(lanes,)`` per-run counters.
+    """
+
+    def __init__(
+        self,
+        lanes: int,
+        params: ForkliftParams = ForkliftParams(),
+        pallet: EuroPallet = EuroPallet(),
+        noise: bool = True,
+        render: bool = False,
+        resolution: int = IMAGE_RESOLUTION,
+        camera: TopViewCamera | None = None,
+        control_rate: float = CONTROL_RATE_HZ,
+        substeps: int = 10,
+        jerk_limited: bool = True,
+        timeout: float = TIMEOUT,
+        noise_config: NoiseConfig = NoiseConfig(),
+        perturbation: StartPerturbation = StartPerturbation(),
+        workspace: Workspace = Workspace(),
+        max_contact_area: float = 0.02,
+    ) -> None:
+        if not isinstance(lanes, (int, np.integer)) or isinstance(lanes, bool) or lanes < 1:
+            raise ValueError(f"BatchKinematicSim: lanes must be an integer ≥ 1, got {lanes!r}")
+        # One KinematicSim checks the options and holds the truck's parts: its lags'
+        # coefficients, footprint and limits are the batch's.
+        self.single = KinematicSim(
+            params,
+            pallet,
+            noise,
+            camera,
+            render,
+            control_rate,
+            substeps,
+            jerk_limited,
+            timeout,
+            noise_config,
+            perturbation,
+            workspace,
+            max_contact_area,
+            resolution,
+        )
+        single = self.single
+        self.lanes = int(lanes)
+        self.params, self.pallet, self.noise, self.render = params, pallet, noise, render
+        self.camera = single.camera
+        self.control_period, self.substeps, self.substep = (
+            single.control_period,
+            single.substeps,
+            single.substep,
+        )
+        self.timeout = timeout
+        self.noise_config, self.perturbation, self.workspace = noise_config, perturbation, workspace
+        self.max_contact_area = max_contact_area
+        self.footprint = single.footprint
+        self.shaper = BatchSetpointShaper(params, single.substep, self.lanes, jerk_limited)
+        lags = single.drive.lags
+        self._lag = (lags._a_speed, lags._b_speed, lags._a_swivel, lags._b_swivel)
+        self._max_steps = single._max_steps
+        self._sigmas = np.array(
+            [
+                noise_config.slip_sigma,
+                noise_config.swivel_sigma,
+                noise_config.twist_linear_sigma,
+                noise_config.twist_angular_sigma,
+            ]
+        )
+        n = self.lanes
+        self.poses = np.zeros((n, 3))
+        self.pallets = np.zeros((n, 3))
+        self.speed, self.swivel = np.zeros(n), np.zeros(n)  # the actuators' outputs
+        self.twists = np.zeros((n, 2))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.contact_steps = np.zeros(n, dtype=np.int64)
+        self.clipped_commands = np.zeros(n, dtype=np.int64)
+        self.max_contact_area_seen = np.zeros(n)
+        self.outcomes = np.full(n, _TIMEOUT, dtype=np.int8)  # no run yet: nothing moves
+        self._noise = np.zeros((n, self._max_steps, 4))
+        self._reach = (self.footprint.radius + pallet.radius) ** 2
+        self.situations: list[Situation | None] = [None] * n
+        self.seeds = np.zeros(n, dtype=np.int64)
+
+    # -- runs --------------------------------------------------------------------------------
+    def reset(
+        self,
+        situations: Sequence[Situation],
+        seeds: Sequence[int],
+        lanes: Sequence[int] | np.ndarray | None = None,
+    ) -> BatchObservation:
+        """Start a run in each of ``lanes`` (all by default): pallet at ``situations[k]``,
+        start perturbation and noise from ``seeds[k]``, as ``KinematicSim.reset``."""
+        index = np.arange(self.lanes) if lanes is None else np.asarray(lanes, dtype=np.int64)
+        if not (len(situations) == len(seeds) == len(index)):
+            raise ValueError(
+                f"reset: {len(index)} lanes need as many situations and seeds, got "
+                f"{len(situations)} and {len(seeds)}"
+            )
+        starts = []
+        for situation, seed in zip(situations, seeds):  # everything that can fail, first
+            start = self.perturbation.start_pose(int(seed)) if self.noise else START_POSE
+            check_placement(situation, start, self.footprint, self.pallet)
+            starts.append(start)
+        for lane, situation, seed, start in zip(index.tolist(), situations, seeds, starts):
+            self.situations[lane] = situation
+            self.seeds[lane] = int(seed)
+            self.pallets[lane] = situation.pallet_pose.as_array()
+            self.poses[lane] = (float(start.x), float(start.y), float(start.yaw))
+            if self.noise:  # the single simulator's draws, four a step, taken all at once
+                rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA11CE]))
+                self._noise[lane] = rng.standard_normal((self._max_steps, 4))
+        self.shaper.reset(index)
+        for state in (self.speed, self.swivel, self.twists, self.max_contact_area_seen):
+            state[index] = 0.0
+        self.steps[index] = self.contact_steps[index] = self.clipped_commands[index] = 0
+        self.outcomes[index] = _RUNNING
+        return self._observe()
+
+    def step(self, actions: np.ndarray) -> BatchStepResult:
+        """Apply ``actions`` ``(lanes, 2)``, the normalized ``(speed, steer)`` commands, for
+        one control period; lanes whose run has ended stay where they are."""
+        actions = np.asarray(actions, dtype=float)
+        if actions.shape != (self.lanes, 2):
+            raise ValueError(f"step: actions must be ({self.lanes}, 2), got {actions.shape}")
+        if not np.isfinite(actions).all():
+            raise ValueError("step: non-finite command refused (clipping NaN gives full reverse)")
+        p = self.params
+        running = self.outcomes == _RUNNING
+        run = np.flatnonzero(running)
+        self.clipped_commands[run] += (np.abs(actions[run]) > 1.0).any(axis=1)
+        clipped = np.clip(actions, -1.0, 1.0)
+        speed_targets = np.where(running, clipped[:, 0] * p.max_speed, self.shaper.speed)
+        swivel_targets = np.where(running, -clipped[:, 1] * p.max_swivel, self.shaper.swivel)
+        if self.noise:
+            drawn = self._noise[run, self.steps[run]] * self._sigmas
+            noise = np.zeros((self.lanes, 4))
+            noise[run] = drawn
+            slip, swivel_error = noise[:, 0], noise[:, 1]
+        else:
+            noise, slip, swivel_error = None, np.zeros(self.lanes), np.zeros(self.lanes)
+        speed_setpoints, swivel_setpoints = self.shaper.profile(
+            speed_targets, swivel_targets, self.substeps
+        )
+        a_v, b_v, a_d, b_d = self._lag
+        limit = p.max_swivel
+        speeds = np.empty((self.substeps + 1, self.lanes))
+        swivels = np.empty((self.substeps + 1, self.lanes))
+        speeds[0], swivels[0] = self.speed, self.swivel
+        for k in range(self.substeps):
+            speeds[k + 1] = a_v * speeds[k] + b_v * speed_setpoints[k]
+            swivels[k + 1] = np.clip(a_d * swivels[k] + b_d * swivel_setpoints[k], -limit, limit)
+        # Over each substep the pose sees the mean of the actuator outputs at its ends.
+        mean_speeds = 0.5 * (1.0 + slip) * (speeds[:-1] + speeds[1:])
+        mean_swivels = 0.5 * (swivels[:-1] + swivels[1:]) + swivel_error
+        x, y, yaw = exact_arc_lanes(
+            self.poses[run, 0],
+            self.poses[run, 1],
+            self.poses[run, 2],
+            mean_speeds[:, run],
+            mean_swivels[:, run],
+            self.substep,
+            p.wheelbase,
+        )
+        self.poses[run, 0], self.poses[run, 1], self.poses[run, 2] = x, y, yaw
+        self.speed[run], self.swivel[run] = speeds[-1, run], swivels[-1, run]
+        self.steps[run] += 1
+        forward, yaw_rate = body_rates(
+            self.speed[run] * (1.0 + slip[run]), self.swivel[run] + swivel_error[run], p.wheelbase
+        )
+        if noise is not None:
+            forward = forward + noise[run, 2]
+            yaw_rate = yaw_rate + noise[run, 3]
+        self.twists[run, 0], self.twists[run, 1] = forward, yaw_rate
+        self._judge(run)
+        ended = running & (self.outcomes != _RUNNING)
+        return BatchStepResult(
+            self._observe(), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
+        )
+
+    @property
+    def running(self) -> np.ndarray:
+        """``(lanes,)`` whether each lane's run goes on."""
+        return self.outcomes == _RUNNING
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.steps * self.control_period
+
+    def success_check(self, lane: int):
+        """``KinematicSim.success_check`` of lane ``lane``."""
+        return check_success(
+            Pose2D(*self.poses[lane].tolist()),
+            float(self.speed[lane]),
+            Pose2D(*self.pallets[lane].tolist()),
+            self.params,
+            self.pallet,
+            self.footprint,
+        )
+
+    # -- internals -----------------------------------------------------------------------------
+    def _judge(self, run: np.ndarray) -> None:
+        """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks (shapely)
+        only for lanes within reach of it, the same functions as the single simulator's."""
+        offsets = self.poses[run, :2] - self.pallets[run, :2]
+        near = run[(offsets * offsets).sum(axis=1) <= self._reach]
+        outcomes = self.outcomes
+        for lane in near.tolist():
+            truck = Pose2D(*self.poses[lane].tolist())
+            pallet_pose = Pose2D(*self.pallets[lane].tolist())
+            if not overlaps_pallet(truck, pallet_pose, self.footprint, self.pallet):
+                continue
+            contact = check_contact(truck, pallet_pose, self.params, self.pallet, self.footprint)
+            if contact.in_contact:
+                self.contact_steps[lane] += 1
+                seen = self.max_contact_area_seen
+                seen[lane] = max(seen[lane], contact.area)
+                if contact.area > self.max_contact_area:
+                    outcomes[lane] = _COLLISION
+                    continue
+            if abs(self.speed[lane]) < STOP_SPEED and self.success_check(lane).success:
+                outcomes[lane] = _SUCCESS
+        pending = run[outcomes[run] == _RUNNING]
+        x, y = self.poses[pending, 0], self.poses[pending, 1]
+        (x0, x1), (y0, y1) = self.workspace.x, self.workspace.y
+        outside = ~((x0 <= x) & (x <= x1) & (y0 <= y) & (y <= y1))
+        outcomes[pending[outside]] = _OUT
+        pending = pending[~outside]
+        outcomes[pending[self.steps[pending] >= self._max_steps]] = _TIMEOUT
+
+    def _observe(self) -> BatchObservation:
+        if self.camera is not None:
+            images = np.stack(
+                [
+                    self.camera.render(Pose2D(*truck), Pose2D(*pallet))
+                    for truck, pallet in zip(self.poses.tolist(), self.pallets.tolist())
+                ]
+            )
+        else:
+            images = np.zeros((self.lanes, 0, 0, 3), dtype=np.uint8)
+        return BatchObservation(
+            images, self.twists.copy(), self.time, self.poses.copy(), self.pallets.copy()
+        )
