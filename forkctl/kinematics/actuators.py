@@ -89,9 +89,9 @@ class SetpointShaper:
     ``swivel_jerk_limit``; the set-points are that motion sampled at the internal
     steps. With ``jerk_limited=False`` only the rate limits apply (a trapezoidal ramp).
 
-    With ``closed_form_brink`` (the default), a swivel on the brink of its velocity limit
-    (``on_velocity_brink``) is shaped by ``BatchSetpointShaper``'s closed forms instead of
-    ruckig, whose profile there jumps with the last bit of the state.
+    A swivel on the brink of its velocity limit (``on_velocity_brink``) that cruises at the
+    limit on its way is shaped by that cruise's closed form, not by ruckig, whose profile
+    there jumps with the last bit of the state.
 
     Attributes:
         shaper_errors: ruckig calculations that failed and fell back to the rate
@@ -103,13 +103,11 @@ class SetpointShaper:
         params: ForkliftParams,
         dt: float,
         jerk_limited: bool = True,
-        closed_form_brink: bool = True,
     ) -> None:
         self.params = params
         self.dt = dt
         self.jerk_limited = jerk_limited
         self.shaper_errors = 0
-        self._brink: object = None if closed_form_brink else False
         if jerk_limited:
             self._otg = Ruckig(2)
             self._trajectory = Trajectory(2)
@@ -160,11 +158,13 @@ class SetpointShaper:
         self, speed_target: float, swivel_target: float, steps: int
     ) -> tuple[list[float], list[float]]:
         """Set-points ``(speeds, swivels)``, ``steps`` each, at the next internal steps."""
-        if self.jerk_limited and self._brink is not False:
-            rate, acceleration = self._rates[1], self._accelerations[1]
-            if on_velocity_brink(rate, acceleration, self.params):
-                return self._closed_form(speed_target, swivel_target, steps)
         if self.jerk_limited:
+            swivel, rate, swivel_acceleration = self.swivel, self._rates[1], self._accelerations[1]
+            cruise = None
+            if on_velocity_brink(rate, swivel_acceleration, self.params):
+                cruise = _cruise_profile(
+                    swivel, rate, swivel_acceleration, swivel_target, self.params
+                )
             inp = self._input
             # DoF 0 (drive) runs in ruckig's velocity interface: its "position" is unused.
             inp.current_position = [0.0, self.swivel]
@@ -182,6 +182,12 @@ class SetpointShaper:
                     swivels.append(position[1])
                 self.speed, self.swivel = velocity[0], position[1]
                 self._rates, self._accelerations = velocity, acceleration
+                if cruise is not None:  # the swivel on its brink: the cruise's closed form
+                    swivels, (self.swivel, rate, swivel_acceleration) = _sample_segments(
+                        (swivel, rate, swivel_acceleration), cruise, dt, steps
+                    )
+                    self._rates = [velocity[0], rate]
+                    self._accelerations = [acceleration[0], swivel_acceleration]
                 return speeds, swivels
             self.shaper_errors += 1
         speeds, swivels = [], []
@@ -195,26 +201,67 @@ class SetpointShaper:
         self._rates, self._accelerations = [0.0, 0.0], [0.0, 0.0]
         return speeds, swivels
 
-    def _closed_form(self, speed_target: float, swivel_target: float, steps: int):
-        """The profile from a state on the velocity brink, by ``BatchSetpointShaper``'s closed
-        forms (one lane), which are continuous there where ruckig's choice is not."""
-        if self._brink is None:
-            from forkctl.kinematics.shaping import BatchSetpointShaper  # it builds on this class
 
-            self._brink = BatchSetpointShaper(self.params, self.dt, 1)
-        brink = self._brink
-        brink.speed[0], brink.swivel[0] = self.speed, self.swivel
-        brink.drive_acceleration[0], brink.swivel_acceleration[0] = self._accelerations
-        brink.swivel_rate[0] = self._rates[1]
-        speeds, swivels = brink.profile(np.array([speed_target]), np.array([swivel_target]), steps)
-        self.reset(
-            float(brink.speed[0]),
-            float(brink.swivel[0]),
-            float(brink.swivel_rate[0]),
-            float(brink.drive_acceleration[0]),
-            float(brink.swivel_acceleration[0]),
-        )
-        return speeds[:, 0].tolist(), swivels[:, 0].tolist()
+def _advance(p: float, v: float, a: float, duration: float, jerk: float):
+    """The state ``(p, v, a)`` after ``duration`` at constant ``jerk``, as ruckig integrates."""
+    return (
+        p + duration * (v + duration * (a / 2 + duration * jerk / 6)),
+        v + duration * (a + duration * jerk / 2),
+        a + duration * jerk,
+    )
+
+
+def _cruise_profile(p0, v0, a0, target, params: ForkliftParams):
+    """The time-optimal swivel motion from a state on the velocity brink to rest at
+    ``target``, where it is a cruise at the limit: the acceleration ramped to zero, the
+    cruise, the braking at the limits. ``[(duration, jerk), …]``, or ``None`` where the
+    target is too near (or behind) for a cruise."""
+    v_max, a_max = params.swivel_rate_limit, params.swivel_acceleration_limit
+    j_max = params.swivel_jerk_limit
+    sign = 1.0 if v0 + a0 * abs(a0) / (2 * j_max) > 0 else -1.0
+    segments = [(abs(a0) / j_max, -math.copysign(j_max, a0))]
+    if v_max > a_max * a_max / j_max:  # braking holds the acceleration limit
+        ramp = a_max / j_max
+        hold = (v_max - a_max * ramp) / a_max
+        brake = [(ramp, -sign * j_max), (hold, 0.0), (ramp, sign * j_max)]
+    else:
+        ramp = math.sqrt(v_max / j_max)
+        brake = [(ramp, -sign * j_max), (ramp, sign * j_max)]
+    ramped = _advance(p0, v0, a0, *segments[0])[0] - p0
+    braked, v, a = 0.0, sign * v_max, 0.0
+    for duration, jerk in brake:
+        braked, v, a = _advance(braked, v, a, duration, jerk)
+    cruise = (target - p0 - ramped - braked) / (sign * v_max)
+    if cruise < -1e-12:
+        return None
+    return [*segments, (max(cruise, 0.0), 0.0), *brake]
+
+
+def _sample_segments(start, segments, dt: float, steps: int):
+    """Positions at ``k·dt`` (k = 1…steps) of a piecewise-constant-jerk motion from
+    ``start = (p, v, a)``, evaluated from each segment's start as ruckig does (held at rest
+    after the last), and the state at the last sample."""
+    starts, states, t = [], [], 0.0
+    p, v, a = start
+    for duration, jerk in segments:
+        starts.append(t)
+        states.append((p, v, a, jerk))
+        p, v, a = _advance(p, v, a, duration, jerk)
+        t += duration
+    end = (t, (p, v, 0.0, 0.0))
+    positions = []
+    for k in range(1, steps + 1):
+        time = k * dt
+        at, state = end
+        for begin, segment_state in zip(reversed(starts), reversed(states)):
+            if time >= end[0]:
+                break
+            if time >= begin:
+                at, state = begin, segment_state
+                break
+        p, v, a = _advance(*state[:3], time - at, state[3])
+        positions.append(p)
+    return positions, (p, v, a)
 
 
 BRINK = 1e-9
@@ -227,9 +274,10 @@ def on_velocity_brink(rate, acceleration, params: ForkliftParams):
     its velocity limit: its acceleration, ramped to zero at the jerk limit, takes the rate
     to the limit within ``BRINK``. A swivel ramping into its velocity limit passes such
     states every period; there ruckig's profile jumps with the last bit of the state
-    (0.55 s or 0.71 s for the same move), so both shapers take the closed forms there."""
-    reached = rate + acceleration * np.abs(acceleration) / (2 * params.swivel_jerk_limit)
-    return np.abs(np.abs(reached) - params.swivel_rate_limit) < BRINK
+    (0.55 s or 0.71 s for the same move), so where the motion cruises at the limit
+    ``SetpointShaper`` takes the cruise's closed form there, as ``BatchSetpointShaper`` does."""
+    reached = rate + acceleration * abs(acceleration) / (2 * params.swivel_jerk_limit)
+    return abs(abs(reached) - params.swivel_rate_limit) < BRINK
 
 
 class ActuatorLags:

@@ -26,8 +26,8 @@ One edge is handled the other way round. A swivel whose acceleration, ramped to 
 just reaches its velocity limit (``on_velocity_brink``: a swivel ramping into the limit,
 or cruising at it) is a state where ruckig's profile jumps with the last bit (0.55 s or
 0.71 s for the same move in one case), so two shapers whose states differ by round-off
-would part there. On that brink ``SetpointShaper`` itself takes these closed forms,
-which are continuous there, and the two agree again.
+would part there. On that brink, where the motion cruises at the limit, ``SetpointShaper``
+itself takes the cruise's closed form, which is continuous there, and the two agree.
 
 ``python benchmarks/shaping.py`` (4,096 lanes on the targets of the MPC experts' runs,
 staggered so that many lanes start a run mid-way): 26.8 ms a period, 153,000
@@ -68,7 +68,7 @@ class BatchSetpointShaper:
         self, params: ForkliftParams, dt: float, lanes: int, jerk_limited: bool = True
     ) -> None:
         self.params, self.dt, self.lanes, self.jerk_limited = params, dt, lanes, jerk_limited
-        self._single = SetpointShaper(params, dt, jerk_limited, closed_form_brink=False)
+        self._single = SetpointShaper(params, dt, jerk_limited)  # ruckig, for the rest
         self.handed_to_ruckig = 0
         self.speed, self.swivel = np.zeros(lanes), np.zeros(lanes)
         self.drive_acceleration = np.zeros(lanes)
