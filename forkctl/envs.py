@@ -54,14 +54,21 @@ from functools import partial
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
 
 from forkctl.interface import capability
 from forkctl.kinematics.params import ForkliftParams
+from forkctl.sim.batch import OUTCOMES, BatchKinematicSim, BatchObservation
 from forkctl.sim.registry import vehicle_factory
 from forkctl.types import CONTROL_RATE_HZ, IMAGE_RESOLUTION, Command, Observation, Outcome
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import DOMAIN, GRIDS, Situation
-from forkctl.world.success import MIN_INSERTION_DEPTH, relative_pose
+from forkctl.world.success import MIN_INSERTION_DEPTH
+
+_FAILURES = [OUTCOMES.index(Outcome.COLLISION), OUTCOMES.index(Outcome.OUT_OF_WORKSPACE)]
+_TIMEOUT_CODE = OUTCOMES.index(Outcome.TIMEOUT)
 
 ENV_ID = "forkctl/PalletPickup-v0"
 OBSERVATION_KEYS = ("forkctl", "lerobot")
@@ -84,6 +91,22 @@ class RewardConfig:
     failure_penalty: float = 5.0
     depth_margin: float = 0.05
     """The goal's insertion depth beyond ``MIN_INSERTION_DEPTH``, m."""
+
+
+def goal_x(params: ForkliftParams, pallet: EuroPallet, reward: RewardConfig) -> float:
+    """The front axle's x in the pallet frame at full insertion (the potential's goal), m."""
+    return MIN_INSERTION_DEPTH + reward.depth_margin - pallet.length / 2 - params.tine_tip
+
+
+def potential(trucks: np.ndarray, pallets: np.ndarray, goal: float, reward: RewardConfig):
+    """The shaping potential ``−(d + w·|ψ|)`` of trucks ``(..., 3)`` at pallets ``(..., 3)``
+    (``x, y, yaw``, world frame): ``d`` the front axle's distance from the goal on the
+    pallet's axis, ``ψ`` the heading error, wrapped to (−π, π]."""
+    dx, dy = trucks[..., 0] - pallets[..., 0], trucks[..., 1] - pallets[..., 1]
+    c, s = np.cos(pallets[..., 2]), np.sin(pallets[..., 2])
+    along, lateral = c * dx + s * dy, -s * dx + c * dy
+    heading = np.remainder(trucks[..., 2] - pallets[..., 2] + np.pi, 2 * np.pi) - np.pi
+    return -(np.hypot(along - goal, lateral) + reward.heading_weight * np.abs(heading))
 
 
 class PalletPickupEnv(gym.Env):
@@ -124,25 +147,9 @@ class PalletPickupEnv(gym.Env):
         pallet: EuroPallet = EuroPallet(),
         observation_keys: str = "forkctl",
     ) -> None:
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if observation_keys not in OBSERVATION_KEYS:
-            raise ValueError(
-                f"observation_keys must be one of {', '.join(OBSERVATION_KEYS)}, got "
-                f"{observation_keys!r}"
-            )
+        _check_modes(render_mode, observation_keys)
         self.observation_keys = observation_keys
-        if isinstance(situations, str):
-            if situations != "domain" and situations not in GRIDS:
-                raise ValueError(
-                    f"situations must be one of {sorted(GRIDS)}, 'domain' or a sequence of "
-                    f"Situation, got {situations!r}"
-                )
-            self.situations = None if situations == "domain" else GRIDS[situations]
-        else:
-            self.situations = tuple(situations)
-            if not self.situations or not all(isinstance(s, Situation) for s in self.situations):
-                raise ValueError("situations must be a non-empty sequence of Situation")
+        self.situations = _situations(situations)
         if isinstance(vehicle, str):
             factory = vehicle_factory(vehicle, noise=noise, render=True, resolution=resolution)
         else:
@@ -159,23 +166,9 @@ class PalletPickupEnv(gym.Env):
         self.privileged = privileged
         self.reward_config = reward
         self.params, self.pallet = params, pallet
-        self._goal_x = MIN_INSERTION_DEPTH + reward.depth_margin - pallet.length / 2
-        self._goal_x -= params.tine_tip  # front axle, pallet frame, at full insertion
+        self._goal_x = goal_x(params, pallet, reward)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        observation = {
-            "image": spaces.Box(0, 255, (resolution, resolution, 3), np.uint8),
-            "twist": spaces.Box(-TWIST_BOUND, TWIST_BOUND, (2,), np.float32),
-        }
-        if privileged:
-            observation["pose"] = spaces.Box(-POSE_BOUND, POSE_BOUND, (6,), np.float32)
-        if observation_keys == "lerobot":  # the image as pixels, the rest as the agent's state
-            low = np.concatenate([s.low for k, s in observation.items() if k != "image"])
-            high = np.concatenate([s.high for k, s in observation.items() if k != "image"])
-            observation = {
-                "pixels": observation["image"],
-                "agent_pos": spaces.Box(low, high, low.shape, np.float32),
-            }
-        self.observation_space = spaces.Dict(observation)
+        self.observation_space = _observation_space(resolution, privileged, observation_keys)
         self.observation: Observation | None = None
         """The vehicle's last ``Observation`` (forkctl's own type, privileged part included):
         what a forkctl ``Policy`` driving through this environment reads."""
@@ -251,35 +244,268 @@ class PalletPickupEnv(gym.Env):
             return self.situations[int(choice)]
         if choice is not None:
             return Situation(*map(float, choice))
-        if self.situations is None:
-            return DOMAIN.sample(1, seed=int(self.np_random.integers(2**31)))[0]
-        return self.situations[int(self.np_random.integers(len(self.situations)))]
+        return _draw_situation(self.situations, self.np_random)
 
     def _potential_of(self, observation: Observation) -> float:
         privileged = observation.privileged
         if privileged is None:  # a vehicle that cannot know the poses: no shaping
             return 0.0
-        rel = relative_pose(privileged.truck, privileged.pallet)
-        distance = math.hypot(rel.x - self._goal_x, rel.y)
-        return -(distance + self.reward_config.heading_weight * abs(rel.yaw))
+        truck, pallet = privileged.truck.as_array(), privileged.pallet.as_array()
+        return float(potential(truck, pallet, self._goal_x, self.reward_config))
 
     def _encode(self, observation: Observation) -> dict:
         twist = observation.twist
-        encoded = {
-            "image": observation.image,
-            "twist": np.array([twist.linear, twist.angular], dtype=np.float32),
-        }
+        pose = None
         if self.privileged:
             privileged = observation.privileged
             pose = np.full(6, np.nan, dtype=np.float32)  # a vehicle that cannot know them
             if privileged is not None:
                 pose[:3] = privileged.truck.as_array()
                 pose[3:] = privileged.pallet.as_array()
-            encoded["pose"] = pose
-        if self.observation_keys == "lerobot":
-            state = [encoded["twist"], *([encoded["pose"]] if self.privileged else [])]
-            return {"pixels": encoded["image"], "agent_pos": np.concatenate(state)}
-        return encoded
+        twist = np.array([twist.linear, twist.angular], dtype=np.float32)
+        return _encode(observation.image, twist, pose, self.observation_keys)
+
+
+def _encode(image, twist, pose, keys: str) -> dict:
+    """The observation dictionary of one environment or (arrays with the lanes first) of
+    a vector environment; ``image`` or ``pose`` ``None`` where the space has none."""
+    encoded = {} if image is None else {"image": image}
+    encoded["twist"] = twist
+    if pose is not None:
+        encoded["pose"] = pose
+    if keys == "lerobot":  # the image as pixels, the rest as the agent's state
+        state = np.concatenate([twist, *([] if pose is None else [pose])], axis=-1)
+        return {**({} if image is None else {"pixels": image}), "agent_pos": state}
+    return encoded
+
+
+def _observation_space(
+    resolution: int, privileged: bool, keys: str, images: bool = True
+) -> spaces.Dict:
+    observation = {}
+    if images:
+        observation["image"] = spaces.Box(0, 255, (resolution, resolution, 3), np.uint8)
+    observation["twist"] = spaces.Box(-TWIST_BOUND, TWIST_BOUND, (2,), np.float32)
+    if privileged:
+        observation["pose"] = spaces.Box(-POSE_BOUND, POSE_BOUND, (6,), np.float32)
+    if keys == "lerobot":
+        low = np.concatenate([s.low for k, s in observation.items() if k != "image"])
+        high = np.concatenate([s.high for k, s in observation.items() if k != "image"])
+        state = spaces.Box(low, high, low.shape, np.float32)
+        observation = {**({"pixels": observation["image"]} if images else {}), "agent_pos": state}
+    return spaces.Dict(observation)
+
+
+def _check_modes(render_mode, observation_keys) -> None:
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+    if observation_keys not in OBSERVATION_KEYS:
+        raise ValueError(
+            f"observation_keys must be one of {', '.join(OBSERVATION_KEYS)}, got "
+            f"{observation_keys!r}"
+        )
+
+
+def _situations(situations) -> tuple[Situation, ...] | None:
+    """A grid name, ``domain`` (``None``: drawn afresh each episode) or a sequence."""
+    if isinstance(situations, str):
+        if situations != "domain" and situations not in GRIDS:
+            raise ValueError(
+                f"situations must be one of {sorted(GRIDS)}, 'domain' or a sequence of "
+                f"Situation, got {situations!r}"
+            )
+        return None if situations == "domain" else GRIDS[situations]
+    chosen = tuple(situations)
+    if not chosen or not all(isinstance(s, Situation) for s in chosen):
+        raise ValueError("situations must be a non-empty sequence of Situation")
+    return chosen
+
+
+def _draw_situation(situations, rng: np.random.Generator) -> Situation:
+    if situations is None:
+        return DOMAIN.sample(1, seed=int(rng.integers(2**31)))[0]
+    return situations[int(rng.integers(len(situations)))]
+
+
+class PalletPickupVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` pallet pick-ups on one ``BatchKinematicSim``: lane ``i`` is
+    ``PalletPickupEnv`` over the kinematic simulator, reset with seed ``seed + i``.
+
+    ``gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point")`` builds it;
+    the observations, rewards and info are the single environment's, batched as
+    Gymnasium's vector environments batch them (info: an array per key and a ``_key``
+    mask of the lanes it holds for). Episodes reset on the next step after they end
+    (``AutoresetMode.NEXT_STEP``, Gymnasium's default: that step's action is ignored, its
+    reward is 0), or in the same step with ``autoreset_mode=AutoresetMode.SAME_STEP``
+    (the last observation and info are then in ``info["final_obs"]`` and
+    ``info["final_info"]``).
+
+    Args:
+        num_envs: how many lanes.
+        situations, render_mode, privileged, noise, resolution, reward, params, pallet,
+        observation_keys: as ``PalletPickupEnv``'s.
+        images: whether the observation carries the top view (``False``: no ``image`` key,
+            and no drawing: what a policy on the poses needs).
+        autoreset_mode: ``NEXT_STEP`` or ``SAME_STEP``.
+        vehicle: ``"kinematic"`` (the batch simulates that vehicle; other vehicles
+            vectorize with ``vectorization_mode="sync"`` or ``"async"``).
+    """
+
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": CONTROL_RATE_HZ,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+    task_description = PalletPickupEnv.task_description
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        situations: str | Sequence[Situation] = "known",
+        render_mode: str | None = None,
+        privileged: bool = False,
+        noise: bool = True,
+        resolution: int = IMAGE_RESOLUTION,
+        images: bool = True,
+        reward: RewardConfig = RewardConfig(),
+        params: ForkliftParams = ForkliftParams(),
+        pallet: EuroPallet = EuroPallet(),
+        observation_keys: str = "forkctl",
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        vehicle: str = "kinematic",
+    ) -> None:
+        _check_modes(render_mode, observation_keys)
+        if vehicle != "kinematic":
+            raise ValueError(
+                f"the vector entry point simulates the kinematic truck, not {vehicle!r}: "
+                "vectorize other vehicles with vectorization_mode='sync' or 'async'"
+            )
+        autoreset_mode = AutoresetMode(autoreset_mode)
+        if autoreset_mode is AutoresetMode.DISABLED:
+            raise ValueError("autoreset_mode must be NEXT_STEP or SAME_STEP")
+        self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
+        self.situations = _situations(situations)
+        self.batch = BatchKinematicSim(
+            num_envs, params, pallet, noise, render=images, resolution=resolution
+        )
+        self.num_envs = self.batch.lanes
+        self.render_mode, self.privileged, self.images = render_mode, privileged, images
+        self.observation_keys, self.reward_config = observation_keys, reward
+        self._goal_x = goal_x(params, pallet, reward)
+        self._max_episode_steps = self.batch._max_steps
+        self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.single_observation_space = _observation_space(
+            resolution, privileged, observation_keys, images
+        )
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
+        self._potentials = np.zeros(self.num_envs)
+        self._pending = np.zeros(self.num_envs, dtype=bool)  # ended, reset on the next step
+        self._observation = None
+
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
+        """Start every lane afresh; ``seed`` (an int: lane ``i`` gets ``seed + i``, or one
+        per lane) seeds each lane's draws of situation and attempt."""
+        if options:
+            raise ValueError(f"the vector environment takes no reset options, got {options}")
+        if seed is not None:
+            seeds = (
+                [int(seed) + i for i in range(self.num_envs)]
+                if isinstance(seed, (int, np.integer))
+                else [int(x) for x in seed]
+            )
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"reset: {self.num_envs} lanes need as many seeds, got {seed}")
+            self._rngs = [seeding.np_random(x)[0] for x in seeds]
+        observation, info = self._start(np.arange(self.num_envs))
+        self._pending[:] = False
+        return self._encode(observation), info
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        if actions.shape[1] != 2:
+            raise ValueError(f"the actions are (speed, steer) per lane, got {actions.shape}")
+        if not np.isfinite(actions).all():
+            raise ValueError("the actions must be finite")
+        n, config = self.num_envs, self.reward_config
+        restarting = self._pending.copy()
+        result = self.batch.step(actions)  # lanes that ended before stay put
+        observation = result.observation
+        potentials = potential(observation.trucks, observation.pallets, self._goal_x, config)
+        rewards = potentials - self._potentials - config.time_penalty
+        ended = result.ended
+        success = result.success & ended
+        clean = success & (result.contact_area == 0.0)
+        failed = np.isin(result.outcomes, _FAILURES) & ended
+        rewards += config.success_bonus * success + config.clean_bonus * clean
+        rewards -= config.failure_penalty * failed
+        truncated = ended & (result.outcomes == _TIMEOUT_CODE)
+        terminated = ended & ~truncated
+        self._potentials = potentials
+        info = {
+            "is_success": success,
+            "_is_success": np.ones(n, dtype=bool),
+            "situation": np.array(self.batch.situations + [None], dtype=object)[:-1],
+            "_situation": np.ones(n, dtype=bool),
+        }
+        if ended.any():
+            info["outcome"] = np.array([o.value for o in (OUTCOMES[c] for c in result.outcomes)])
+            info["success"], info["clean_success"] = success, clean
+            info["contact_area"] = result.contact_area.copy()
+            for key in ("outcome", "success", "clean_success", "contact_area"):
+                info["_" + key] = ended.copy()
+        if self.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP:
+            if ended.any():
+                info["final_obs"] = self._encode(observation)
+                info["final_info"] = dict(info)
+                info["_final_obs"] = info["_final_info"] = ended.copy()
+                observation, started = self._start(np.flatnonzero(ended))
+                info.update(started)
+        else:
+            rewards[restarting] = 0.0
+            terminated[restarting] = truncated[restarting] = False
+            if restarting.any():
+                observation, started = self._start(np.flatnonzero(restarting))
+                info.update(started)
+            self._pending = ended
+        return self._encode(observation), rewards, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode == "rgb_array" and self.images and self._observation is not None:
+            return self._observation.images.copy()
+        return None
+
+    def _start(self, lanes: np.ndarray) -> tuple[BatchObservation, dict]:
+        """Reset ``lanes``, each drawing its situation and attempt from its own generator as
+        ``PalletPickupEnv.reset`` does; every lane's observation, and the reset info."""
+        situations, seeds = [], []
+        for lane in lanes.tolist():
+            rng = self._rngs[lane]
+            situations.append(_draw_situation(self.situations, rng))
+            seeds.append(int(rng.integers(2**31)))
+        observation = self.batch.reset(situations, seeds, lanes)
+        self._potentials[lanes] = potential(
+            observation.trucks[lanes], observation.pallets[lanes], self._goal_x, self.reward_config
+        )
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[lanes] = True
+        return observation, {
+            "situation": np.array(self.batch.situations + [None], dtype=object)[:-1],
+            "_situation": mask,
+            "seed": self.batch.seeds.copy(),
+            "_seed": mask.copy(),
+        }
+
+    def _encode(self, observation: BatchObservation) -> dict:
+        self._observation = observation
+        image = observation.images if self.images else None
+        pose = None
+        if self.privileged:
+            pose = np.concatenate([observation.trucks, observation.pallets], axis=1)
+            pose = pose.astype(np.float32)
+        twist = observation.twists.astype(np.float32)
+        return _encode(image, twist, pose, self.observation_keys)
 
 
 def make_env(n_envs: int = 1, use_async_envs: bool = False, **options) -> gym.vector.VectorEnv:
@@ -297,7 +523,11 @@ def make_env(n_envs: int = 1, use_async_envs: bool = False, **options) -> gym.ve
 def register() -> None:
     """Register ``forkctl/PalletPickup-v0`` with Gymnasium (done on import; idempotent)."""
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="forkctl.envs:PalletPickupEnv")
+        gym.register(
+            id=ENV_ID,
+            entry_point="forkctl.envs:PalletPickupEnv",
+            vector_entry_point="forkctl.envs:PalletPickupVectorEnv",
+        )
 
 
 register()

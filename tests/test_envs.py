@@ -132,3 +132,77 @@ def test_make_env_is_lerobots_envhub_entry_point(use_async_envs):
     tasks = envs.get_attr("task_description")
     assert list(steps) == [600, 600] and "pallet" in tasks[0]
     envs.close()
+
+
+def _expert_actions(experts, envs):
+    """The MPC experts' commands for each lane of a sync vector environment of the single
+    environment (privileged), as an action batch."""
+    commands = [expert.act(env.unwrapped.observation) for expert, env in zip(experts, envs.envs)]
+    return np.array([[c.speed, c.steer] for c in commands], dtype=np.float32)
+
+
+def test_the_vector_entry_point_is_the_single_environment_lane_by_lane():
+    """``vector_entry_point`` against Gymnasium's own sync vectorization of the single
+    environment: the same observations, rewards, ends and info, across autoresets."""
+    options = dict(privileged=True, situations="unknown-both")
+    sync = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", resolution=32, **options)
+    vector = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", **options)
+    assert isinstance(vector, forkctl.envs.PalletPickupVectorEnv)
+    assert vector.metadata["autoreset_mode"] is gym.vector.AutoresetMode.NEXT_STEP
+    assert sync.metadata["autoreset_mode"] is gym.vector.AutoresetMode.NEXT_STEP
+    expected, _ = sync.reset(seed=7)
+    got, info = vector.reset(seed=7)
+    assert list(info["situation"]) == [env.unwrapped.situation for env in sync.envs]
+    experts = [MPCExpert(style_seed=0), MPCExpert(style_seed=0)]
+    for expert in experts:
+        expert.reset()
+    successes = 0
+    for _ in range(520):
+        assert vector.observation_space.contains(got)
+        np.testing.assert_allclose(got["pose"], expected["pose"], atol=1e-5)
+        np.testing.assert_allclose(got["twist"], expected["twist"], atol=1e-6)
+        actions = _expert_actions(experts, sync)
+        expected, rewards, terminated, truncated, expected_info = sync.step(actions)
+        got, got_rewards, got_terminated, got_truncated, info = vector.step(actions)
+        np.testing.assert_allclose(got_rewards, rewards, atol=1e-6)
+        np.testing.assert_array_equal(got_terminated, terminated)
+        np.testing.assert_array_equal(got_truncated, truncated)
+        np.testing.assert_array_equal(info["is_success"], expected_info["is_success"])
+        for lane in np.flatnonzero(terminated | truncated):
+            assert info["outcome"][lane] == expected_info["outcome"][lane]
+            assert info["clean_success"][lane] == expected_info["clean_success"][lane]
+            successes += bool(info["is_success"][lane])
+            experts[lane].reset()
+    assert successes >= 3  # each lane ran through at least one autoreset to a second pick-up
+    sync.close()
+
+
+def test_same_step_autoreset_hands_back_the_last_observation():
+    vector = forkctl.envs.PalletPickupVectorEnv(
+        3, images=False, privileged=True, autoreset_mode="SameStep", noise=False
+    )
+    assert vector.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+    vector.reset(seed=1)
+    reverse = np.tile(np.array([-1.0, 0.0], np.float32), (3, 1))
+    for _ in range(200):  # reversing away from the pallet leaves the workspace
+        observation, rewards, terminated, truncated, info = vector.step(reverse)
+        if terminated.any():
+            break
+    assert terminated.all() and list(info["outcome"]) == ["out_of_workspace"] * 3
+    assert (info["final_obs"]["pose"][:, 1] > 4.9).all()  # left through the far edge
+    np.testing.assert_allclose(observation["pose"][:, :2], 0.0, atol=1e-12)  # started afresh
+    assert (rewards < -4.0).all() and info["_final_info"].all()
+
+
+def test_the_vector_environment_refuses_what_it_cannot_do():
+    with pytest.raises(ValueError, match="kinematic"):
+        forkctl.envs.PalletPickupVectorEnv(2, vehicle="pybullet")
+    with pytest.raises(ValueError, match="NEXT_STEP or SAME_STEP"):
+        forkctl.envs.PalletPickupVectorEnv(2, autoreset_mode="Disabled")
+    vector = forkctl.envs.PalletPickupVectorEnv(2, images=True, resolution=32)
+    observation, _ = vector.reset(seed=0)
+    assert observation["image"].shape == (2, 32, 32, 3)
+    with pytest.raises(ValueError, match="finite"):
+        vector.step(np.array([[np.nan, 0.0], [0.0, 0.0]]))
+    with pytest.raises(ValueError, match="options"):
+        vector.reset(options={"situation": 3})

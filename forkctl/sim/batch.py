@@ -215,6 +215,8 @@ class BatchKinematicSim:
         self._noise = np.zeros((n, self._max_steps, 4))
         self._reach = (self.footprint.radius + pallet.radius) ** 2
         self.situations: list[Situation | None] = [None] * n
+        side = self.camera.resolution if self.camera is not None else 0
+        self._images = np.zeros((n, side, side, 3), dtype=np.uint8)
         self.seeds = np.zeros(n, dtype=np.int64)
 
     # -- runs --------------------------------------------------------------------------------
@@ -250,7 +252,7 @@ class BatchKinematicSim:
             state[index] = 0.0
         self.steps[index] = self.contact_steps[index] = self.clipped_commands[index] = 0
         self.outcomes[index] = _RUNNING
-        return self._observe()
+        return self.observe(index)
 
     def step(self, actions: np.ndarray) -> BatchStepResult:
         """Apply ``actions`` ``(lanes, 2)``, the normalized ``(speed, steer)`` commands, for
@@ -310,7 +312,7 @@ class BatchKinematicSim:
         self._judge(run)
         ended = running & (self.outcomes != _RUNNING)
         return BatchStepResult(
-            self._observe(), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
+            self.observe(run), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
         )
 
     @property
@@ -363,16 +365,17 @@ class BatchKinematicSim:
         pending = pending[~outside]
         outcomes[pending[self.steps[pending] >= self._max_steps]] = _TIMEOUT
 
-    def _observe(self) -> BatchObservation:
+    def observe(self, lanes: np.ndarray | None = None) -> BatchObservation:
+        """Every lane's observation now, drawing the top views of ``lanes`` (all by default;
+        the others' views are the last ones drawn)."""
         if self.camera is not None:
-            images = np.stack(
-                [
-                    self.camera.render(Pose2D(*truck), Pose2D(*pallet))
-                    for truck, pallet in zip(self.poses.tolist(), self.pallets.tolist())
-                ]
-            )
-        else:
-            images = np.zeros((self.lanes, 0, 0, 3), dtype=np.uint8)
+            for lane in range(self.lanes) if lanes is None else np.asarray(lanes).tolist():
+                truck, pallet = Pose2D(*self.poses[lane].tolist()), Pose2D(*self.pallets[lane])
+                self._images[lane] = self.camera.render(truck, pallet)
         return BatchObservation(
-            images, self.twists.copy(), self.time, self.poses.copy(), self.pallets.copy()
+            self._images.copy(),
+            self.twists.copy(),
+            self.time,
+            self.poses.copy(),
+            self.pallets.copy(),
         )
