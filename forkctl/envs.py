@@ -32,9 +32,14 @@ the vehicle's seed (start perturbation, noise) is drawn from it too, or taken fr
 workspace, ``truncated`` on the vehicle's time limit (60 s).
 
 Reward, shaped by a potential (Ng et al., 1999, so the optimal policy is unchanged):
-``φ(s) = −(d + 0.5·|ψ|)`` with ``d`` the distance (m) of the front axle from the pose
-at full insertion (tips 1.10 m past the entry face, on the pallet's axis) and ``ψ``
-the heading error to the pallet's axis (rad); each step gives ``φ(s′) − φ(s) − 0.01``,
+``φ(s) = −(d + 0.5·|ψ|)``, with ``ψ`` the heading error to the pallet's axis (rad) and
+``d`` the length (m) of the front axle's way to the pose at full insertion (tips 1.10 m
+past the entry face, on the pallet's axis) through the approach point on that axis 1.6 m
+before it (tips 0.5 m before the face): straight to the approach point, then along the
+axis; past the approach line, along the axis plus the lateral offset, plus the way back
+out to that line for a truck off the axis (a Gaussian of 0.15 m in the lateral offset).
+A straight line to the goal would run through the pallet, and a truck beside it would
+have nothing to gain by backing off to line up. Each step gives ``φ(s′) − φ(s) − 0.01``,
 and the last step adds ``+10`` for a success, ``+5`` more for a clean one, ``−5`` for a
 collision or leaving the workspace. ``info`` carries ``outcome``, ``success``,
 ``clean_success`` and ``contact_area`` (m², ``None`` where not sensed) on the last step,
@@ -65,7 +70,7 @@ from forkctl.sim.registry import vehicle_factory
 from forkctl.types import CONTROL_RATE_HZ, IMAGE_RESOLUTION, Command, Observation, Outcome
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import DOMAIN, GRIDS, Situation
-from forkctl.world.success import MIN_INSERTION_DEPTH
+from forkctl.world.success import full_insertion_x, relative_poses
 
 _FAILURES = [OUTCOMES.index(Outcome.COLLISION), OUTCOMES.index(Outcome.OUT_OF_WORKSPACE)]
 _TIMEOUT_CODE = OUTCOMES.index(Outcome.TIMEOUT)
@@ -91,22 +96,30 @@ class RewardConfig:
     failure_penalty: float = 5.0
     depth_margin: float = 0.05
     """The goal's insertion depth beyond ``MIN_INSERTION_DEPTH``, m."""
+    approach: float = 1.6
+    """The approach point's distance before the goal on the pallet's axis, m."""
+    corridor: float = 0.15
+    """Lateral scale of the corridor along the axis past the approach point, m."""
 
 
 def goal_x(params: ForkliftParams, pallet: EuroPallet, reward: RewardConfig) -> float:
     """The front axle's x in the pallet frame at full insertion (the potential's goal), m."""
-    return MIN_INSERTION_DEPTH + reward.depth_margin - pallet.length / 2 - params.tine_tip
+    return full_insertion_x(params, pallet, reward.depth_margin)
 
 
 def potential(trucks: np.ndarray, pallets: np.ndarray, goal: float, reward: RewardConfig):
     """The shaping potential ``−(d + w·|ψ|)`` of trucks ``(..., 3)`` at pallets ``(..., 3)``
-    (``x, y, yaw``, world frame): ``d`` the front axle's distance from the goal on the
-    pallet's axis, ``ψ`` the heading error, wrapped to (−π, π]."""
-    dx, dy = trucks[..., 0] - pallets[..., 0], trucks[..., 1] - pallets[..., 1]
-    c, s = np.cos(pallets[..., 2]), np.sin(pallets[..., 2])
-    along, lateral = c * dx + s * dy, -s * dx + c * dy
-    heading = np.remainder(trucks[..., 2] - pallets[..., 2] + np.pi, 2 * np.pi) - np.pi
-    return -(np.hypot(along - goal, lateral) + reward.heading_weight * np.abs(heading))
+    (``x, y, yaw``, world frame): ``d`` the length of the front axle's way to the goal on
+    the pallet's axis through the approach point before it, ``ψ`` the heading error."""
+    along, lateral, heading = np.moveaxis(relative_poses(trucks, pallets), -1, 0)
+    entry = goal - reward.approach
+    before = np.hypot(along - entry, lateral) + reward.approach
+    # Past the approach point the way leads along the axis; off the axis (beyond the
+    # corridor's width) it leads back out to the approach line first.
+    detour = 1.0 - np.exp(-((lateral / reward.corridor) ** 2))
+    past = np.abs(goal - along) + np.abs(lateral) + 2.0 * detour * (along - entry)
+    way = np.where(along <= entry, before, past)
+    return -(way + reward.heading_weight * np.abs(heading))
 
 
 class PalletPickupEnv(gym.Env):

@@ -36,6 +36,8 @@ POLICIES = Registry(
         "cnn-lstm": "forkctl.learning.cnn_lstm.drive:cnn_lstm_policy",
         "cnn-mlp": "forkctl.learning.cnn_lstm.drive:cnn_lstm_policy",
         "onnx": "forkctl.learning.cnn_lstm.onnx:onnx_policy",
+        "ppo": "forkctl.learning.rl.policy:ppo_policy",
+        "ppo-cnn": "forkctl.learning.rl.estimated:ppo_cnn_policy",
     },
 )
 """Registered policy names → ``module:factory``."""

@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "export one step of a CNN-LSTM checkpoint (LSTM state as inputs/outputs) to ONNX",
     ),
     "learn-online": ("training", "teach a qhebb/solar policy online while the MPC expert drives"),
+    "rl": ("rl", "reinforcement learning: train PPO on the vector environment (forkctl rl train)"),
     "zoo": ("zoo", "the shipped pretrained policies: list, show provenance, rebuild from scratch"),
     "aisle": (
         "experiments",

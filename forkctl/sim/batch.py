@@ -48,11 +48,11 @@ from forkctl.types import (
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import START_POSE, Situation, StartPerturbation
 from forkctl.world.success import (
-    STOP_SPEED,
-    check_contact,
+    AREA_TOLERANCE,
+    check_lanes,
     check_placement,
     check_success,
-    overlaps_pallet,
+    relative_poses,
 )
 
 OUTCOMES: tuple[Outcome, ...] = tuple(Outcome)
@@ -337,26 +337,23 @@ class BatchKinematicSim:
 
     # -- internals -----------------------------------------------------------------------------
     def _judge(self, run: np.ndarray) -> None:
-        """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks (shapely)
-        only for lanes within reach of it, the same functions as the single simulator's."""
+        """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks for the
+        lanes within reach of it, all at once (``check_lanes``)."""
         offsets = self.poses[run, :2] - self.pallets[run, :2]
         near = run[(offsets * offsets).sum(axis=1) <= self._reach]
         outcomes = self.outcomes
-        for lane in near.tolist():
-            truck = Pose2D(*self.poses[lane].tolist())
-            pallet_pose = Pose2D(*self.pallets[lane].tolist())
-            if not overlaps_pallet(truck, pallet_pose, self.footprint, self.pallet):
-                continue
-            contact = check_contact(truck, pallet_pose, self.params, self.pallet, self.footprint)
-            if contact.in_contact:
-                self.contact_steps[lane] += 1
-                seen = self.max_contact_area_seen
-                seen[lane] = max(seen[lane], contact.area)
-                if contact.area > self.max_contact_area:
-                    outcomes[lane] = _COLLISION
-                    continue
-            if abs(self.speed[lane]) < STOP_SPEED and self.success_check(lane).success:
-                outcomes[lane] = _SUCCESS
+        if near.size:
+            relative = relative_poses(self.poses[near], self.pallets[near])
+            checks = check_lanes(
+                relative, self.speed[near], self.params, self.pallet, self.footprint
+            )
+            touching = checks.overlaps & (checks.area > AREA_TOLERANCE)
+            self.contact_steps[near[touching]] += 1
+            seen = self.max_contact_area_seen
+            seen[near] = np.where(touching, np.maximum(seen[near], checks.area), seen[near])
+            collided = touching & (checks.area > self.max_contact_area)
+            outcomes[near[collided]] = _COLLISION
+            outcomes[near[checks.overlaps & ~collided & checks.success]] = _SUCCESS
         pending = run[outcomes[run] == _RUNNING]
         x, y = self.poses[pending, 0], self.poses[pending, 1]
         (x0, x1), (y0, y1) = self.workspace.x, self.workspace.y
