@@ -37,14 +37,17 @@ Reward, shaped by a potential (Ng et al., 1999, so the optimal policy is unchang
 past the entry face, on the pallet's axis) through the approach point on that axis 1.6 m
 before it (tips 0.5 m before the face): straight to the approach point, then along the
 axis; past the approach line, along the axis plus the lateral offset, plus the way back
-out to that line for a truck off the axis (a Gaussian of 0.15 m in the lateral offset).
-A straight line to the goal would run through the pallet, and a truck beside it would
-have nothing to gain by backing off to line up. Each step gives ``φ(s′) − φ(s) − 0.01``,
-and the last step adds ``+10`` for a success, ``+5`` more for a clean one, ``−5`` for a
-collision or leaving the workspace. ``info`` carries ``outcome``, ``success``,
-``clean_success`` and ``contact_area`` (m², ``None`` where not sensed) on the last step,
-and always ``situation`` and ``is_success`` (the Gymnasium and LeRobot convention, the
-same as ``success``, ``False`` before the last step). ``task_description`` and
+out to that line for a truck off the axis (a Gaussian of 0.15 m in the lateral offset);
+past that line the lateral offset and the heading error weigh more the deeper the truck
+is, up to 5× at the goal. A straight line to the goal would run through the pallet, and
+a truck beside it would have nothing to gain by backing off to line up. Each step gives
+``φ(s′) − φ(s) − 0.02``, and the last step adds ``+10`` for a success, ``+5`` more for a
+clean one, ``−5`` for leaving the workspace; a collision costs nothing more than what it
+forgoes (a penalty teaches a learner to stop short of the pallet rather than risk the
+tines). ``info`` carries ``outcome``, ``success``, ``clean_success`` and
+``contact_area`` (m², ``None`` where not sensed) on the last step, and always
+``situation`` and ``is_success`` (the Gymnasium and LeRobot convention, the same as
+``success``, ``False`` before the last step). ``task_description`` and
 ``_max_episode_steps`` (the vehicle's time limit in steps) are there for LeRobot's
 evaluator.
 """
@@ -67,12 +70,20 @@ from forkctl.interface import capability
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.sim.batch import OUTCOMES, BatchKinematicSim, BatchObservation
 from forkctl.sim.registry import vehicle_factory
-from forkctl.types import CONTROL_RATE_HZ, IMAGE_RESOLUTION, Command, Observation, Outcome
+from forkctl.types import (
+    CONTROL_RATE_HZ,
+    IMAGE_RESOLUTION,
+    Command,
+    Observation,
+    Outcome,
+    Pose2D,
+)
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import DOMAIN, GRIDS, Situation
 from forkctl.world.success import full_insertion_x, relative_poses
 
-_FAILURES = [OUTCOMES.index(Outcome.COLLISION), OUTCOMES.index(Outcome.OUT_OF_WORKSPACE)]
+_OUT_CODE = OUTCOMES.index(Outcome.OUT_OF_WORKSPACE)
+_COLLISION_CODE = OUTCOMES.index(Outcome.COLLISION)
 _TIMEOUT_CODE = OUTCOMES.index(Outcome.TIMEOUT)
 
 ENV_ID = "forkctl/PalletPickup-v0"
@@ -90,16 +101,23 @@ class RewardConfig:
     """The shaped reward's terms (see the module docstring)."""
 
     heading_weight: float = 0.5
-    time_penalty: float = 0.01
+    time_penalty: float = 0.02
     success_bonus: float = 10.0
     clean_bonus: float = 5.0
     failure_penalty: float = 5.0
+    """Leaving the workspace."""
+    collision_penalty: float = 0.0
+    """A collision: nothing beyond what it forgoes (the rest of the way and the bonuses).
+    A penalty here teaches a learner to stop short of the pallet rather than risk it."""
     depth_margin: float = 0.05
     """The goal's insertion depth beyond ``MIN_INSERTION_DEPTH``, m."""
     approach: float = 1.6
     """The approach point's distance before the goal on the pallet's axis, m."""
     corridor: float = 0.15
     """Lateral scale of the corridor along the axis past the approach point, m."""
+    alignment: float = 4.0
+    """How much more the lateral offset and the heading error weigh at the goal than at
+    the approach line (growing linearly in between)."""
 
 
 def goal_x(params: ForkliftParams, pallet: EuroPallet, reward: RewardConfig) -> float:
@@ -117,9 +135,15 @@ def potential(trucks: np.ndarray, pallets: np.ndarray, goal: float, reward: Rewa
     # Past the approach point the way leads along the axis; off the axis (beyond the
     # corridor's width) it leads back out to the approach line first.
     detour = 1.0 - np.exp(-((lateral / reward.corridor) ** 2))
-    past = np.abs(goal - along) + np.abs(lateral) + 2.0 * detour * (along - entry)
+    # Past the approach line, lateral offset and heading error weigh more the deeper in.
+    depth = np.clip((along - entry) / reward.approach, 0.0, 1.0)
+    lateral_weight = 1.0 + reward.alignment * depth
+    heading_weight = reward.heading_weight * (1.0 + reward.alignment * depth)
+    past = np.abs(goal - along) + lateral_weight * np.abs(lateral)
+    past += 2.0 * detour * (along - entry)
     way = np.where(along <= entry, before, past)
-    return -(way + reward.heading_weight * np.abs(heading))
+    weight = np.where(along <= entry, reward.heading_weight, heading_weight)
+    return -(way + weight * np.abs(heading))
 
 
 class PalletPickupEnv(gym.Env):
@@ -220,8 +244,10 @@ class PalletPickupEnv(gym.Env):
             success = result.outcome is Outcome.SUCCESS
             clean = success and result.contact_area == 0.0
             reward += config.success_bonus * success + config.clean_bonus * clean
-            if result.outcome in (Outcome.COLLISION, Outcome.OUT_OF_WORKSPACE):
+            if result.outcome is Outcome.OUT_OF_WORKSPACE:
                 reward -= config.failure_penalty
+            elif result.outcome is Outcome.COLLISION:
+                reward -= config.collision_penalty
             truncated = result.outcome is Outcome.TIMEOUT
             terminated = not truncated
             info.update(
@@ -360,6 +386,10 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         images: whether the observation carries the top view (``False``: no ``image`` key,
             and no drawing: what a policy on the poses needs).
         autoreset_mode: ``NEXT_STEP`` or ``SAME_STEP``.
+        near_starts: the share of episodes that start on the pallet's axis before it (the
+            front axle 2.2–4.6 m before the pallet's centre, lateral offset and heading
+            error normal with 0.1 m and 0.1 rad): a training aid that lets a learner meet
+            the last metres early; 0 (the default) is the protocol's start.
         vehicle: ``"kinematic"`` (the batch simulates that vehicle; other vehicles
             vectorize with ``vectorization_mode="sync"`` or ``"async"``).
     """
@@ -386,6 +416,7 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         observation_keys: str = "forkctl",
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         vehicle: str = "kinematic",
+        near_starts: float = 0.0,
     ) -> None:
         _check_modes(render_mode, observation_keys)
         if vehicle != "kinematic":
@@ -397,6 +428,9 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         if autoreset_mode is AutoresetMode.DISABLED:
             raise ValueError("autoreset_mode must be NEXT_STEP or SAME_STEP")
         self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
+        if not 0.0 <= near_starts <= 1.0:
+            raise ValueError(f"near_starts must be in [0, 1], got {near_starts!r}")
+        self.near_starts = near_starts
         self.situations = _situations(situations)
         self.batch = BatchKinematicSim(
             num_envs, params, pallet, noise, render=images, resolution=resolution
@@ -450,9 +484,10 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         ended = result.ended
         success = result.success & ended
         clean = success & (result.contact_area == 0.0)
-        failed = np.isin(result.outcomes, _FAILURES) & ended
+        left = (result.outcomes == _OUT_CODE) & ended
+        collided = (result.outcomes == _COLLISION_CODE) & ended
         rewards += config.success_bonus * success + config.clean_bonus * clean
-        rewards -= config.failure_penalty * failed
+        rewards -= config.failure_penalty * left + config.collision_penalty * collided
         truncated = ended & (result.outcomes == _TIMEOUT_CODE)
         terminated = ended & ~truncated
         self._potentials = potentials
@@ -492,12 +527,14 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
     def _start(self, lanes: np.ndarray) -> tuple[BatchObservation, dict]:
         """Reset ``lanes``, each drawing its situation and attempt from its own generator as
         ``PalletPickupEnv.reset`` does; every lane's observation, and the reset info."""
-        situations, seeds = [], []
+        situations, seeds, starts = [], [], []
         for lane in lanes.tolist():
             rng = self._rngs[lane]
             situations.append(_draw_situation(self.situations, rng))
             seeds.append(int(rng.integers(2**31)))
-        observation = self.batch.reset(situations, seeds, lanes)
+            near = self.near_starts and rng.random() < self.near_starts
+            starts.append(_near_start(situations[-1], rng) if near else None)
+        observation = self.batch.reset(situations, seeds, lanes, starts)
         self._potentials[lanes] = potential(
             observation.trucks[lanes], observation.pallets[lanes], self._goal_x, self.reward_config
         )
@@ -519,6 +556,14 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
             pose = pose.astype(np.float32)
         twist = observation.twists.astype(np.float32)
         return _encode(image, twist, pose, self.observation_keys)
+
+
+def _near_start(situation: Situation, rng: np.random.Generator) -> Pose2D:
+    """A start on the pallet's axis before it (``PalletPickupVectorEnv``'s ``near_starts``)."""
+    along, lateral, heading = rng.uniform(-4.6, -2.2), *(0.1 * rng.standard_normal(2))
+    pallet = situation.pallet_pose
+    x, y = pallet.to_world(along, lateral)
+    return Pose2D(x, y, pallet.yaw + heading)
 
 
 def make_env(n_envs: int = 1, use_async_envs: bool = False, **options) -> gym.vector.VectorEnv:

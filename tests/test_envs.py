@@ -69,7 +69,8 @@ def test_the_mpc_expert_driving_through_the_env_succeeds_and_earns_the_bonus():
     assert env.task_description  # LeRobot's evaluator reads it
     # The shaping telescopes to φ(end) − φ(start): the goal lies 9 m from the start, and
     # the expert stops within a few cm of it; then the time penalty and the two bonuses.
-    assert total == pytest.approx(9.0 - 0.01 * steps + 15.0, abs=0.1)
+    penalty = forkctl.envs.RewardConfig().time_penalty
+    assert total == pytest.approx(9.0 - penalty * steps + 15.0, abs=0.1)
 
 
 def test_a_stalled_truck_is_truncated_at_the_time_limit():
@@ -206,3 +207,18 @@ def test_the_vector_environment_refuses_what_it_cannot_do():
         vector.step(np.array([[np.nan, 0.0], [0.0, 0.0]]))
     with pytest.raises(ValueError, match="options"):
         vector.reset(options={"situation": 3})
+
+
+def test_near_starts_put_the_truck_on_the_pallets_axis_and_zero_keeps_the_protocol():
+    from forkctl.world.success import relative_poses
+
+    near = forkctl.envs.PalletPickupVectorEnv(64, images=False, privileged=True, near_starts=1.0)
+    observation, _ = near.reset(seed=3)
+    relative = relative_poses(observation["pose"][:, :3], observation["pose"][:, 3:])
+    assert np.all((relative[:, 0] >= -4.6) & (relative[:, 0] <= -2.2))
+    assert np.abs(relative[:, 1]).max() < 0.5 and np.abs(relative[:, 1]).std() > 0.03
+    protocol = forkctl.envs.PalletPickupVectorEnv(4, images=False, privileged=True)
+    observation, _ = protocol.reset(seed=3)
+    np.testing.assert_allclose(observation["pose"][:, :2], 0.0, atol=0.1)  # the start pose
+    with pytest.raises(ValueError, match="near_starts"):
+        forkctl.envs.PalletPickupVectorEnv(2, near_starts=1.5)

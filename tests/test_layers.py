@@ -47,7 +47,8 @@ ALLOWED = {
     "envs": BASE | {"kinematics", "world", "sim"},
     "planning": BASE | {"kinematics", "world"},
     "data": BASE | {"kinematics", "world", "pool", "rollout", "sim"},
-    "learning": BASE | {"kinematics", "world", "pool", "rollout", "sim", "data"},  # sim: camera
+    # sim: the camera, the batch; envs: the vector environment PPO trains on
+    "learning": BASE | {"kinematics", "world", "pool", "rollout", "sim", "envs", "data"},
     "zoo": {"types", "files"},  # the shipped files, the rebuild's plan and its replay
     "bench": BASE | {"kinematics", "world", "pool", "rollout", "sim", "zoo"},  # policies by name
     # studies over the public protocols; learners and teachers by name only

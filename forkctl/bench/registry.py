@@ -22,7 +22,7 @@ from forkctl.interface import NoRendererError, capability, top_view_camera
 from forkctl.lazy import installed
 from forkctl.registry import Registry, UnknownNameError
 from forkctl.types import IMAGE_RESOLUTION, UserError
-from forkctl.zoo import SHIPPED, shipped
+from forkctl.zoo import SHIPPED, ZOO_DIR, shipped
 
 POLICIES = Registry(
     "policy",
@@ -75,6 +75,9 @@ def policy_factory(
         found.verify()
         checkpoint = str(found.path)
         announce(f"{spec}: the shipped {found.file} ({found.summary}); see forkctl zoo show {spec}")
+        for keyword, file in found.uses:
+            found.verify(file)
+            factory = partial(factory, **{keyword: str(ZOO_DIR / file)})
         if found.export_path is not None and found.export_path.is_file():
             found.verify(found.export)
             factory = partial(factory, export=str(found.export_path))

@@ -49,10 +49,21 @@ HELD_OUT: tuple[Situation, ...] = DOMAIN.stratified(HELD_OUT_SIZE, seed=HELD_OUT
 SETS: dict[str, tuple[Situation, ...]] = {**GRIDS, "held-out": HELD_OUT}
 """The bench's situation sets: the paper's grids and the held-out domain sample."""
 
-DEFAULT_POLICIES = ("mpc", "mpc-feedback", "cnn-lstm", "cnn-mlp", "onnx", "qhebb", "solar", "stop")
+DEFAULT_POLICIES = (
+    "mpc",
+    "mpc-feedback",
+    "cnn-lstm",
+    "cnn-mlp",
+    "onnx",
+    "qhebb",
+    "solar",
+    "ppo",
+    "stop",
+)
 """What ``forkctl bench`` runs unless told otherwise: every registered policy but
-``mpc-rti`` (the MPC expert with one real-time iteration a step drives as ``mpc`` does;
-``--policy`` adds it)."""
+``mpc-rti`` (the MPC expert with one real-time iteration a step drives as ``mpc`` does)
+and ``ppo-cnn`` (the PPO actor on the cnn-lstm's pose estimate; it needs torch);
+``--policy`` adds them."""
 
 RATE_SITUATION = Situation(0.0, -10.0, 20.0)
 """Where the single-step inference rate is measured (one episode, seed 0)."""

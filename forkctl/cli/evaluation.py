@@ -115,7 +115,7 @@ def add_bench(commands, name: str, help: str) -> None:
     parser.add_argument(
         "--policy",
         metavar="A,B,…",
-        help="policies, comma-separated (default: every registered one but mpc-rti)",
+        help="policies, comma-separated (default: every registered one but mpc-rti and ppo-cnn)",
     )
     parser.add_argument(
         "--sets",

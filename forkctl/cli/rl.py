@@ -61,6 +61,22 @@ def add_rl(commands, name: str, help: str) -> None:
         metavar=("ALONG", "LATERAL", "HEADING"),
         help="sigmas (m, m, rad) of an offset of the observed pose, drawn per episode",
     )
+    train.add_argument(
+        "--near-starts",
+        type=number(float, 0.0, 1.0),
+        default=0.5,
+        help="share of training episodes started on the pallet's axis before it, so that "
+        "the last metres are met early (default 0.5; validation starts where the protocol "
+        "does)",
+    )
+    train.add_argument(
+        "--warm-start",
+        type=number(int, 0, 100_000),
+        default=0,
+        metavar="N",
+        help="first fit the actor to the state-feedback MPC expert's commands on N placements "
+        "drawn over the domain (default 0: PPO from scratch)",
+    )
     train.add_argument("--lr", type=number(float, 0.0, 1.0, above=True), default=3e-4)
     train.add_argument("--threads", type=COUNT, default=1, help="torch CPU threads")
     train.set_defaults(run=run_train)
@@ -82,11 +98,20 @@ def run_train(args: argparse.Namespace) -> None:
         situations=args.situations,
         pose_noise=tuple(args.pose_noise),
         pose_bias=tuple(args.pose_bias),
+        near_starts=args.near_starts,
+        warm_start=args.warm_start,
         learning_rate=args.lr,
         threads=args.threads,
     )
+    teacher = None
+    if args.warm_start:
+        from functools import partial
+
+        from forkctl.planning.expert import state_feedback_expert
+
+        teacher = partial(state_feedback_expert, style_seed=0)
     with holding(out, "training run", folder=True):
-        summary = train(config, out, progress=not args.no_progress)
+        summary = train(config, out, progress=not args.no_progress, teacher=teacher)
     best = summary["best"]
     if best is None:
         print(f"no validation ran; wrote {out}")

@@ -98,6 +98,10 @@ def training_results(path: Path, argv: list[str]) -> dict:
     """What a rebuilt file scored while it was made: the kept epoch's validation rollouts
     (CNN-LSTM checkpoints, made by the command ``argv``), the last round's runs (Hebbian
     learners)."""
+    summary = path.parent / "summary.json"
+    if path.name == "best.npz" and summary.is_file():  # a PPO run: its best validation
+        best = json.loads(summary.read_text())["best"] or {}
+        return best | {"rollouts": "DOMAIN.stratified(64, seed=7), attempt seeds 10000…"}
     if path.suffix == ".npz":
         stats = path.with_suffix(".json")
         return json.loads(stats.read_text()) if stats.is_file() else {}

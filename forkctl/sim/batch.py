@@ -225,19 +225,24 @@ class BatchKinematicSim:
         situations: Sequence[Situation],
         seeds: Sequence[int],
         lanes: Sequence[int] | np.ndarray | None = None,
+        starts: Sequence[Pose2D | None] | None = None,
     ) -> BatchObservation:
         """Start a run in each of ``lanes`` (all by default): pallet at ``situations[k]``,
-        start perturbation and noise from ``seeds[k]``, as ``KinematicSim.reset``."""
+        start perturbation and noise from ``seeds[k]``, as ``KinematicSim.reset``; a
+        ``starts[k]`` that is not ``None`` places the truck there instead (as
+        ``KinematicSim.reset``'s ``start``: the caller's, unchecked)."""
         index = np.arange(self.lanes) if lanes is None else np.asarray(lanes, dtype=np.int64)
         if not (len(situations) == len(seeds) == len(index)):
             raise ValueError(
                 f"reset: {len(index)} lanes need as many situations and seeds, got "
                 f"{len(situations)} and {len(seeds)}"
             )
+        given = [None] * len(index) if starts is None else list(starts)
         starts = []
-        for situation, seed in zip(situations, seeds):  # everything that can fail, first
-            start = self.perturbation.start_pose(int(seed)) if self.noise else START_POSE
-            check_placement(situation, start, self.footprint, self.pallet)
+        for situation, seed, start in zip(situations, seeds, given):  # what can fail, first
+            if start is None:
+                start = self.perturbation.start_pose(int(seed)) if self.noise else START_POSE
+                check_placement(situation, start, self.footprint, self.pallet)
             starts.append(start)
         for lane, situation, seed, start in zip(index.tolist(), situations, seeds, starts):
             self.situations[lane] = situation

@@ -55,6 +55,9 @@ class Shipped:
     summary: str
     export: str | None = None
     """The file's ONNX export, shipped beside it: what drives where torch is not installed."""
+    uses: tuple[tuple[str, str], ...] = ()
+    """Other shipped files the policy reads, as ``(keyword, file)``: each is checked and
+    bound as ``keyword=`` its path (``ppo-cnn``: the cnn-lstm's pose estimator)."""
 
     @property
     def path(self) -> Path:
@@ -122,6 +125,19 @@ SHIPPED: dict[str, Shipped] = {
             "expert over the domain (one round of demonstrations, four while driving)",
         ),
         Shipped("solar", "qhebb.npz", "the same linkage driven with SOLAR's self-feedback"),
+        Shipped(
+            "ppo",
+            "ppo.npz",
+            "PPO from the ground-truth pallet pose, trained on the vector environment over "
+            "the domain (the batch simulator, the environment's shaped reward)",
+        ),
+        Shipped(
+            "ppo-cnn",
+            "ppo.npz",
+            "the same PPO actor on the pallet pose the shipped cnn-lstm's estimator reads "
+            "off the top view (needs torch)",
+            uses=(("estimator", "cnn_lstm.pt"),),
+        ),
     )
 }
 """Registered policy name → its shipped file."""
@@ -290,6 +306,11 @@ REBUILD: tuple[Step, ...] = (
     _online(2, 0.0),
     _online(3, 0.0),
     _online(4, 0.0),
+    Step(
+        "ppo",
+        ("rl", "train", "--steps", "14000000", "--seed", "0", "--out", "{work}/ppo"),
+        {"--steps": "4096"},
+    ),
 )
 """The commands that produce every shipped file, in order (``forkctl zoo rebuild``)."""
 
@@ -308,6 +329,7 @@ OUTPUTS: dict[str, str] = {
     "cnn_lstm.onnx": "{work}/cnn_lstm.onnx",
     "cnn_mlp.onnx": "{work}/cnn_mlp.onnx",
     "qhebb.npz": "{work}/qhebb_r4.npz",
+    "ppo.npz": "{work}/ppo/best.npz",
 }
 """Shipped file → the rebuild's output it is copied from."""
 
@@ -317,6 +339,7 @@ PRODUCED_BY: dict[str, tuple[str, ...]] = {
     "cnn_lstm.onnx": (*_CNN_LSTM, "onnx"),
     "cnn_mlp.onnx": ("demonstrations", "cnn-mlp", "cnn-mlp onnx"),
     "qhebb.npz": tuple(step.name for step in REBUILD if step.name.startswith("qhebb")),
+    "ppo.npz": ("ppo",),
 }
 """Shipped file → the names of the steps it depends on (its provenance lists their commands)."""
 

@@ -24,21 +24,16 @@ class EstimatedPosePPOPolicy(PPOPolicy):
 
     Args:
         checkpoint: the PPO actor (``.npz``).
-        estimator: a CNN-LSTM checkpoint with a pose head (default: the shipped cnn-lstm).
+        estimator: a CNN-LSTM checkpoint with a pose head (the registered ``ppo-cnn`` binds
+            the shipped cnn-lstm's).
     """
 
     uses_privileged = False
     uses_image = True
     backend = "numpy + torch"
 
-    def __init__(self, checkpoint: str | Path, estimator: str | Path | None = None) -> None:
+    def __init__(self, checkpoint: str | Path, estimator: str | Path) -> None:
         super().__init__(checkpoint)
-        if estimator is None:
-            from forkctl.zoo import SHIPPED
-
-            entry = SHIPPED["cnn-lstm"]
-            entry.verify()
-            estimator = entry.path
         self.model, _ = load_checkpoint(estimator, "cpu")
         if self.model.pose_head is None:
             raise UserError(f"{estimator}: a CNN-LSTM without a pose head estimates no pose")
@@ -51,8 +46,14 @@ class EstimatedPosePPOPolicy(PPOPolicy):
         return pose_from_target(pose.numpy())[0]
 
 
-def ppo_cnn_policy(checkpoint: str | None = None) -> EstimatedPosePPOPolicy:
-    """The registered ``ppo-cnn`` policy (``forkctl eval --policy ppo-cnn``)."""
-    if checkpoint is None:
-        raise ValueError("the ppo-cnn policy needs --checkpoint FILE (written by forkctl rl train)")
-    return EstimatedPosePPOPolicy(checkpoint)
+def ppo_cnn_policy(
+    checkpoint: str | None = None, estimator: str | None = None
+) -> EstimatedPosePPOPolicy:
+    """The registered ``ppo-cnn`` policy (``forkctl eval --policy ppo-cnn``): the shipped
+    files, or a PPO ``checkpoint`` and (``estimator``) a CNN-LSTM with a pose head."""
+    if checkpoint is None or estimator is None:
+        raise ValueError(
+            "the ppo-cnn policy needs a PPO checkpoint (forkctl rl train) and a CNN-LSTM "
+            "estimator: --policy ppo-cnn alone drives the shipped ones"
+        )
+    return EstimatedPosePPOPolicy(checkpoint, estimator)

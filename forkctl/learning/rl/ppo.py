@@ -30,7 +30,7 @@ from torch import nn
 from tqdm import tqdm
 
 from forkctl.envs import PalletPickupVectorEnv
-from forkctl.learning.rl.policy import FEATURES, FORMAT, PPONetwork, PPOPolicy, features
+from forkctl.learning.rl.policy import FEATURES, FORMAT, PPONetwork, features
 from forkctl.sim.batch import OUTCOMES, BatchKinematicSim
 from forkctl.types import Outcome
 from forkctl.world.situations import DOMAIN, Situation
@@ -61,12 +61,21 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     target_kl: float | None = 0.03
     hidden: int = 128
-    initial_log_std: float = -0.7
+    initial_log_std: float = -2.3
     situations: str = "domain"
+    near_starts: float = 0.5
+    """The share of training episodes that start on the pallet's axis before it (the
+    environment's ``near_starts``), so that the last metres are met from the start."""
     pose_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Per-step sigmas of along (m), lateral (m), heading (rad) added to the observed pose."""
     pose_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Per-episode sigmas of a constant offset of the observed pose (an estimator's bias)."""
+    warm_start: int = 0
+    """Placements the teacher drives before PPO starts (``train``'s ``teacher``), whose
+    commands the actor is fitted to first; 0: PPO from scratch."""
+    warm_start_epochs: int = 30
+    value_warmup: int = 10
+    """Updates of the critic alone after a warm start, before the actor moves."""
     seed: int = 0
     validate_every: int = 10
     minutes: float | None = None
@@ -141,94 +150,167 @@ def validate(
     return Validation(float(success.mean()), float(clean.mean()), float(batch.steps.mean()), counts)
 
 
-def train(config: PPOConfig, out: str | Path, progress: bool = True, log=print) -> dict:
+class _Rollouts:
+    """The lanes' experience of one update, and the state carried between updates."""
+
+    def __init__(self, config: PPOConfig, rng: np.random.Generator) -> None:
+        n, horizon = config.num_envs, config.rollout_steps
+        self.config, self.rng = config, rng
+        self.envs = PalletPickupVectorEnv(
+            n,
+            situations=config.situations,
+            privileged=True,
+            images=False,
+            autoreset_mode="SameStep",
+            near_starts=config.near_starts,
+        )
+        self.noise, self.bias_sigma = np.array(config.pose_noise), np.array(config.pose_bias)
+        self.bias = rng.standard_normal((n, 3)) * self.bias_sigma
+        self.last = np.zeros((n, 2), dtype=np.float32)
+        observations, _ = self.envs.reset(seed=config.seed)
+        self.x = self.observe(observations["pose"], observations["twist"], self.last)
+        self.buffers = {
+            "x": np.zeros((horizon, n, FEATURES), np.float32),
+            "action": np.zeros((horizon, n, 2), np.float32),
+            "logp": np.zeros((horizon, n), np.float32),
+            "value": np.zeros((horizon, n), np.float32),
+            "reward": np.zeros((horizon, n), np.float32),
+            "done": np.zeros((horizon, n), np.float32),
+        }
+        self.episodes: list[bool] = []
+
+    def observe(self, pose: np.ndarray, twist: np.ndarray, last: np.ndarray, lanes=slice(None)):
+        relative = relative_poses(pose[:, :3].astype(np.float64), pose[:, 3:].astype(np.float64))
+        if self.noise.any() or self.bias_sigma.any():
+            relative = relative + self.bias[lanes]
+            relative += self.rng.standard_normal(relative.shape) * self.noise
+        return features(relative, twist, last)
+
+    @torch.no_grad()
+    def collect(self, agent: Agent) -> None:
+        """``rollout_steps`` steps of every lane into the buffers."""
+        buffers, gamma = self.buffers, self.config.gamma
+        for t in range(self.config.rollout_steps):
+            tx = torch.from_numpy(self.x)
+            dist = agent.distribution(tx)
+            action = dist.sample()
+            buffers["logp"][t] = dist.log_prob(action).sum(-1).numpy()
+            buffers["value"][t] = agent.value(tx).numpy()
+            buffers["x"][t], buffers["action"][t] = self.x, action.numpy()
+            clipped = np.clip(action.numpy(), -1.0, 1.0)
+            observations, reward, terminated, truncated, info = self.envs.step(clipped)
+            done = terminated | truncated
+            self.last = clipped.astype(np.float32)
+            if done.any():
+                lanes = np.flatnonzero(done)
+                if truncated.any():  # a timed-out lane is bootstrapped from where it was
+                    final, cut = info["final_obs"], np.flatnonzero(truncated)
+                    fx = self.observe(final["pose"][cut], final["twist"][cut], self.last[cut], cut)
+                    reward = reward.copy()
+                    reward[cut] += gamma * agent.value(torch.from_numpy(fx)).numpy()
+                self.episodes.extend(bool(s) for s in info["is_success"][lanes])
+                self.last[lanes] = 0.0
+                self.bias[lanes] = self.rng.standard_normal((len(lanes), 3)) * self.bias_sigma
+            buffers["reward"][t], buffers["done"][t] = reward, done
+            self.x = self.observe(observations["pose"], observations["twist"], self.last)
+
+    @torch.no_grad()
+    def advantages(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
+        """Generalized advantage estimates and the returns they imply."""
+        buffers, config = self.buffers, self.config
+        next_value = agent.value(torch.from_numpy(self.x)).numpy()
+        advantages = np.zeros_like(buffers["reward"])
+        running = np.zeros(config.num_envs, np.float32)
+        for t in reversed(range(config.rollout_steps)):
+            following = next_value if t == config.rollout_steps - 1 else buffers["value"][t + 1]
+            alive = 1.0 - buffers["done"][t]
+            delta = buffers["reward"][t] + config.gamma * following * alive - buffers["value"][t]
+            running = delta + config.gamma * config.gae_lambda * alive * running
+            advantages[t] = running
+        return advantages, advantages + buffers["value"]
+
+
+def demonstrations(teacher, situations, seeds) -> tuple[np.ndarray, np.ndarray]:
+    """The actor's inputs and the ``teacher``'s commands (a factory of ``Policy``, one per
+    lane) where it drives ``situations`` with ``seeds``, all lanes on one batch."""
+    lanes = len(situations)
+    batch = BatchKinematicSim(lanes)
+    observation = batch.reset(situations, seeds)
+    teachers = [teacher() for _ in range(lanes)]
+    for policy in teachers:
+        policy.reset()
+    last = np.zeros((lanes, 2), dtype=np.float32)
+    inputs, targets = [], []
+    while batch.running.any():
+        run = np.flatnonzero(batch.running)
+        commands = np.zeros((lanes, 2))
+        for lane in run.tolist():
+            command = teachers[lane].act(observation.lane(lane))
+            commands[lane] = command.speed, command.steer
+        commands = np.clip(commands, -1.0, 1.0)
+        relative = relative_poses(observation.trucks[run], observation.pallets[run])
+        inputs.append(features(relative, observation.twists[run], last[run]))
+        targets.append(commands[run].astype(np.float32))
+        last[run] = commands[run]
+        observation = batch.step(commands).observation
+    return np.concatenate(inputs), np.concatenate(targets)
+
+
+def _clone(agent: Agent, inputs: np.ndarray, targets: np.ndarray, epochs: int, log) -> None:
+    """Fit the actor's mean to the teacher's commands (mean squared error)."""
+    optimizer = torch.optim.Adam(agent.actor.parameters(), lr=1e-3)
+    x, y = torch.from_numpy(inputs), torch.from_numpy(targets)
+    for _ in range(epochs):
+        order = torch.randperm(len(x))
+        for start in range(0, len(x), 512):
+            index = order[start : start + 512]
+            loss = (agent.actor(x[index]) - y[index]).pow(2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    log(f"warm start: the actor fitted to {len(x):,} teacher commands (last loss {loss:.2e})")
+
+
+def train(
+    config: PPOConfig, out: str | Path, progress: bool = True, log=print, teacher=None
+) -> dict:
     """Train PPO; writes ``best.npz``, ``last.npz``, ``curve.csv``, ``curve.png`` and
-    ``summary.json`` into ``out``; the summary."""
+    ``summary.json`` into ``out``; the summary. Ctrl-C stops it with all of them kept.
+    With ``config.warm_start``, ``teacher`` (a factory of ``Policy``: the MPC expert,
+    handed in by the caller) drives that many placements first and the actor starts as
+    its clone."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
-    rng = np.random.default_rng(config.seed)
-    n, horizon = config.num_envs, config.rollout_steps
-    envs = PalletPickupVectorEnv(
-        n, situations=config.situations, privileged=True, images=False, autoreset_mode="SameStep"
-    )
+    rollouts = _Rollouts(config, np.random.default_rng(config.seed))
     agent = Agent(config.hidden, config.initial_log_std)
+    if config.warm_start:
+        if teacher is None:
+            raise ValueError("a warm start needs a teacher")
+        situations = DOMAIN.sample(config.warm_start, seed=config.seed + 1_000)
+        seeds = [20_000 + i for i in range(len(situations))]
+        _clone(agent, *demonstrations(teacher, situations, seeds), config.warm_start_epochs, log)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
-    updates = max(1, config.total_steps // (n * horizon))
-    noise, bias_sigma = np.array(config.pose_noise), np.array(config.pose_bias)
-    observations, _ = envs.reset(seed=config.seed)
-    last = np.zeros((n, 2), dtype=np.float32)
-    bias = rng.standard_normal((n, 3)) * bias_sigma
-
-    def observe(pose: np.ndarray, twist: np.ndarray, last: np.ndarray) -> np.ndarray:
-        relative = relative_poses(pose[:, :3].astype(np.float64), pose[:, 3:].astype(np.float64))
-        if noise.any() or bias_sigma.any():
-            relative = relative + bias + rng.standard_normal(relative.shape) * noise
-        return features(relative, twist, last)
-
-    x = observe(observations["pose"], observations["twist"], last)
-    buffers = {
-        "x": np.zeros((horizon, n, FEATURES), np.float32),
-        "action": np.zeros((horizon, n, 2), np.float32),
-        "logp": np.zeros((horizon, n), np.float32),
-        "value": np.zeros((horizon, n), np.float32),
-        "reward": np.zeros((horizon, n), np.float32),
-        "done": np.zeros((horizon, n), np.float32),
-    }
+    per_update = config.num_envs * config.rollout_steps
+    updates = max(1, config.total_steps // per_update)
     header = {"config": asdict(config)}
-    best, rows, summary = None, [], {}
-    steps, started, episodes = 0, time.perf_counter(), []
-    bar = tqdm(total=updates * n * horizon, unit="step", unit_scale=True, disable=not progress)
+    best, rows, steps, started = None, [], 0, time.perf_counter()
+    bar = tqdm(total=updates * per_update, unit="step", unit_scale=True, disable=not progress)
     try:
         for update in range(1, updates + 1):
             if config.anneal_lr:
-                optimizer.param_groups[0]["lr"] = config.learning_rate * (
-                    1.0 - (update - 1) / updates
-                )
-            for t in range(horizon):
-                with torch.no_grad():
-                    tx = torch.from_numpy(x)
-                    dist = agent.distribution(tx)
-                    action = dist.sample()
-                    buffers["logp"][t] = dist.log_prob(action).sum(-1).numpy()
-                    buffers["value"][t] = agent.value(tx).numpy()
-                buffers["x"][t], buffers["action"][t] = x, action.numpy()
-                clipped = np.clip(action.numpy(), -1.0, 1.0)
-                observations, reward, terminated, truncated, info = envs.step(clipped)
-                done = terminated | truncated
-                last = clipped.astype(np.float32)
-                if done.any():
-                    lanes = np.flatnonzero(done)
-                    if truncated.any():  # a timed-out lane is bootstrapped from where it was
-                        final = info["final_obs"]
-                        cut = np.flatnonzero(truncated)
-                        fx = observe(final["pose"][cut], final["twist"][cut], last[cut])
-                        with torch.no_grad():
-                            tail = agent.value(torch.from_numpy(fx)).numpy()
-                        reward = reward.copy()
-                        reward[cut] += config.gamma * tail
-                    episodes.extend(bool(s) for s in info["is_success"][lanes])
-                    last[lanes] = 0.0
-                    bias[lanes] = rng.standard_normal((len(lanes), 3)) * bias_sigma
-                buffers["reward"][t], buffers["done"][t] = reward, done
-                x = observe(observations["pose"], observations["twist"], last)
-            steps += n * horizon
-            with torch.no_grad():
-                next_value = agent.value(torch.from_numpy(x)).numpy()
-            advantages = np.zeros((horizon, n), np.float32)
-            running = np.zeros(n, np.float32)
-            for t in reversed(range(horizon)):
-                following = next_value if t == horizon - 1 else buffers["value"][t + 1]
-                alive = 1.0 - buffers["done"][t]
-                delta = buffers["reward"][t] + config.gamma * following * alive
-                delta -= buffers["value"][t]
-                running = delta + config.gamma * config.gae_lambda * alive * running
-                advantages[t] = running
-            returns = advantages + buffers["value"]
-            stats = _update(agent, optimizer, config, buffers, advantages, returns)
-            bar.update(n * horizon)
-            recent = episodes[-500:]
+                fraction = 1.0 - (update - 1) / updates
+                optimizer.param_groups[0]["lr"] = config.learning_rate * fraction
+            rollouts.collect(agent)
+            steps += per_update
+            advantages, returns = rollouts.advantages(agent)
+            warming = bool(config.warm_start) and update <= config.value_warmup
+            stats = _update(
+                agent, optimizer, config, rollouts.buffers, advantages, returns, not warming
+            )
+            recent = rollouts.episodes[-500:]
+            bar.update(per_update)
             bar.set_postfix(
                 train_success=f"{np.mean(recent):.2f}" if recent else "-",
                 std=f"{agent.log_std.exp().mean().item():.2f}",
@@ -238,20 +320,21 @@ def train(config: PPOConfig, out: str | Path, progress: bool = True, log=print) 
             if update % config.validate_every == 0 or update == updates or timed_out:
                 network = agent.network({**header, "steps": steps})
                 result = validate(network)
-                row = {
-                    "steps": steps,
-                    "minutes": round(elapsed, 2),
-                    "success": result.success,
-                    "clean": result.clean,
-                    "train_success": float(np.mean(recent)) if recent else float("nan"),
-                    "mean_steps": result.mean_steps,
-                    **stats,
-                }
-                rows.append(row)
+                rows.append(
+                    {
+                        "steps": steps,
+                        "minutes": round(elapsed, 2),
+                        "success": result.success,
+                        "clean": result.clean,
+                        "train_success": float(np.mean(recent)) if recent else float("nan"),
+                        "mean_steps": result.mean_steps,
+                        **stats,
+                    }
+                )
                 _write_curve(out, rows)
                 network.save(out / "last.npz")
                 if best is None or result.key() > best[0].key():
-                    best = (result, row)
+                    best = (result, steps)
                     network.header["validation"] = asdict(result)
                     network.save(out / "best.npz")
                 log(
@@ -268,15 +351,18 @@ def train(config: PPOConfig, out: str | Path, progress: bool = True, log=print) 
     summary = {
         "steps": steps,
         "minutes": round((time.perf_counter() - started) / 60, 2),
-        "best": None if best is None else {**asdict(best[0]), "steps": best[1]["steps"]},
+        "best": None if best is None else {**asdict(best[0]), "steps": best[1]},
         "config": asdict(config),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
 
-def _update(agent, optimizer, config: PPOConfig, buffers, advantages, returns) -> dict:
-    """``epochs`` passes of minibatch clipped-surrogate updates; the last pass's losses."""
+def _update(
+    agent, optimizer, config: PPOConfig, buffers, advantages, returns, actor: bool = True
+) -> dict:
+    """``epochs`` passes of minibatch clipped-surrogate updates (of the critic alone
+    unless ``actor``); the last pass's losses."""
     x = torch.from_numpy(buffers["x"].reshape(-1, FEATURES))
     actions = torch.from_numpy(buffers["action"].reshape(-1, 2))
     old_logp = torch.from_numpy(buffers["logp"].reshape(-1))
@@ -299,7 +385,9 @@ def _update(agent, optimizer, config: PPOConfig, buffers, advantages, returns) -
             policy_loss = policy_loss.mean()
             value_loss = 0.5 * (agent.value(x[index]) - ret[index]).pow(2).mean()
             entropy = dist.entropy().sum(-1).mean()
-            loss = policy_loss + config.value_weight * value_loss - config.entropy * entropy
+            loss = config.value_weight * value_loss
+            if actor:
+                loss = loss + policy_loss - config.entropy * entropy
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
@@ -339,7 +427,3 @@ def _write_curve(out: Path, rows: list[dict]) -> None:
     axis.legend(loc="lower right")
     figure.savefig(out / "curve.png", dpi=120)
     plt.close(figure)
-
-
-def load_policy(path: str | Path) -> PPOPolicy:
-    return PPOPolicy(path)
