@@ -51,7 +51,7 @@ def test_the_shipped_networks_drive_on_onnxruntime_where_torch_is_missing(tmp_pa
         from forkctl.rollout import run_episode
 
         found = {}
-        for name in ("cnn-lstm", "cnn-mlp"):
+        for name in ("cnn-lstm", "cnn-mlp", "ppo"):
             ready = policy_for(name, announce=lambda line: None)
             policy = ready.factory()
             record = run_episode(policy, ready.vehicle(), KNOWN[9], seed=0)
@@ -66,6 +66,7 @@ def test_the_shipped_networks_drive_on_onnxruntime_where_torch_is_missing(tmp_pa
     assert found == {
         "cnn-lstm": ["onnxruntime", True],
         "cnn-mlp": ["onnxruntime", True],
+        "ppo": ["numpy", True],
         "torch imported": False,
     }
 

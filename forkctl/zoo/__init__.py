@@ -30,6 +30,11 @@ the expert it was made with (``--hold-lateral 0``: the lateral offset corrected 
 end, as the expert did then), so a rebuild makes the shipped files again; today's
 default expert (a 0.25 m lead, the offset kept in the last 1.8 m) is clean in every run
 and would record other demonstrations.
+
+The shipped ``ppo`` learns from the environment's reward alone (no demonstrations), on
+placements drawn over the domain by the vector environment's generators (seed 0), and
+keeps the checkpoint that does best on ``DOMAIN.stratified(64, seed=7)``; ``ppo-cnn``
+drives the same file on the cnn-lstm's pose estimate.
 """
 
 from __future__ import annotations
