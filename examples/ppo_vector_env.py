@@ -5,7 +5,7 @@
 ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` builds the environment on
 one batch simulator (no subprocesses); the actor (numpy only) answers all lanes in one
 call. Each lane's first episode is counted; the script prints the success and clean
-shares and the steps per second (about 10 s on a 2-core machine).
+shares and the steps per second (about 4 s on a 2-core machine).
 """
 
 from __future__ import annotations
@@ -50,8 +50,9 @@ def main() -> None:
         last = actions.astype(np.float32)
         last[terminated | truncated] = 0.0  # the next step restarts those lanes
         first = (terminated | truncated) & (outcome == "")
-        outcome[first] = info["outcome"][first]
-        clean[first] = info["clean_success"][first]
+        if first.any():
+            outcome[first] = info["outcome"][first]
+            clean[first] = info["clean_success"][first]
         steps += lanes
     seconds = time.perf_counter() - start
     success = np.mean(outcome == "success")
