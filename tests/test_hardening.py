@@ -227,7 +227,7 @@ def test_2_ctrl_c_stops_an_in_process_evaluation_at_once(tmp_path):
         "--policy",
         "mpc",
         "--attempts",
-        "5",
+        "20",  # about a minute of runs: still driving when the signal comes
         "--workers",
         "0",
         "--no-progress",
