@@ -170,8 +170,8 @@ def test_registry_resolves_names_and_module_paths():
     assert resolve_factory("forkctl.bench.baselines:ScriptedPolicy") is ScriptedPolicy
     with pytest.raises(
         UnknownPolicyError,
-        match="registered: cnn-lstm, cnn-mlp, mpc, mpc-feedback, mpc-rti, onnx, ppo, ppo-cnn, qhebb, "
-        "solar, stop",
+        match="registered: cnn-lstm, cnn-mlp, mpc, mpc-feedback, mpc-rti, onnx, ppo, ppo-cnn, "
+        "qhebb, solar, stop",
     ):
         resolve_factory("nonsense")
     with pytest.raises(UnknownPolicyError, match="cannot import"):

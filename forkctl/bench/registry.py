@@ -75,14 +75,14 @@ def policy_factory(
         found.verify()
         checkpoint = str(found.path)
         announce(f"{spec}: the shipped {found.file} ({found.summary}); see forkctl zoo show {spec}")
-        for keyword, file in found.uses:
-            found.verify(file)
-            factory = partial(factory, **{keyword: str(ZOO_DIR / file)})
         if found.export_path is not None and found.export_path.is_file():
             found.verify(found.export)
             factory = partial(factory, export=str(found.export_path))
             if not installed("torch"):
                 announce(f"{spec}: torch is not installed: it drives {found.export} on onnxruntime")
+    for keyword, file in SHIPPED[spec].uses if spec in SHIPPED else ():
+        SHIPPED[spec].verify(file)  # the shipped parts it reads beside its checkpoint
+        factory = partial(factory, **{keyword: str(ZOO_DIR / file)})
     if checkpoint is not None:
         if not Path(checkpoint).is_file():
             raise FileNotFoundError(f"{spec}: no checkpoint file {checkpoint}")

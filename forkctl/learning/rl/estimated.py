@@ -8,15 +8,25 @@ the imitation learners see: the camera image and the twist. Needs torch (the est
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from forkctl.interface import camera_image
-from forkctl.learning.cnn_lstm.model import load_checkpoint, pose_from_target
+from forkctl.learning.cnn_lstm.model import (
+    FULL_INSERTION,
+    POSE_EXTENDED_SCALES,
+    load_checkpoint,
+    pose_from_target,
+)
 from forkctl.learning.rl.policy import PPOPolicy
-from forkctl.types import Observation, UserError
+from forkctl.types import CONTROL_PERIOD, Observation, UserError
+
+PERIOD = CONTROL_PERIOD
+GAIN = 0.3
+"""How far each new reading pulls the odometry-propagated pose (1: the reading alone)."""
 
 
 class EstimatedPosePPOPolicy(PPOPolicy):
@@ -32,18 +42,49 @@ class EstimatedPosePPOPolicy(PPOPolicy):
     uses_image = True
     backend = "numpy + torch"
 
-    def __init__(self, checkpoint: str | Path, estimator: str | Path) -> None:
+    def __init__(self, checkpoint: str | Path, estimator: str | Path, gain: float = GAIN) -> None:
         super().__init__(checkpoint)
+        self.gain = gain
         self.model, _ = load_checkpoint(estimator, "cpu")
         if self.model.pose_head is None:
             raise UserError(f"{estimator}: a CNN-LSTM without a pose head estimates no pose")
         self.estimator = str(estimator)
 
+    def reset(self) -> None:
+        super().reset()
+        self.fused: np.ndarray | None = None
+
     @torch.inference_mode()
-    def relative_pose(self, observation: Observation) -> np.ndarray:
+    def estimate(self, observation: Observation) -> np.ndarray:
+        """``(3,)`` the estimator's reading of the truck's pose in the pallet's frame."""
         image = torch.from_numpy(np.ascontiguousarray(camera_image(observation.image)))
         _, pose = self.model.read(image.permute(2, 0, 1)[None])
-        return pose_from_target(pose.numpy())[0]
+        target = pose.numpy()
+        relative = pose_from_target(target)[0]
+        if target.shape[-1] >= 6:  # the extended head: the depth to full insertion, fine
+            fine = FULL_INSERTION + POSE_EXTENDED_SCALES[2] * math.sinh(float(target[0, 5]))
+            weight = math.exp(-(((relative[0] - FULL_INSERTION) / 0.3) ** 2))
+            relative[0] = weight * fine + (1.0 - weight) * relative[0]
+        return relative
+
+    def relative_pose(self, observation: Observation) -> np.ndarray:
+        """The estimate fused with odometry: the last pose moved on by the measured twist
+        over the control period, then pulled towards the new reading by ``gain``."""
+        reading = self.estimate(observation)
+        if self.fused is None or self.gain >= 1.0:
+            self.fused = reading
+            return reading
+        forward, yaw_rate = observation.twist.linear, observation.twist.angular
+        along, lateral, heading = self.fused
+        moved = np.array(
+            [
+                along + forward * math.cos(heading) * PERIOD,
+                lateral + forward * math.sin(heading) * PERIOD,
+                heading + yaw_rate * PERIOD,
+            ]
+        )
+        self.fused = moved + self.gain * (reading - moved)
+        return self.fused
 
 
 def ppo_cnn_policy(
