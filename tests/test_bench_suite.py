@@ -183,7 +183,9 @@ def test_the_zoo_lists_every_shipped_policy_with_its_provenance(capsys):
             assert rollouts.startswith(f"DOMAIN.stratified({count}, seed=7)")
 
 
-@pytest.mark.parametrize("policy", ["cnn-lstm", "cnn-mlp", "onnx", "qhebb", "solar", "ppo"])
+@pytest.mark.parametrize(
+    "policy", ["cnn-lstm", "cnn-mlp", "onnx", "qhebb", "solar", "ppo", "ppo-cnn"]
+)
 def test_the_shipped_policies_load_and_pick_up_pallets(policy):
     """Each shipped file loads by name alone and drives square-on placements home."""
     pytest.importorskip("torch" if policy not in ("onnx", "ppo") else "onnxruntime")
