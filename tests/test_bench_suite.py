@@ -208,8 +208,8 @@ def test_the_shipped_policies_load_and_pick_up_pallets(policy):
 
 @pytest.mark.slow
 def test_zoo_rebuild_runs_end_to_end_at_a_small_scale(tmp_path):
-    """Demonstrations, both trainings, ONNX and five online rounds, then a bench on what it wrote
-    (about 5 minutes on two cores)."""
+    """Demonstrations, both trainings, ONNX, five online rounds and PPO, then a bench on what
+    it wrote (about 5 minutes on two cores)."""
     zoo = tmp_path / "zoo"
     rebuild = ["zoo", "rebuild", "--small", "--work", str(tmp_path / "work"), "--out", str(zoo)]
     assert main([*rebuild, "--no-progress"]) == 0
@@ -225,7 +225,8 @@ def test_zoo_rebuild_runs_end_to_end_at_a_small_scale(tmp_path):
         for policy, entry in forkctl.zoo.SHIPPED.items()
         if policy != "cnn-mlp"
     ]
-    argv = ["bench", "--policy", "cnn-lstm,onnx,qhebb,solar", *TINY, "--out", str(tmp_path / "b")]
+    policies = "cnn-lstm,onnx,qhebb,solar,ppo,ppo-cnn"
+    argv = ["bench", "--policy", policies, *TINY, "--out", str(tmp_path / "b")]
     for item in checkpoints:
         argv += ["--checkpoint", item]
     assert main([*argv, "--workers", "0", "--no-progress"]) == 0

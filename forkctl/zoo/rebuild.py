@@ -145,7 +145,7 @@ def _publish(log: dict, work: Path, out: Path, small: bool, results, say) -> lis
             "sha256": sha256(out / name),
             "commands": [log[n]["command"] for n in needed],
             "reproduce": f"forkctl zoo rebuild --only {' '.join(shlex.quote(n) for n in needed)}",
-            "wall_time_min": round(sum(log[n]["seconds"] for n in needed) / 60, 1),
+            "wall_time_min": round(sum(log[n]["seconds"] for n in needed) / 60, 2),
             "demonstrations_sha256": {
                 datasets[n]: log[n].get("dataset_sha256") for n in needed if n in datasets
             },
