@@ -66,3 +66,25 @@ def test_a_file_that_is_not_a_ppo_checkpoint_is_refused_without_unpickling(tmp_p
         PPONetwork.load(pickled)
     with pytest.raises(FileNotFoundError):
         PPONetwork.load(tmp_path / "missing.npz")
+
+
+def test_an_interrupt_keeps_what_training_finished_and_is_raised(tmp_path, monkeypatch):
+    from forkctl.learning.rl import ppo
+
+    updates = []
+    update = ppo._update
+
+    def interrupting(*args, **kwargs):
+        updates.append(1)
+        if len(updates) == 2:
+            raise KeyboardInterrupt
+        return update(*args, **kwargs)
+
+    monkeypatch.setattr(ppo, "_update", interrupting)
+    config = ppo.PPOConfig(total_steps=8192, num_envs=16, validate_every=1)
+    with pytest.raises(KeyboardInterrupt):
+        ppo.train(config, tmp_path, progress=False, log=lambda line: None)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] == 2048 * 2 and summary["best"]["steps"] == 2048
+    assert (tmp_path / "best.npz").is_file() and (tmp_path / "last.npz").is_file()
+    assert PPONetwork.load(tmp_path / "last.npz").header["steps"] == 4096

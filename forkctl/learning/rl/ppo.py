@@ -296,6 +296,7 @@ def train(
     updates = max(1, config.total_steps // per_update)
     header = {"config": asdict(config)}
     best, rows, steps, started = None, [], 0, time.perf_counter()
+    interrupted = False
     bar = tqdm(total=updates * per_update, unit="step", unit_scale=True, disable=not progress)
     try:
         for update in range(1, updates + 1):
@@ -345,7 +346,7 @@ def train(
                 log(f"stopped after {elapsed:.1f} minutes (--minutes {config.minutes:g})")
                 break
     except KeyboardInterrupt:
-        log("interrupted: best.npz and the curve so far are kept")
+        interrupted = True
     finally:
         bar.close()
     summary = {
@@ -355,6 +356,11 @@ def train(
         "config": asdict(config),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if interrupted:  # what was finished is written; the caller sees the interrupt
+        agent.network({**header, "steps": steps}).save(out / "last.npz")
+        kept = [p.name for p in sorted(out.iterdir()) if p.suffix in (".npz", ".csv", ".json")]
+        log(f"interrupted after {steps:,} steps; kept {', '.join(kept)}")
+        raise KeyboardInterrupt
     return summary
 
 
