@@ -191,3 +191,38 @@ def test_overlap_broadphase_is_exact_for_random_poses(x, y, yaw, pallet_yaw):
         assert fast
     if not fast:
         assert area <= 1e-9
+
+
+def test_the_lanes_checks_are_the_single_checks_on_random_poses():
+    """``check_lanes`` (numpy, for the batch simulator) gives ``overlaps_pallet``,
+    ``check_contact``'s area and ``check_success`` of each pose, near the pockets, beside
+    and behind the pallet, forks pointing either way."""
+    import numpy as np
+
+    from forkctl.kinematics.footprint import TruckFootprint
+    from forkctl.kinematics.params import ForkliftParams
+    from forkctl.types import Pose2D
+    from forkctl.world.pallet import EuroPallet
+    from forkctl.world.success import check_contact, check_lanes, check_success, overlaps_pallet
+
+    params, pallet = ForkliftParams(), EuroPallet()
+    footprint = TruckFootprint.from_params(params)
+    rng = np.random.default_rng(4)
+    n = 1500
+    relative = np.c_[rng.uniform(-3.5, 1.5, n), rng.uniform(-0.8, 0.8, n), rng.normal(0, 0.3, n)]
+    inserted = slice(0, 500)  # about full insertion, nearly aligned: successes and grazes
+    relative[inserted, 0] = rng.uniform(-1.1, -0.9, 500)
+    relative[inserted, 1] = rng.normal(0, 0.02, 500)
+    relative[inserted, 2] = rng.normal(0, 0.01, 500)
+    relative[500:560, 2] += np.pi  # forks pointing out of the pallet
+    speeds = rng.uniform(-0.03, 0.03, n)
+    lanes = check_lanes(relative, speeds, params, pallet, footprint)
+    origin = Pose2D(0.0, 0.0, 0.0)
+    for i in range(n):
+        truck = Pose2D(*relative[i])
+        assert lanes.overlaps[i] == overlaps_pallet(truck, origin, footprint, pallet), i
+        contact = check_contact(truck, origin, params, pallet, footprint)
+        assert abs(lanes.area[i] - contact.area) < 1e-12, i
+        success = check_success(truck, speeds[i], origin, params, pallet, footprint).success
+        assert lanes.success[i] == success, i
+    assert 100 < lanes.success.sum() < 500 and lanes.overlaps.sum() > n // 2
