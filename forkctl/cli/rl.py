@@ -32,7 +32,7 @@ def add_rl(commands, name: str, help: str) -> None:
         ],
     )
     train.add_argument(
-        "--steps", type=COUNT, default=12_000_000, help="environment steps (default 12,000,000)"
+        "--steps", type=COUNT, default=14_000_000, help="environment steps (default 14,000,000)"
     )
     train.add_argument("--envs", type=COUNT, default=128, help="lanes of the vector env")
     train.add_argument(

@@ -10,9 +10,12 @@ batch simulator, and the checkpoint with the best clean success (then success, t
 shorter runs) is kept as ``best.npz``; ``curve.csv`` and ``curve.png`` hold success
 against environment steps.
 
-During training the observed pose can be perturbed (``pose_noise``: the sigmas of
-along, lateral, heading, redrawn per episode and per step), so that the policy stays
-on course when the pose comes from a camera estimate instead of the ground truth.
+During training the observed pose can be perturbed (``pose_bias``, drawn per episode,
+and ``pose_noise``, per step: sigmas of along, lateral, heading), so that the policy
+stays on course when the pose comes from a camera estimate instead of the ground truth.
+
+It trains on the CPU whether or not CUDA is present: the networks are two layers of 128
+and the simulator is numpy, so a GPU would wait on copies.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ VALIDATION_SEED = 10_000
 class PPOConfig:
     """PPO's settings (CleanRL's names where it has one)."""
 
-    total_steps: int = 12_000_000
+    total_steps: int = 14_000_000
     num_envs: int = 128
     rollout_steps: int = 128
     epochs: int = 6
@@ -120,6 +123,9 @@ class Agent(nn.Module):
 
 @dataclass
 class Validation:
+    """The validation placements' shares of success and clean success, the mean run
+    length in steps, and the count of each outcome."""
+
     success: float
     clean: float
     mean_steps: float
