@@ -540,11 +540,11 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         )
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[lanes] = True
-        return observation, {
+        return observation, {  # every lane has a situation; the seeds are the new lanes'
             "situation": np.array(self.batch.situations + [None], dtype=object)[:-1],
-            "_situation": mask,
+            "_situation": np.ones(self.num_envs, dtype=bool),
             "seed": self.batch.seeds.copy(),
-            "_seed": mask.copy(),
+            "_seed": mask,
         }
 
     def _encode(self, observation: BatchObservation) -> dict:
