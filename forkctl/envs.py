@@ -540,12 +540,15 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         )
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[lanes] = True
-        return observation, {  # every lane has a situation; the seeds are the new lanes'
-            "situation": np.array(self.batch.situations + [None], dtype=object)[:-1],
-            "_situation": np.ones(self.num_envs, dtype=bool),
-            "seed": self.batch.seeds.copy(),
-            "_seed": mask,
-        }
+        return (
+            observation,
+            {  # every lane has a situation; the seeds are the new lanes'
+                "situation": np.array(self.batch.situations + [None], dtype=object)[:-1],
+                "_situation": np.ones(self.num_envs, dtype=bool),
+                "seed": self.batch.seeds.copy(),
+                "_seed": mask,
+            },
+        )
 
     def _encode(self, observation: BatchObservation) -> dict:
         self._observation = observation

@@ -431,7 +431,12 @@ def _write_curve(out: Path, rows: list[dict]) -> None:
     steps = [row["steps"] / 1e6 for row in rows]
     axis.plot(steps, [row["success"] for row in rows], label="validation success")
     axis.plot(steps, [row["clean"] for row in rows], label="validation clean success")
-    axis.plot(steps, [row["train_success"] for row in rows], ":", label="training episodes")
+    axis.plot(
+        steps,
+        [row["train_success"] for row in rows],
+        ":",
+        label="training episodes (half started near the pallet)",
+    )
     axis.set_xlabel("environment steps (millions)")
     axis.set_ylabel("share of runs")
     axis.set_ylim(0, 1.02)
