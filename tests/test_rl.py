@@ -88,3 +88,19 @@ def test_an_interrupt_keeps_what_training_finished_and_is_raised(tmp_path, monke
     assert summary["steps"] == 2048 * 2 and summary["best"]["steps"] == 2048
     assert (tmp_path / "best.npz").is_file() and (tmp_path / "last.npz").is_file()
     assert PPONetwork.load(tmp_path / "last.npz").header["steps"] == 4096
+
+
+def test_ppo_cnn_reads_the_shipped_estimator_with_any_actor(trained):
+    from forkctl.bench.registry import policy_factory
+    from forkctl.zoo import SHIPPED
+
+    factory, checkpoint = policy_factory(
+        "ppo-cnn", str(trained / "best.npz"), announce=lambda line: None
+    )
+    assert checkpoint == str(trained / "best.npz")
+    assert factory.keywords["estimator"] == str(SHIPPED["cnn-lstm"].path)
+    policy = factory()
+    assert not policy.uses_privileged and policy.uses_image
+    observation = KinematicSim().reset(KNOWN[9], seed=0)
+    pose = policy.relative_pose(observation)  # from the image alone
+    assert abs(pose[0] - (-10.0)) < 1.0 and abs(pose[1]) < 0.5
