@@ -21,6 +21,7 @@ each a small class:
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import control
@@ -98,12 +99,7 @@ class SetpointShaper:
             limiter (zero unless the limits are inconsistent).
     """
 
-    def __init__(
-        self,
-        params: ForkliftParams,
-        dt: float,
-        jerk_limited: bool = True,
-    ) -> None:
+    def __init__(self, params: ForkliftParams, dt: float, jerk_limited: bool = True) -> None:
         self.params = params
         self.dt = dt
         self.jerk_limited = jerk_limited
@@ -202,8 +198,9 @@ class SetpointShaper:
         return speeds, swivels
 
 
-def _advance(p: float, v: float, a: float, duration: float, jerk: float):
-    """The state ``(p, v, a)`` after ``duration`` at constant ``jerk``, as ruckig integrates."""
+def advance(p, v, a, duration, jerk):
+    """The state ``(p, v, a)`` after ``duration`` at constant ``jerk``, as ruckig integrates
+    (floats or numpy arrays alike)."""
     return (
         p + duration * (v + duration * (a / 2 + duration * jerk / 6)),
         v + duration * (a + duration * jerk / 2),
@@ -227,10 +224,10 @@ def _cruise_profile(p0, v0, a0, target, params: ForkliftParams):
     else:
         ramp = math.sqrt(v_max / j_max)
         brake = [(ramp, -sign * j_max), (ramp, sign * j_max)]
-    ramped = _advance(p0, v0, a0, *segments[0])[0] - p0
+    ramped = advance(p0, v0, a0, *segments[0])[0] - p0
     braked, v, a = 0.0, sign * v_max, 0.0
     for duration, jerk in brake:
-        braked, v, a = _advance(braked, v, a, duration, jerk)
+        braked, v, a = advance(braked, v, a, duration, jerk)
     cruise = (target - p0 - ramped - braked) / (sign * v_max)
     if cruise < -1e-12:
         return None
@@ -241,25 +238,20 @@ def _sample_segments(start, segments, dt: float, steps: int):
     """Positions at ``k·dt`` (k = 1…steps) of a piecewise-constant-jerk motion from
     ``start = (p, v, a)``, evaluated from each segment's start as ruckig does (held at rest
     after the last), and the state at the last sample."""
-    starts, states, t = [], [], 0.0
+    begins, states, t = [], [], 0.0
     p, v, a = start
     for duration, jerk in segments:
-        starts.append(t)
+        begins.append(t)
         states.append((p, v, a, jerk))
-        p, v, a = _advance(p, v, a, duration, jerk)
+        p, v, a = advance(p, v, a, duration, jerk)
         t += duration
-    end = (t, (p, v, 0.0, 0.0))
+    begins.append(t)
+    states.append((p, v, 0.0, 0.0))  # after the last segment: held
     positions = []
     for k in range(1, steps + 1):
         time = k * dt
-        at, state = end
-        for begin, segment_state in zip(reversed(starts), reversed(states)):
-            if time >= end[0]:
-                break
-            if time >= begin:
-                at, state = begin, segment_state
-                break
-        p, v, a = _advance(*state[:3], time - at, state[3])
+        i = bisect.bisect_right(begins, time) - 1  # the last segment begun by then
+        p, v, a = advance(*states[i][:3], time - begins[i], states[i][3])
         positions.append(p)
     return positions, (p, v, a)
 

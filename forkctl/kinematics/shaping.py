@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from forkctl.kinematics.actuators import SetpointShaper
+from forkctl.kinematics.actuators import SetpointShaper, advance
 from forkctl.kinematics.params import ForkliftParams
 
 _TOLERANCE = 1e-12
@@ -205,13 +205,13 @@ def _sample(profile: _Profile, times: np.ndarray):
     for i in range(segments):
         states[0, :, i], states[1, :, i], states[2, :, i] = p, v, a
         states[3, :, i] = jerks[:, i]
-        p, v, a = _advance(p, v, a, durations[:, i], jerks[:, i])
+        p, v, a = advance(p, v, a, durations[:, i], jerks[:, i])
         starts[:, i + 1] = starts[:, i] + durations[:, i]
     states[0, :, segments], states[1, :, segments], states[2:, :, segments] = p, v, 0.0
     index = (times[None, :, None] >= starts[:, None, 1:]).sum(axis=2)  # (lanes, times)
     at = [np.take_along_axis(state, index, axis=1) for state in states]
     tau = times[None, :] - np.take_along_axis(starts, index, axis=1)
-    positions, velocities, accelerations = _advance(*at[:3], tau, at[3])
+    positions, velocities, accelerations = advance(*at[:3], tau, at[3])
     return positions.T, velocities.T, accelerations.T, (p, v, a)
 
 
@@ -342,15 +342,6 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     return profile, solved
 
 
-def _advance(p, v, a, duration, jerk):
-    """The state ``(p, v, a)`` after ``duration`` at constant ``jerk``, as ruckig integrates."""
-    return (
-        p + duration * (v + duration * (a / 2 + duration * jerk / 6)),
-        v + duration * (a + duration * jerk / 2),
-        a + duration * jerk,
-    )
-
-
 def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Profile:
     """From ``(v0, a0)`` to ``(vf, 0)`` through the acceleration ``sign·a_max`` held: a ramp,
     the hold, a ramp back (durations as the formulas give them, negative where the phase
@@ -369,7 +360,7 @@ def _travel(profile: _Profile, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
     """The distance a velocity profile covers from ``(v0, a0)``."""
     p, v, a = np.zeros(len(v0)), v0, a0
     for d, j in zip(profile.durations.T, profile.jerks.T):
-        p, v, a = _advance(p, v, a, d, j)
+        p, v, a = advance(p, v, a, d, j)
     return p
 
 
