@@ -146,6 +146,12 @@ def potential(trucks: np.ndarray, pallets: np.ndarray, goal: float, reward: Rewa
     return -(way + weight * np.abs(heading))
 
 
+def end_reward(success, clean, left, collided, reward: RewardConfig):
+    """What the step that ends a run adds (bools, or arrays of them for many lanes)."""
+    bonus = reward.success_bonus * success + reward.clean_bonus * clean
+    return bonus - reward.failure_penalty * left - reward.collision_penalty * collided
+
+
 class PalletPickupEnv(gym.Env):
     """Pick up a Euro pallet: a Gymnasium environment over a forkctl vehicle.
 
@@ -243,11 +249,8 @@ class PalletPickupEnv(gym.Env):
         if result.done:
             success = result.outcome is Outcome.SUCCESS
             clean = success and result.contact_area == 0.0
-            reward += config.success_bonus * success + config.clean_bonus * clean
-            if result.outcome is Outcome.OUT_OF_WORKSPACE:
-                reward -= config.failure_penalty
-            elif result.outcome is Outcome.COLLISION:
-                reward -= config.collision_penalty
+            left = result.outcome is Outcome.OUT_OF_WORKSPACE
+            reward += end_reward(success, clean, left, result.outcome is Outcome.COLLISION, config)
             truncated = result.outcome is Outcome.TIMEOUT
             terminated = not truncated
             info.update(
@@ -439,7 +442,7 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         self.render_mode, self.privileged, self.images = render_mode, privileged, images
         self.observation_keys, self.reward_config = observation_keys, reward
         self._goal_x = goal_x(params, pallet, reward)
-        self._max_episode_steps = self.batch._max_steps
+        self._max_episode_steps = self.batch.max_steps
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.single_observation_space = _observation_space(
             resolution, privileged, observation_keys, images
@@ -486,8 +489,7 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         clean = success & (result.contact_area == 0.0)
         left = (result.outcomes == _OUT_CODE) & ended
         collided = (result.outcomes == _COLLISION_CODE) & ended
-        rewards += config.success_bonus * success + config.clean_bonus * clean
-        rewards -= config.failure_penalty * left + config.collision_penalty * collided
+        rewards += end_reward(success, clean, left, collided, config)
         truncated = ended & (result.outcomes == _TIMEOUT_CODE)
         terminated = ended & ~truncated
         self._potentials = potentials

@@ -51,7 +51,6 @@ from forkctl.world.success import (
     AREA_TOLERANCE,
     check_lanes,
     check_placement,
-    check_success,
     relative_poses,
 )
 
@@ -136,6 +135,7 @@ class BatchKinematicSim:
 
     Attributes:
         outcomes: ``(lanes,)`` each lane's outcome code now (``OUTCOMES``).
+        max_steps: the time limit of a run, in control steps.
         steps, contact_steps, clipped_commands: ``(lanes,)`` per-run counters.
     """
 
@@ -193,7 +193,7 @@ class BatchKinematicSim:
         self.shaper = BatchSetpointShaper(params, single.substep, self.lanes, jerk_limited)
         lags = single.drive.lags
         self._lag = (lags._a_speed, lags._b_speed, lags._a_swivel, lags._b_swivel)
-        self._max_steps = single._max_steps
+        self.max_steps = single._max_steps  # the run's time limit in steps
         self._sigmas = np.array(
             [
                 noise_config.slip_sigma,
@@ -212,7 +212,7 @@ class BatchKinematicSim:
         self.clipped_commands = np.zeros(n, dtype=np.int64)
         self.max_contact_area_seen = np.zeros(n)
         self.outcomes = np.full(n, _TIMEOUT, dtype=np.int8)  # no run yet: nothing moves
-        self._noise = np.zeros((n, self._max_steps, 4))
+        self._noise = np.zeros((n, self.max_steps, 4))
         self._reach = (self.footprint.radius + pallet.radius) ** 2
         self.situations: list[Situation | None] = [None] * n
         side = self.camera.resolution if self.camera is not None else 0
@@ -251,7 +251,7 @@ class BatchKinematicSim:
             self.poses[lane] = (float(start.x), float(start.y), float(start.yaw))
             if self.noise:  # the single simulator's draws, four a step, taken all at once
                 rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA11CE]))
-                self._noise[lane] = rng.standard_normal((self._max_steps, 4))
+                self._noise[lane] = rng.standard_normal((self.max_steps, 4))
         self.shaper.reset(index)
         for state in (self.speed, self.swivel, self.twists, self.max_contact_area_seen):
             state[index] = 0.0
@@ -329,17 +329,6 @@ class BatchKinematicSim:
     def time(self) -> np.ndarray:
         return self.steps * self.control_period
 
-    def success_check(self, lane: int):
-        """``KinematicSim.success_check`` of lane ``lane``."""
-        return check_success(
-            Pose2D(*self.poses[lane].tolist()),
-            float(self.speed[lane]),
-            Pose2D(*self.pallets[lane].tolist()),
-            self.params,
-            self.pallet,
-            self.footprint,
-        )
-
     # -- internals -----------------------------------------------------------------------------
     def _judge(self, run: np.ndarray) -> None:
         """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks for the
@@ -365,7 +354,7 @@ class BatchKinematicSim:
         outside = ~((x0 <= x) & (x <= x1) & (y0 <= y) & (y <= y1))
         outcomes[pending[outside]] = _OUT
         pending = pending[~outside]
-        outcomes[pending[self.steps[pending] >= self._max_steps]] = _TIMEOUT
+        outcomes[pending[self.steps[pending] >= self.max_steps]] = _TIMEOUT
 
     def observe(self, lanes: np.ndarray | None = None) -> BatchObservation:
         """Every lane's observation now, drawing the top views of ``lanes`` (all by default;
