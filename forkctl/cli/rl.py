@@ -9,6 +9,7 @@ from forkctl.cli import options
 from forkctl.cli.options import COUNT, POSITIVE, SEED, number
 from forkctl.files import holding
 from forkctl.types import UserError
+from forkctl.world.situations import GRIDS
 
 NONNEGATIVE = number(float, 0.0, 10.0)
 
@@ -41,7 +42,7 @@ def add_rl(commands, name: str, help: str) -> None:
     train.add_argument("--seed", type=SEED, default=0)
     train.add_argument(
         "--situations",
-        choices=["domain", "known", "unknown-position", "unknown-both"],
+        choices=["domain", *GRIDS],
         default="domain",
         help="where the pallets lie in training (default: drawn over the whole domain)",
     )

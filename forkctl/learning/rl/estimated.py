@@ -24,7 +24,6 @@ from forkctl.learning.cnn_lstm.model import (
 from forkctl.learning.rl.policy import PPOPolicy
 from forkctl.types import CONTROL_PERIOD, Observation, UserError
 
-PERIOD = CONTROL_PERIOD
 GAIN = 0.3
 """How far each new reading pulls the odometry-propagated pose (1: the reading alone)."""
 
@@ -48,7 +47,6 @@ class EstimatedPosePPOPolicy(PPOPolicy):
         self.model, _ = load_checkpoint(estimator, "cpu")
         if self.model.pose_head is None:
             raise UserError(f"{estimator}: a CNN-LSTM without a pose head estimates no pose")
-        self.estimator = str(estimator)
 
     def reset(self) -> None:
         super().reset()
@@ -78,9 +76,9 @@ class EstimatedPosePPOPolicy(PPOPolicy):
         along, lateral, heading = self.fused
         moved = np.array(
             [
-                along + forward * math.cos(heading) * PERIOD,
-                lateral + forward * math.sin(heading) * PERIOD,
-                heading + yaw_rate * PERIOD,
+                along + forward * math.cos(heading) * CONTROL_PERIOD,
+                lateral + forward * math.sin(heading) * CONTROL_PERIOD,
+                heading + yaw_rate * CONTROL_PERIOD,
             ]
         )
         self.fused = moved + self.gain * (reading - moved)
