@@ -158,37 +158,41 @@ class BatchSetpointShaper:
 
 
 class _Profile:
-    """Piecewise-constant jerk from a start state: ``(lanes, segments)`` durations and jerks."""
+    """Piecewise-constant jerk from a start state: ``(segments, lanes)`` durations and jerks
+    (segment first, so that every operation runs along the lanes)."""
 
     def __init__(self, position, velocity, acceleration, segments: int) -> None:
         lanes = len(velocity)
         self.start = (position, velocity, acceleration)
-        self.durations = np.zeros((lanes, segments))
-        self.jerks = np.zeros((lanes, segments))
+        self.durations = np.zeros((segments, lanes))
+        self.jerks = np.zeros((segments, lanes))
         self.total = np.full(lanes, np.inf)
 
     def keep(self, valid, columns, jerks, v0=None, a0=None, v_max=None) -> None:
         """Take a candidate where it is valid, keeps within ``±v_max`` (when given) and is
         shorter than what each lane has. ``columns``: its segments' durations, one
-        ``(lanes,)`` array or number each; ``jerks``: one row for every lane or
-        ``(lanes, segments)``. Only the lanes where it is valid are looked at further."""
+        ``(lanes,)`` array or number each; ``jerks``: ``(segments, lanes)``, or
+        ``(segments, 1)`` for every lane alike. Only the lanes where it is valid are looked
+        at further."""
         index = np.flatnonzero(valid)
         if not index.size:
             return
         lanes = len(valid)
         durations = np.stack(
-            [np.maximum(np.broadcast_to(c, (lanes,))[index], 0.0) for c in columns], axis=1
+            [np.maximum(np.broadcast_to(c, (lanes,))[index], 0.0) for c in columns]
         )
-        jerks = jerks[index] if np.ndim(jerks) == 2 else np.broadcast_to(jerks, durations.shape)
+        jerks = (
+            jerks[:, index] if jerks.shape[1] == lanes else np.broadcast_to(jerks, durations.shape)
+        )
         if v_max is not None:
             ok = _within_velocity(v0[index], a0[index], durations, jerks, v_max)
-            index, durations, jerks = index[ok], durations[ok], jerks[ok]
-        total = durations.sum(axis=1)
+            index, durations, jerks = index[ok], durations[:, ok], jerks[:, ok]
+        total = durations.sum(axis=0)
         better = total < self.total[index]
         index = index[better]
         self.total[index] = total[better]
-        self.durations[index] = durations[better]
-        self.jerks[index] = jerks[better]
+        self.durations[:, index] = durations[:, better]
+        self.jerks[:, index] = jerks[:, better]
 
 
 def _sample(profile: _Profile, times: np.ndarray):
@@ -197,22 +201,21 @@ def _sample(profile: _Profile, times: np.ndarray):
     each time falls in, and after the last one at the final velocity; and the final
     state ``(position, velocity, acceleration)``, ``(lanes,)`` each."""
     durations, jerks = profile.durations, profile.jerks
-    lanes, segments = durations.shape
+    segments, lanes = durations.shape
     p, v, a = (np.asarray(x, dtype=float) for x in profile.start)
     # The state at each segment's start, and after the last (held: jerk and acceleration 0).
-    states = np.empty((4, lanes, segments + 1))  # position, velocity, acceleration, jerk
-    starts = np.zeros((lanes, segments + 1))
+    states = np.empty((4, segments + 1, lanes))  # position, velocity, acceleration, jerk
+    starts = np.zeros((segments + 1, lanes))
     for i in range(segments):
-        states[0, :, i], states[1, :, i], states[2, :, i] = p, v, a
-        states[3, :, i] = jerks[:, i]
-        p, v, a = advance(p, v, a, durations[:, i], jerks[:, i])
-        starts[:, i + 1] = starts[:, i] + durations[:, i]
-    states[0, :, segments], states[1, :, segments], states[2:, :, segments] = p, v, 0.0
-    index = (times[None, :, None] >= starts[:, None, 1:]).sum(axis=2)  # (lanes, times)
-    at = [np.take_along_axis(state, index, axis=1) for state in states]
-    tau = times[None, :] - np.take_along_axis(starts, index, axis=1)
+        states[0, i], states[1, i], states[2, i], states[3, i] = p, v, a, jerks[i]
+        p, v, a = advance(p, v, a, durations[i], jerks[i])
+        starts[i + 1] = starts[i] + durations[i]
+    states[0, segments], states[1, segments], states[2:, segments] = p, v, 0.0
+    index = (times[:, None, None] >= starts[None, 1:]).sum(axis=1)  # (times, lanes)
+    at = [np.take_along_axis(state, index, axis=0) for state in states]
+    tau = times[:, None] - np.take_along_axis(starts, index, axis=0)
     positions, velocities, accelerations = advance(*at[:3], tau, at[3])
-    return positions.T, velocities.T, accelerations.T, (p, v, a)
+    return positions, velocities, accelerations, (p, v, a)
 
 
 def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
@@ -224,7 +227,7 @@ def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore"):
         for sign in (1.0, -1.0):
             j = sign * j_max
-            jerks = np.array([j, 0.0, -j])
+            jerks = np.array([[j], [0.0], [-j]])
             # No plateau: the peak acceleration j·T2 is reached at T1 = T2 − a0/j.
             t2 = np.sqrt((vf - v0) / j + a0 * a0 / (2 * j_max * j_max))
             t1 = t2 - a0 / j
@@ -232,7 +235,7 @@ def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
             profile.keep(valid, [t1, 0.0, t2], jerks)
             # A plateau at ±a_max between the ramps.
             held = _held_phase(v0, a0, vf, sign, a_max, j_max)
-            up, hold, down = held.durations.T
+            up, hold, down = held.durations
             valid = (up >= -_TOLERANCE) & (hold >= -_TOLERANCE)
             profile.keep(valid, [up, hold, down], jerks)
     solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE)
@@ -260,8 +263,8 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 4 * (a0**3 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j**3),
                 -w * w / (4 * j**4),
             )
-            jerks = np.array([j, -j, j, 0.0, 0.0, 0.0, 0.0])
-            for t in roots.T:
+            jerks = np.array([[j], [-j], [j], [0.0], [0.0], [0.0], [0.0]])
+            for t in roots:
                 first = (j * t * t - 2 * a0 * t + c) / (2 * j * t)
                 last = (j * t * t - c) / (2 * j * t)
                 peak, trough = (j * t * t + c) / (2 * t), (c - j * t * t) / (2 * t)
@@ -294,8 +297,8 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 + 12 * a0 * a0 * j * v0
                 + 12 * j * j * v0 * v0
             ) / (12 * j**4)
-            jerks = np.array([j, -j, 0.0, j, 0.0, 0.0, 0.0])
-            for u in _quartic_roots(c3, c2, c1, c0).T:
+            jerks = np.array([[j], [-j], [0.0], [j], [0.0], [0.0], [0.0]])
+            for u in _quartic_roots(c3, c2, c1, c0):
                 down = u + (a0 + sign * a_max) / j
                 hold = (
                     2 * j * j * u * u + 4 * a0 * j * u + a0 * a0 + 2 * j * v0 - 2 * a_max**2
@@ -311,8 +314,8 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
             slow_down, down_ok = _velocity_profile(cruise_speed, zeros, zeros, a_max, j_max)
             covered = _travel(speed_up, v0, a0) + _travel(slow_down, cruise_speed, zeros)
             cruise = (distance - covered) / cruise_speed
-            columns = [*speed_up.durations.T, cruise, *slow_down.durations.T]
-            jerks = np.concatenate([speed_up.jerks, zeros[:, None], slow_down.jerks], axis=1)
+            columns = [*speed_up.durations, cruise, *slow_down.durations]
+            jerks = np.concatenate([speed_up.jerks, zeros[None], slow_down.jerks])
             valid = up_ok & down_ok & (cruise >= -_TOLERANCE)
             profile.keep(valid, columns, jerks, v0, a0, v_max)
 
@@ -330,14 +333,14 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
             for branch in (1.0, -1.0):
                 peak = v_max * (-slope + branch * root) / (2 * curvature)
                 up, down, _ = both_held(peak)
-                durations = np.concatenate([up.durations, zeros[:, None], down.durations], axis=1)
-                jerks = np.concatenate([up.jerks, zeros[:, None], down.jerks], axis=1)
-                valid = (durations >= -_TOLERANCE).all(axis=1) & (np.abs(peak) <= v_max)
-                profile.keep(valid, list(durations.T), jerks, v0, a0, v_max)
+                durations = np.concatenate([up.durations, zeros[None], down.durations])
+                jerks = np.concatenate([up.jerks, zeros[None], down.jerks])
+                valid = (durations >= -_TOLERANCE).all(axis=0) & (np.abs(peak) <= v_max)
+                profile.keep(valid, list(durations), jerks, v0, a0, v_max)
     # At rest on the target (to round-off): nothing to do, and no quartic to trust.
     at_rest = (np.abs(distance) < 1e-13) & (np.abs(v0) < 1e-13) & (np.abs(a0) < 1e-12)
     profile.total[at_rest] = 0.0
-    profile.durations[at_rest] = 0.0
+    profile.durations[:, at_rest] = 0.0
     solved = np.isfinite(profile.total) & (np.abs(a0) <= a_max + _TOLERANCE)
     return profile, solved
 
@@ -351,15 +354,15 @@ def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Profile:
     gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
     hold = (vf - v0 - gained) / (sign * a_max)
     phase = _Profile(np.zeros(len(v0)), v0, a0, 3)
-    phase.durations = np.stack([up, hold, np.full(len(v0), a_max / j_max)], axis=1)
-    phase.jerks = np.tile([j, 0.0, -j], (len(v0), 1))
+    phase.durations = np.stack([up, hold, np.full(len(v0), a_max / j_max)])
+    phase.jerks = np.repeat([[j], [0.0], [-j]], len(v0), axis=1)
     return phase
 
 
 def _travel(profile: _Profile, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
     """The distance a velocity profile covers from ``(v0, a0)``."""
     p, v, a = np.zeros(len(v0)), v0, a0
-    for d, j in zip(profile.durations.T, profile.jerks.T):
+    for d, j in zip(profile.durations, profile.jerks):
         p, v, a = advance(p, v, a, d, j)
     return p
 
@@ -370,8 +373,7 @@ def _within_velocity(v0, a0, durations, jerks, v_max) -> np.ndarray:
     v, a = v0.copy(), a0.copy()
     ok = np.abs(v) <= v_max + _TOLERANCE
     with np.errstate(invalid="ignore", divide="ignore"):
-        for i in range(durations.shape[1]):
-            t, j = durations[:, i], jerks[:, i]
+        for t, j in zip(durations, jerks):
             end = a + t * j
             crossing = (a * end < 0) & (j != 0)
             turning = v - a * a / (2 * np.where(j != 0, j, 1.0))
@@ -382,7 +384,7 @@ def _within_velocity(v0, a0, durations, jerks, v_max) -> np.ndarray:
 
 
 def _quartic_roots(c3, c2, c1, c0) -> np.ndarray:
-    """``(lanes, 4)`` real roots of ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN where a root is
+    """``(4, lanes)`` real roots of ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN where a root is
     complex), by Ferrari's method in real arithmetic, each polished by four Newton steps.
 
     With ``x = y − c3/4`` the quartic is ``y⁴ + p·y² + q·y + r``; its resolvent cubic
@@ -403,17 +405,16 @@ def _quartic_roots(c3, c2, c1, c0) -> np.ndarray:
         three_real = 2 * np.sqrt(np.maximum(-P / 3, 0.0)) * np.cos(np.arccos(cosine) / 3)
         m = np.maximum(np.where(discriminant >= 0, one_real, three_real) - p / 3, 0.0)
         w = np.sqrt(2 * m)
-        roots = np.empty((len(c0), 4))
+        roots = np.empty((4, len(c0)))
         for k, sign in enumerate((1.0, -1.0)):
             spread = np.sqrt(-2 * p - 2 * m - sign * q * w / m)
-            roots[:, 2 * k], roots[:, 2 * k + 1] = (sign * w + spread) / 2, (sign * w - spread) / 2
+            roots[2 * k], roots[2 * k + 1] = (sign * w + spread) / 2, (sign * w - spread) / 2
         biquadratic = m < 1e-300
         if biquadratic.any():
             spread = np.sqrt(p * p - 4 * r)
-            halves = np.sqrt(np.stack([(-p + spread) / 2, (-p - spread) / 2], axis=1))
-            roots[biquadratic] = np.concatenate([halves, -halves], axis=1)[biquadratic]
-        roots -= shift[:, None]
-        c3, c2, c1, c0 = (c[:, None] for c in (c3, c2, c1, c0))
+            halves = np.sqrt(np.stack([(-p + spread) / 2, (-p - spread) / 2]))
+            roots[:, biquadratic] = np.concatenate([halves, -halves])[:, biquadratic]
+        roots -= shift
         for _ in range(4):
             value = (((roots + c3) * roots + c2) * roots + c1) * roots + c0
             slope = ((4 * roots + 3 * c3) * roots + 2 * c2) * roots + c1

@@ -206,56 +206,69 @@ def check_placement(
         )
 
 
-def box_areas(quads: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """``(N, B)`` areas of the convex quadrilaterals ``quads`` ``(N, 4, 2)`` (counter-clockwise)
-    inside each axis-aligned rectangle of ``boxes`` ``(B, 4, 2)``, in numpy for many trucks
-    at once; the same areas as shapely's intersections, to round-off.
+def box_areas(xs: np.ndarray, ys: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``(N,)`` areas of N convex quadrilaterals inside N axis-aligned rectangles, pair by
+    pair, in numpy; the same areas as shapely's intersections, to round-off.
 
-    By Green's theorem the area is ½∮(x dy − y dx) over the intersection's boundary, which
-    is the part of each shape's edges inside the other: every edge of either is clipped
-    to the other (Liang–Barsky against its four half-planes) and the clipped pieces'
-    contributions summed."""
-    low, high = boxes.min(axis=1), boxes.max(axis=1)  # (B, 2)
-    n, b = len(quads), len(boxes)
-    # The quads' edges (N, 1, 4) clipped to each box's half-planes (1, B, 1, 4).
-    normals = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
-    offsets = np.stack([-low[:, 0], high[:, 0], -low[:, 1], high[:, 1]], axis=-1)
-    ends = np.roll(quads, -1, axis=1)
-    total = _clipped_sum(quads[:, None], ends[:, None], normals, offsets[None, :, None, :])
-    # Each box's edges (1, B, 4) clipped to each quad's half-planes (N, 1, 1, 4).
-    corners = np.stack(
-        [low, np.stack([high[:, 0], low[:, 1]], -1), high, np.stack([low[:, 0], high[:, 1]], -1)],
-        axis=1,
-    )  # (B, 4, 2), counter-clockwise
-    edge = ends - quads
-    quad_normals = np.stack([edge[..., 1], -edge[..., 0]], axis=-1)  # outward for CCW
-    quad_offsets = (quad_normals * quads).sum(axis=-1)  # (N, 4)
+    ``xs, ys``: ``(4, N)`` the quadrilaterals' corners, counter-clockwise, corner first
+    (so that every operation runs along the N pairs); ``low, high``: ``(2, N)`` the
+    rectangles' corners, ``(x, y)`` first.
+
+    A quadrilateral clear of its box's span has none; one wholly inside has its own
+    (the shoelace formula). For the others, by Green's theorem the area is
+    ½∮(x dy − y dx) over the intersection's boundary, which is the part of each shape's
+    edges inside the other: every edge of either is clipped to the other (Liang–Barsky
+    against its four half-planes) and the clipped pieces' contributions summed."""
+    spans = [(v.min(axis=0), v.max(axis=0)) for v in (xs, ys)]
+    apart = np.zeros(xs.shape[1], dtype=bool)
+    inside = np.ones(xs.shape[1], dtype=bool)
+    for (lowest, highest), lo, hi in zip(spans, low, high):
+        apart |= (highest <= lo) | (lowest >= hi)
+        inside &= (lowest >= lo) & (highest <= hi)
+    x_ends, y_ends = np.roll(xs, -1, axis=0), np.roll(ys, -1, axis=0)
+    area = np.where(inside, 0.5 * (xs * y_ends - x_ends * ys).sum(axis=0), 0.0)
+    cut = np.flatnonzero(~apart & ~inside)
+    if not cut.size:
+        return area
+    xs, ys, x_ends, y_ends = xs[:, cut], ys[:, cut], x_ends[:, cut], y_ends[:, cut]
+    (x0, y0), (x1, y1) = low[:, cut], high[:, cut]
+    # The quads' edges clipped to their boxes' half-planes ``normal · p ≤ offset``.
+    one, zero = np.ones_like(x0), np.zeros_like(x0)
+    box_normals = (np.stack([-one, one, zero, zero]), np.stack([zero, zero, -one, one]))
+    total = _clipped_sum(xs, ys, x_ends, y_ends, box_normals, np.stack([-x0, x1, -y0, y1]))
+    # The boxes' edges clipped to their quads' half-planes (outward normals for CCW).
+    nx, ny = y_ends - ys, xs - x_ends
+    corners_x, corners_y = np.stack([x0, x1, x1, x0]), np.stack([y0, y0, y1, y1])
     total += _clipped_sum(
-        corners[None],
-        np.roll(corners, -1, axis=1)[None],
-        quad_normals[:, None, None],
-        quad_offsets[:, None, None],
+        corners_x,
+        corners_y,
+        np.roll(corners_x, -1, axis=0),
+        np.roll(corners_y, -1, axis=0),
+        (nx, ny),
+        nx * xs + ny * ys,
     )
-    return np.maximum(0.5 * total, 0.0).reshape(n, b)
+    area[cut] = np.maximum(0.5 * total, 0.0)
+    return area
 
 
-def _clipped_sum(starts, ends, normals, offsets) -> np.ndarray:
-    """Σ over segments ``starts → ends`` ``(…, E, 2)`` of ``x dy − y dx`` along the part of
-    each inside every half-plane ``normal · p ≤ offset`` (normals ``(…, H, 2)``, offsets
-    ``(…, H)``, broadcast against the segments' ``(…, E)``)."""
-    d = ends - starts
-    nx, ny = normals[..., 0], normals[..., 1]
-    along = nx * d[..., None, 0] + ny * d[..., None, 1]
-    room = offsets - (nx * starts[..., None, 0] + ny * starts[..., None, 1])
+def _clipped_sum(xs, ys, x_ends, y_ends, normals, offsets) -> np.ndarray:
+    """Σ over the segments ``(xs, ys) → (x_ends, y_ends)`` (``(E, N)`` each) of ``x dy − y dx``
+    along the part of each inside every half-plane ``normal · p ≤ offset`` (``normals``:
+    ``(nx, ny)``, ``(H, N)`` each; ``offsets`` ``(H, N)``), N pairs at once."""
+    dx, dy = (x_ends - xs)[:, None], (y_ends - ys)[:, None]  # (E, 1, N)
+    nx, ny = normals
+    along = nx * dx + ny * dy  # (E, H, N)
+    room = offsets - (nx * xs[:, None] + ny * ys[:, None])
     with np.errstate(divide="ignore", invalid="ignore"):
         t = room / along
-    lower = np.where(along < 0, t, -np.inf).max(axis=-1).clip(0.0, 1.0)
-    upper = np.where(along > 0, t, np.inf).min(axis=-1).clip(0.0, 1.0)
-    outside = ((along == 0) & (room < 0)).any(axis=-1)
+    lower = np.where(along < 0, t, -np.inf).max(axis=1).clip(0.0, 1.0)
+    upper = np.where(along > 0, t, np.inf).min(axis=1).clip(0.0, 1.0)
+    outside = ((along == 0) & (room < 0)).any(axis=1)
     keep = (upper > lower) & ~outside
-    ax, ay = starts[..., 0] + lower * d[..., 0], starts[..., 1] + lower * d[..., 1]
-    bx, by = starts[..., 0] + upper * d[..., 0], starts[..., 1] + upper * d[..., 1]
-    return np.where(keep, ax * by - bx * ay, 0.0).sum(axis=-1)
+    dx, dy = dx[:, 0], dy[:, 0]
+    ax, ay = xs + lower * dx, ys + lower * dy
+    bx, by = xs + upper * dx, ys + upper * dy
+    return np.where(keep, ax * by - bx * ay, 0.0).sum(axis=0)
 
 
 @dataclass(frozen=True)
@@ -281,44 +294,63 @@ def check_lanes(
     pallets' frames, in numpy (``box_areas``): what ``overlaps_pallet``, ``check_contact``
     and ``check_success`` give one truck at a time, to round-off in the areas."""
     n = len(relative)
-    c, s = np.cos(relative[:, 2]), np.sin(relative[:, 2])
-    rotation = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
-    shapes = (footprint.body, footprint.left_tine, footprint.right_tine)
-    parts = np.concatenate(
-        [np.einsum("nij,kj->nki", rotation, p) + relative[:, None, :2] for p in shapes]
-    )
-    # The separating-axis test of ``overlaps_pallet`` on every part, then areas only for
-    # the lanes where a part overlaps the outline.
+    x, y, yaw = relative.T
+    c, s = np.cos(yaw), np.sin(yaw)
+    # Each part's corners in the pallet frame, (4, N) per axis.
+    parts = []
+    for shape in (footprint.body, footprint.left_tine, footprint.right_tine):
+        u, v = shape[:, :1], shape[:, 1:]
+        parts.append((x + c * u - s * v, y + s * u + c * v))
+    # The separating-axis test of ``overlaps_pallet`` on every part (the pallet's corners
+    # in the truck frame against the part's span, the part's against the pallet's), then
+    # areas only for the lanes where a part overlaps the outline.
     hl, hw = pallet.length / 2, pallet.width / 2
-    u = np.array([-hl, -hl, hl, hl])[None] - relative[:, None, 0]
-    v = np.array([-hw, hw, -hw, hw])[None] - relative[:, None, 1]
-    px, py = c[:, None] * u + s[:, None] * v, -s[:, None] * u + c[:, None] * v
+    u = np.array([[-hl], [-hl], [hl], [hl]]) - x
+    v = np.array([[-hw], [hw], [-hw], [hw]]) - y
+    px, py = c * u + s * v, -s * u + c * v
+    (px_min, px_max), (py_min, py_max) = ((w.min(axis=0), w.max(axis=0)) for w in (px, py))
     overlaps = np.zeros(n, dtype=bool)
-    for k, (x0, x1, y0, y1) in enumerate(footprint.part_bounds):  # body, left, right
-        us, vs = parts[k * n : (k + 1) * n, :, 0], parts[k * n : (k + 1) * n, :, 1]
-        apart = (px.max(1) <= x0) | (px.min(1) >= x1) | (py.max(1) <= y0) | (py.min(1) >= y1)
-        apart |= (us.max(1) <= -hl) | (us.min(1) >= hl) | (vs.max(1) <= -hw) | (vs.min(1) >= hw)
+    for (us, vs), (x0, x1, y0, y1) in zip(parts, footprint.part_bounds):
+        apart = (px_max <= x0) | (px_min >= x1) | (py_max <= y0) | (py_min >= y1)
+        apart |= (us.max(axis=0) <= -hl) | (us.min(axis=0) >= hl)
+        apart |= (vs.max(axis=0) <= -hw) | (vs.min(axis=0) >= hw)
         overlaps |= ~apart
     index = np.flatnonzero(overlaps)
     m = len(index)
-    boxes = np.stack([pallet.outline, *pallet.block_strips, *pallet.pockets])
-    chosen = np.concatenate([index + k * n for k in range(3)])
-    areas = box_areas(parts[chosen], boxes).reshape(3, m, len(boxes))  # part, lane, box
-    under = areas[:, :, 0]
-    area = np.zeros(n)
-    area[index] = areas[1:, :, 1:4].sum(axis=(0, 2)) + under[0]
     c, s, relative = c[index], s[index], relative[index]
     correct_face = c > 0.0
+    # The pairs asked about: the body over the outline; each tine over the outline, the
+    # three block strips and the pocket it belongs in (the left one's is the right pocket
+    # when the forks point out through the back face).
+    body, left, right = ((us[:, index], vs[:, index]) for us, vs in parts)
+
+    def bounds(box):  # (2, 2): the box's low and high corner, (x, y) each
+        return np.stack([box.min(axis=0), box.max(axis=0)])
+
+    outline, strips = bounds(pallet.outline), [bounds(strip) for strip in pallet.block_strips]
+    pockets = [bounds(pocket) for pocket in pallet.pockets]
+    pairs = [(body, outline)]
+    for k, tine in enumerate((left, right)):
+        own = np.where(correct_face, pockets[k][..., None], pockets[1 - k][..., None])
+        pairs += [(tine, box) for box in (outline, *strips)]
+        pairs.append((tine, own))
+    xs = np.concatenate([quad[0] for quad, _ in pairs], axis=1)
+    ys = np.concatenate([quad[1] for quad, _ in pairs], axis=1)
+    boxes = np.concatenate(
+        [np.broadcast_to(np.reshape(box, (2, 2, -1)), (2, 2, m)) for _, box in pairs], axis=2
+    )
+    low, high = boxes
+    areas = box_areas(xs, ys, low, high).reshape(len(pairs), m)
+    area = np.zeros(n)
+    area[index] = areas[0] + areas[2:5].sum(axis=0) + areas[7:10].sum(axis=0)
     face = np.where(correct_face, 1.0, -1.0)
     tips = [
         relative[:, 0] + c * params.tine_tip - s * side * params.tine_offset for side in (1, -1)
     ]
     depth = np.minimum(face * tips[0], face * tips[1]) + pallet.length / 2
     in_pockets = np.ones(m, dtype=bool)
-    for k in range(2):  # the left tine in the left pocket (mirrored through the back face)
-        tine = areas[1 + k]
-        pocket = np.where(correct_face, tine[:, 4 + k], tine[:, 5 - k])
-        in_pockets &= (tine[:, 0] > AREA_TOLERANCE) & (tine[:, 0] - pocket <= AREA_TOLERANCE)
+    for over, pocket in ((areas[1], areas[5]), (areas[6], areas[10])):  # each tine, its pocket
+        in_pockets &= (over > AREA_TOLERANCE) & (over - pocket <= AREA_TOLERANCE)
     stopped = np.abs(wheel_speeds[index]) < STOP_SPEED
     success = np.zeros(n, dtype=bool)
     success[index] = correct_face & (depth >= MIN_INSERTION_DEPTH) & in_pockets & stopped
