@@ -3,8 +3,8 @@
 Lane ``i`` of a batch is ``KinematicSim`` with the same situation and seed: the same
 controller layer, the same set-point shaping (``BatchSetpointShaper``, which equals
 ruckig lane by lane), the same actuator lags, the same exact arc, the same noise
-(each lane's generator seeded as the single simulator seeds it, its draws taken for
-the whole run at reset) and the same success, contact, workspace and timeout rules,
+(each lane's generator seeded as the single simulator seeds it, its draws taken
+``NOISE_CHUNK`` steps at a time) and the same success, contact, workspace and timeout rules,
 judged by the same functions. It is a batch of the one truck model, not a second
 physics: ``tests/test_batch.py`` drives lanes and single simulators side by side and
 holds them to 1e-9 m over whole runs.
@@ -54,6 +54,9 @@ from forkctl.world.success import (
     relative_poses,
 )
 
+NOISE_CHUNK = 64
+"""Control steps of noise drawn at a time from each lane's generator (the same stream as
+the single simulator's, which draws four numbers a step)."""
 OUTCOMES: tuple[Outcome, ...] = tuple(Outcome)
 """The outcome codes of a batch: ``OUTCOMES[code]``; code 0 is ``RUNNING``."""
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (
@@ -212,7 +215,9 @@ class BatchKinematicSim:
         self.clipped_commands = np.zeros(n, dtype=np.int64)
         self.max_contact_area_seen = np.zeros(n)
         self.outcomes = np.full(n, _TIMEOUT, dtype=np.int8)  # no run yet: nothing moves
-        self._noise = np.zeros((n, self.max_steps, 4))
+        # Each lane's noise generator and its next NOISE_CHUNK steps' draws.
+        self._noise = np.zeros((n, NOISE_CHUNK, 4))
+        self._generators: list[np.random.Generator | None] = [None] * n
         self._reach = (self.footprint.radius + pallet.radius) ** 2
         self.situations: list[Situation | None] = [None] * n
         side = self.camera.resolution if self.camera is not None else 0
@@ -249,9 +254,10 @@ class BatchKinematicSim:
             self.seeds[lane] = int(seed)
             self.pallets[lane] = situation.pallet_pose.as_array()
             self.poses[lane] = (float(start.x), float(start.y), float(start.yaw))
-            if self.noise:  # the single simulator's draws, four a step, taken all at once
+            if self.noise:  # the single simulator's draws, four a step, taken in chunks
                 rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA11CE]))
-                self._noise[lane] = rng.standard_normal((self.max_steps, 4))
+                self._noise[lane] = rng.standard_normal((NOISE_CHUNK, 4))
+                self._generators[lane] = rng
         self.shaper.reset(index)
         for state in (self.speed, self.swivel, self.twists, self.max_contact_area_seen):
             state[index] = 0.0
@@ -275,7 +281,10 @@ class BatchKinematicSim:
         speed_targets = np.where(running, clipped[:, 0] * p.max_speed, self.shaper.speed)
         swivel_targets = np.where(running, -clipped[:, 1] * p.max_swivel, self.shaper.swivel)
         if self.noise:
-            drawn = self._noise[run, self.steps[run]] * self._sigmas
+            steps = self.steps[run]
+            for lane in run[(steps % NOISE_CHUNK == 0) & (steps > 0)].tolist():
+                self._noise[lane] = self._generators[lane].standard_normal((NOISE_CHUNK, 4))
+            drawn = self._noise[run, steps % NOISE_CHUNK] * self._sigmas
             noise = np.zeros((self.lanes, 4))
             noise[run] = drawn
             slip, swivel_error = noise[:, 0], noise[:, 1]
