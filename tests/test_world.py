@@ -226,3 +226,41 @@ def test_the_lanes_checks_are_the_single_checks_on_random_poses():
         success = check_success(truck, speeds[i], origin, params, pallet, footprint).success
         assert lanes.success[i] == success, i
     assert 100 < lanes.success.sum() < 500 and lanes.overlaps.sum() > n // 2
+
+
+def test_box_areas_are_shapely_areas_for_every_kind_of_pair():
+    """``box_areas`` pair by pair: rectangles clear of their box, wholly inside it, around
+    it and crossing it, each against shapely's intersection area."""
+    import numpy as np
+    import shapely
+
+    from forkctl.world.success import box_areas
+
+    rng = np.random.default_rng(8)
+    n = 600
+    centre = rng.uniform(-1.0, 1.0, (n, 2))
+    half = rng.uniform(0.05, 1.2, (n, 2))
+    angle = rng.uniform(-np.pi, np.pi, n)
+    local = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)  # counter-clockwise
+    c, s = np.cos(angle), np.sin(angle)
+    u, v = local[:, :1] * half[:, 0], local[:, 1:] * half[:, 1]  # (4, n)
+    xs, ys = centre[:, 0] + c * u - s * v, centre[:, 1] + s * u + c * v
+    low = rng.uniform(-1.5, 0.5, (2, n))
+    high = low + rng.uniform(0.1, 1.5, (2, n))
+    small = slice(0, 150)  # little rectangles in big boxes: wholly inside, or crossing an edge
+    xs[:, small], ys[:, small] = 0.1 * xs[:, small], 0.1 * ys[:, small]
+    low[:, small], high[:, small] = low[:, small] - 1.0, high[:, small] + 1.0
+    areas = box_areas(xs, ys, low, high)
+    kinds = {"clear": 0, "inside": 0, "crossing": 0}
+    for i in range(n):
+        quad = shapely.Polygon(np.c_[xs[:, i], ys[:, i]])
+        box = shapely.box(low[0, i], low[1, i], high[0, i], high[1, i])
+        expected = quad.intersection(box).area
+        assert abs(areas[i] - expected) < 1e-13, i
+        if expected == 0.0:
+            kinds["clear"] += 1
+        elif abs(expected - quad.area) < 1e-12:
+            kinds["inside"] += 1
+        else:
+            kinds["crossing"] += 1
+    assert min(kinds.values()) > 10, kinds
