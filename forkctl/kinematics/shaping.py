@@ -39,6 +39,9 @@ lanes)``, so that every operation and every sum runs along the lanes.
 
 from __future__ import annotations
 
+import functools
+from typing import NamedTuple
+
 import numpy as np
 
 from forkctl.kinematics.actuators import SetpointShaper, advance
@@ -179,14 +182,19 @@ class _Profile:
         if not index.size:
             return
         lanes = len(valid)
-        durations = np.stack(
-            [np.maximum(np.broadcast_to(c, (lanes,))[index], 0.0) for c in columns]
-        )
+        durations = np.zeros((len(columns), index.size))
+        for row, column in zip(durations, columns):
+            if np.ndim(column):
+                np.maximum(column[index] if len(column) == lanes else column, 0.0, out=row)
+            elif column:
+                row[:] = max(column, 0.0)
         jerks = (
             jerks[:, index] if jerks.shape[1] == lanes else np.broadcast_to(jerks, durations.shape)
         )
         if v_max is not None:
-            ok = _within_velocity(v0[index], a0[index], durations, jerks, v_max)
+            # A segment of no duration changes nothing: only the others are looked at.
+            moving = [i for i, column in enumerate(columns) if np.ndim(column) or column]
+            ok = _within_velocity(v0[index], a0[index], durations[moving], jerks[moving], v_max)
             index, durations, jerks = index[ok], durations[:, ok], jerks[:, ok]
         total = durations.sum(axis=0)
         better = total < self.total[index]
@@ -251,21 +259,23 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     distance = pf - p0
     zeros = np.zeros(lanes)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for sign in (1.0, -1.0):
+        # The four quartics (two kinds, both signs of the first jerk), solved in one call.
+        quartics = [_quartics(sign * j_max, sign, v0, a0, distance, a_max) for sign in (1.0, -1.0)]
+        coefficients = [np.concatenate(c) for c in zip(*(q for pair in quartics for q in pair))]
+        roots = np.split(_quartic_roots(*coefficients), 4, axis=1)
+        # The changes of velocity to the cruise at +v_max and at −v_max, in one call.
+        cruise_speeds = np.repeat([v_max, -v_max], lanes)
+        speed_ups, ups_ok = _velocity_profile(
+            np.tile(v0, 2), np.tile(a0, 2), cruise_speeds, a_max, j_max
+        )
+        for k, sign in enumerate((1.0, -1.0)):
             j = sign * j_max
             # Jerk j for T0, −j for t, j for T6, no limit reached. The end conditions leave
             # T0 = (j·t² − 2·a0·t + c) / (2·j·t) and T6 = (j·t² − c) / (2·j·t), c = a0²/2j − v0,
             # and the distance a quartic in t.
-            w = 2 * j * v0 - a0 * a0
             c = a0 * a0 / (2 * j) - v0
-            roots = _quartic_roots(
-                zeros,
-                2 * w / j**2,
-                4 * (a0**3 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j**3),
-                -w * w / (4 * j**4),
-            )
             jerks = np.array([[j], [-j], [j], [0.0], [0.0], [0.0], [0.0]])
-            for t in roots:
+            for t in roots[2 * k]:
                 first = (j * t * t - 2 * a0 * t + c) / (2 * j * t)
                 last = (j * t * t - c) / (2 * j * t)
                 peak, trough = (j * t * t + c) / (2 * t), (c - j * t * t) / (2 * t)
@@ -275,31 +285,8 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 )
                 profile.keep(valid, [first, t, last, 0, 0, 0, 0], jerks, v0, a0, v_max)
             # Jerk j for u, −j down to −sign·a_max, held for T5, j back to zero in a_max/j_max.
-            c3 = 2 * (sign * a_max + 2 * a0) / j
-            c2 = (a_max**2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j**2
-            c1 = (
-                2
-                * (
-                    a_max**2 * a0
-                    + 2 * a_max * a0 * a0 * sign
-                    + 2 * a_max * j * sign * v0
-                    + a0**3
-                    + 2 * a0 * j * v0
-                )
-                / j**3
-            )
-            c0 = (
-                6 * a_max**2 * a0 * a0
-                + 12 * a_max**2 * j * v0
-                + 8 * a_max * a0**3 * sign
-                + 24 * a_max * a0 * j * sign * v0
-                - 24 * a_max * j * j * sign * distance
-                + 3 * a0**4
-                + 12 * a0 * a0 * j * v0
-                + 12 * j * j * v0 * v0
-            ) / (12 * j**4)
             jerks = np.array([[j], [-j], [0.0], [j], [0.0], [0.0], [0.0]])
-            for u in _quartic_roots(c3, c2, c1, c0):
+            for u in roots[2 * k + 1]:
                 down = u + (a0 + sign * a_max) / j
                 hold = (
                     2 * j * j * u * u + 4 * a0 * j * u + a0 * a0 + 2 * j * v0 - 2 * a_max**2
@@ -310,32 +297,46 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
                 profile.keep(valid, columns, jerks, v0, a0, v_max)
             # At the velocity limit on the way: to ±v_max and back to rest, each a change of
             # velocity as the drive's, with a cruise between them for the rest of the way.
-            cruise_speed = np.full(lanes, sign * v_max)
-            speed_up, up_ok = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
-            slow_down, down_ok = _velocity_profile(cruise_speed, zeros, zeros, a_max, j_max)
-            covered = _travel(speed_up, v0, a0) + _travel(slow_down, cruise_speed, zeros)
+            # The way back to rest from the cruise is every lane's (one lane's, broadcast).
+            mine = slice(k * lanes, (k + 1) * lanes)
+            cruise_speed = cruise_speeds[mine]
+            up_durations, up_jerks, up_ok = (
+                speed_ups.durations[:, mine],
+                speed_ups.jerks[:, mine],
+                ups_ok[mine],
+            )
+            slow_down, down_ok, braked = _braking(sign * v_max, a_max, j_max)
+            covered = _travel(_Phase(up_durations, up_jerks), v0, a0) + braked
             cruise = (distance - covered) / cruise_speed
-            columns = [*speed_up.durations, cruise, *slow_down.durations]
-            jerks = np.concatenate([speed_up.jerks, zeros[None], slow_down.jerks])
+            columns = [*up_durations, cruise, *slow_down.durations]
+            jerks = np.concatenate(
+                [up_jerks, zeros[None], np.broadcast_to(slow_down.jerks, (3, lanes))]
+            )
             valid = up_ok & down_ok & (cruise >= -_TOLERANCE)
             profile.keep(valid, columns, jerks, v0, a0, v_max)
 
             # The acceleration limit held both ways, the peak velocity v below the limit:
-            # the distance is a quadratic in v, known from three of its values.
-            def both_held(peak, sign=sign):
+            # the distance is a quadratic in v, known from three of its values (where the
+            # way down from v is every lane's).
+            def both_held(v0, a0, peak, sign=sign):
                 up = _held_phase(v0, a0, peak, sign, a_max, j_max)
-                down = _held_phase(peak, zeros, zeros, -sign, a_max, j_max)
-                return up, down, _travel(up, v0, a0) + _travel(down, peak, zeros)
+                rest = np.zeros(len(peak))
+                down = _held_phase(peak, rest, rest, -sign, a_max, j_max)
+                return up, down, _travel(up, v0, a0) + _travel(down, peak, rest)
 
-            at = [both_held(np.full(lanes, x * v_max))[2] for x in (-1.0, 0.0, 1.0)]
+            # At the peaks −v_max, 0 and v_max, for all lanes in one call.
+            peaks = np.repeat(np.array([-1.0, 0.0, 1.0]) * v_max, lanes)
+            three = (np.tile(v0, 3), np.tile(a0, 3))
+            at = np.split(both_held(*three, peaks)[2], 3)
             curvature, slope = (at[0] + at[2]) / 2 - at[1], (at[2] - at[0]) / 2
             offset = at[1] - distance
             root = np.sqrt(slope * slope - 4 * curvature * offset)
+            every = (7, lanes)
             for branch in (1.0, -1.0):
                 peak = v_max * (-slope + branch * root) / (2 * curvature)
-                up, down, _ = both_held(peak)
+                up, down, _ = both_held(v0, a0, peak)
                 durations = np.concatenate([up.durations, zeros[None], down.durations])
-                jerks = np.concatenate([up.jerks, zeros[None], down.jerks])
+                jerks = np.broadcast_to(np.concatenate([up.jerks, [[0.0]], down.jerks]), every)
                 valid = (durations >= -_TOLERANCE).all(axis=0) & (np.abs(peak) <= v_max)
                 profile.keep(valid, list(durations), jerks, v0, a0, v_max)
     # At rest on the target (to round-off): nothing to do, and no quartic to trust.
@@ -346,7 +347,66 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     return profile, solved
 
 
-def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Profile:
+def _quartics(j, sign, v0, a0, distance, a_max):
+    """The coefficients ``(c3, c2, c1, c0)`` of the two quartics of ``_position_profile``
+    for the first jerk ``j = sign·j_max``: in the duration ``t`` of the −j ramp (no limit
+    reached), and in the duration ``u`` of the first ramp (the acceleration limit held on
+    the way down)."""
+    w = 2 * j * v0 - a0 * a0
+    unlimited = (
+        np.zeros(len(v0)),
+        2 * w / j**2,
+        4 * (a0**3 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j**3),
+        -w * w / (4 * j**4),
+    )
+    c3 = 2 * (sign * a_max + 2 * a0) / j
+    c2 = (a_max**2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j**2
+    c1 = (
+        2
+        * (
+            a_max**2 * a0
+            + 2 * a_max * a0 * a0 * sign
+            + 2 * a_max * j * sign * v0
+            + a0**3
+            + 2 * a0 * j * v0
+        )
+        / j**3
+    )
+    c0 = (
+        6 * a_max**2 * a0 * a0
+        + 12 * a_max**2 * j * v0
+        + 8 * a_max * a0**3 * sign
+        + 24 * a_max * a0 * j * sign * v0
+        - 24 * a_max * j * j * sign * distance
+        + 3 * a0**4
+        + 12 * a0 * a0 * j * v0
+        + 12 * j * j * v0 * v0
+    ) / (12 * j**4)
+    return unlimited, (c3, c2, c1, c0)
+
+
+@functools.lru_cache(maxsize=16)
+def _braking(cruise_speed: float, a_max: float, j_max: float):
+    """The change of velocity from ``cruise_speed`` to rest (the same for every lane, as one
+    lane), whether it solved, and the distance it covers; computed once for each speed and
+    limits, never written to."""
+    speed, rest = np.full(1, cruise_speed), np.zeros(1)
+    profile, solved = _velocity_profile(speed, rest, rest, a_max, j_max)
+    braked = _travel(profile, speed, rest)
+    for shared in (profile.durations, profile.jerks, solved, braked):
+        shared.flags.writeable = False
+    return profile, solved, braked
+
+
+class _Phase(NamedTuple):
+    """A change of velocity through a held acceleration: ``(3, lanes)`` durations and the
+    ``(3, 1)`` jerks of every lane."""
+
+    durations: np.ndarray
+    jerks: np.ndarray
+
+
+def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Phase:
     """From ``(v0, a0)`` to ``(vf, 0)`` through the acceleration ``sign·a_max`` held: a ramp,
     the hold, a ramp back (durations as the formulas give them, negative where the phase
     does not exist)."""
@@ -354,13 +414,11 @@ def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Profile:
     up = (sign * a_max - a0) / j
     gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
     hold = (vf - v0 - gained) / (sign * a_max)
-    phase = _Profile(np.zeros(len(v0)), v0, a0, 3)
-    phase.durations = np.stack([up, hold, np.full(len(v0), a_max / j_max)])
-    phase.jerks = np.repeat([[j], [0.0], [-j]], len(v0), axis=1)
-    return phase
+    durations = np.stack([up, hold, np.full(len(hold), a_max / j_max)])
+    return _Phase(durations, np.array([[j], [0.0], [-j]]))
 
 
-def _travel(profile: _Profile, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
+def _travel(profile: _Profile | _Phase, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
     """The distance a velocity profile covers from ``(v0, a0)``."""
     p, v, a = np.zeros(len(v0)), v0, a0
     for d, j in zip(profile.durations, profile.jerks):
