@@ -253,92 +253,91 @@ def _velocity_profile(v0, a0, vf, a_max, j_max) -> tuple[_Profile, np.ndarray]:
 
 def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np.ndarray]:
     """The time-optimal jerk-limited motion from ``(p0, v0, a0)`` to rest at ``pf``, where
-    it is one of two kinds (module docstring). Also which lanes it solved."""
+    it is one of two kinds (module docstring). Also which lanes it solved.
+
+    Both signs of the first jerk are solved at once, each lane twice (first ``+j_max``,
+    then ``−j_max``); the shorter wins, the first on a tie, as if one after the other."""
     lanes = len(p0)
-    profile = _Profile(p0, v0, a0, 7)
-    distance = pf - p0
-    zeros = np.zeros(lanes)
+    signs = (1.0, -1.0)
+
+    def per_sign(value):  # (2·lanes,): value(sign) for the first lanes, then the others
+        return np.repeat([value(sign) for sign in signs], lanes)
+
+    sign, j = per_sign(lambda s: s), per_sign(lambda s: s * j_max)
+    powers = [per_sign(lambda s, k=k: (s * j_max) ** k) for k in (2, 3, 4)]
+    v0, a0, distance = np.tile(v0, 2), np.tile(a0, 2), np.tile(pf - p0, 2)
+    zeros = np.zeros(2 * lanes)
+    both = _Profile(None, v0, a0, 7)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        # The four quartics (two kinds, both signs of the first jerk), solved in one call.
-        quartics = [_quartics(sign * j_max, sign, v0, a0, distance, a_max) for sign in (1.0, -1.0)]
-        coefficients = [np.concatenate(c) for c in zip(*(q for pair in quartics for q in pair))]
-        roots = np.split(_quartic_roots(*coefficients), 4, axis=1)
-        # The changes of velocity to the cruise at +v_max and at −v_max, in one call.
-        cruise_speeds = np.repeat([v_max, -v_max], lanes)
-        speed_ups, ups_ok = _velocity_profile(
-            np.tile(v0, 2), np.tile(a0, 2), cruise_speeds, a_max, j_max
+        # The two quartics (two kinds of profile), solved in one call.
+        quartics = _quartics(j, sign, powers, v0, a0, distance, a_max)
+        roots = np.split(_quartic_roots(*map(np.concatenate, zip(*quartics))), 2, axis=1)
+        # Jerk j for T0, −j for t, j for T6, no limit reached. The end conditions leave
+        # T0 = (j·t² − 2·a0·t + c) / (2·j·t) and T6 = (j·t² − c) / (2·j·t), c = a0²/2j − v0,
+        # and the distance a quartic in t.
+        c = a0 * a0 / (2 * j) - v0
+        jerks = np.stack([j, -j, j, zeros, zeros, zeros, zeros])
+        for t in roots[0]:
+            first = (j * t * t - 2 * a0 * t + c) / (2 * j * t)
+            last = (j * t * t - c) / (2 * j * t)
+            peak, trough = (j * t * t + c) / (2 * t), (c - j * t * t) / (2 * t)
+            valid = (t > 0) & (first >= -_TOLERANCE) & (last >= -_TOLERANCE)
+            valid &= (np.abs(peak) <= a_max + _TOLERANCE) & (np.abs(trough) <= a_max + _TOLERANCE)
+            both.keep(valid, [first, t, last, 0, 0, 0, 0], jerks, v0, a0, v_max)
+        # Jerk j for u, −j down to −sign·a_max, held for T5, j back to zero in a_max/j_max.
+        jerks = np.stack([j, -j, zeros, j, zeros, zeros, zeros])
+        for u in roots[1]:
+            down = u + (a0 + sign * a_max) / j
+            hold = (2 * j * j * u * u + 4 * a0 * j * u + a0 * a0 + 2 * j * v0 - 2 * a_max**2) / (
+                2 * a_max * j * sign
+            )
+            valid = (u >= -_TOLERANCE) & (down >= -_TOLERANCE) & (hold >= -_TOLERANCE)
+            valid &= np.abs(a0 + j * u) <= a_max + _TOLERANCE
+            both.keep(valid, [u, down, hold, a_max / j_max, 0, 0, 0], jerks, v0, a0, v_max)
+        # At the velocity limit on the way: to ±v_max and back to rest, each a change of
+        # velocity as the drive's, with a cruise between them for the rest of the way.
+        # The way back to rest from the cruise is every lane's (one lane's, repeated).
+        cruise_speed = sign * v_max
+        speed_up, up_ok = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
+        down_durations, down_jerks, down_ok, braked = (
+            np.repeat(np.hstack(parts), lanes, axis=-1)
+            for parts in zip(*(_braking(s * v_max, a_max, j_max) for s in signs))
         )
-        for k, sign in enumerate((1.0, -1.0)):
-            j = sign * j_max
-            # Jerk j for T0, −j for t, j for T6, no limit reached. The end conditions leave
-            # T0 = (j·t² − 2·a0·t + c) / (2·j·t) and T6 = (j·t² − c) / (2·j·t), c = a0²/2j − v0,
-            # and the distance a quartic in t.
-            c = a0 * a0 / (2 * j) - v0
-            jerks = np.array([[j], [-j], [j], [0.0], [0.0], [0.0], [0.0]])
-            for t in roots[2 * k]:
-                first = (j * t * t - 2 * a0 * t + c) / (2 * j * t)
-                last = (j * t * t - c) / (2 * j * t)
-                peak, trough = (j * t * t + c) / (2 * t), (c - j * t * t) / (2 * t)
-                valid = (t > 0) & (first >= -_TOLERANCE) & (last >= -_TOLERANCE)
-                valid &= (np.abs(peak) <= a_max + _TOLERANCE) & (
-                    np.abs(trough) <= a_max + _TOLERANCE
-                )
-                profile.keep(valid, [first, t, last, 0, 0, 0, 0], jerks, v0, a0, v_max)
-            # Jerk j for u, −j down to −sign·a_max, held for T5, j back to zero in a_max/j_max.
-            jerks = np.array([[j], [-j], [0.0], [j], [0.0], [0.0], [0.0]])
-            for u in roots[2 * k + 1]:
-                down = u + (a0 + sign * a_max) / j
-                hold = (
-                    2 * j * j * u * u + 4 * a0 * j * u + a0 * a0 + 2 * j * v0 - 2 * a_max**2
-                ) / (2 * a_max * j * sign)
-                valid = (u >= -_TOLERANCE) & (down >= -_TOLERANCE) & (hold >= -_TOLERANCE)
-                valid &= np.abs(a0 + j * u) <= a_max + _TOLERANCE
-                columns = [u, down, hold, a_max / j_max, 0, 0, 0]
-                profile.keep(valid, columns, jerks, v0, a0, v_max)
-            # At the velocity limit on the way: to ±v_max and back to rest, each a change of
-            # velocity as the drive's, with a cruise between them for the rest of the way.
-            # The way back to rest from the cruise is every lane's (one lane's, broadcast).
-            mine = slice(k * lanes, (k + 1) * lanes)
-            cruise_speed = cruise_speeds[mine]
-            up_durations, up_jerks, up_ok = (
-                speed_ups.durations[:, mine],
-                speed_ups.jerks[:, mine],
-                ups_ok[mine],
-            )
-            slow_down, down_ok, braked = _braking(sign * v_max, a_max, j_max)
-            covered = _travel(_Phase(up_durations, up_jerks), v0, a0) + braked
-            cruise = (distance - covered) / cruise_speed
-            columns = [*up_durations, cruise, *slow_down.durations]
-            jerks = np.concatenate(
-                [up_jerks, zeros[None], np.broadcast_to(slow_down.jerks, (3, lanes))]
-            )
-            valid = up_ok & down_ok & (cruise >= -_TOLERANCE)
-            profile.keep(valid, columns, jerks, v0, a0, v_max)
+        covered = _travel(speed_up, v0, a0) + braked
+        cruise = (distance - covered) / cruise_speed
+        columns = [*speed_up.durations, cruise, *down_durations]
+        jerks = np.concatenate([speed_up.jerks, zeros[None], down_jerks])
+        both.keep(up_ok & down_ok & (cruise >= -_TOLERANCE), columns, jerks, v0, a0, v_max)
 
-            # The acceleration limit held both ways, the peak velocity v below the limit:
-            # the distance is a quadratic in v, known from three of its values (where the
-            # way down from v is every lane's).
-            def both_held(v0, a0, peak, sign=sign):
-                up = _held_phase(v0, a0, peak, sign, a_max, j_max)
-                rest = np.zeros(len(peak))
-                down = _held_phase(peak, rest, rest, -sign, a_max, j_max)
-                return up, down, _travel(up, v0, a0) + _travel(down, peak, rest)
+        # The acceleration limit held both ways, the peak velocity v below the limit:
+        # the distance is a quadratic in v, known from three of its values.
+        def both_held(v0, a0, peak, sign):
+            up = _held_phase(v0, a0, peak, sign, a_max, j_max)
+            rest = np.zeros(len(peak))
+            down = _held_phase(peak, rest, rest, -sign, a_max, j_max)
+            return up, down, _travel(up, v0, a0) + _travel(down, peak, rest)
 
-            # At the peaks −v_max, 0 and v_max, for all lanes in one call.
-            peaks = np.repeat(np.array([-1.0, 0.0, 1.0]) * v_max, lanes)
-            three = (np.tile(v0, 3), np.tile(a0, 3))
-            at = np.split(both_held(*three, peaks)[2], 3)
-            curvature, slope = (at[0] + at[2]) / 2 - at[1], (at[2] - at[0]) / 2
-            offset = at[1] - distance
-            root = np.sqrt(slope * slope - 4 * curvature * offset)
-            every = (7, lanes)
-            for branch in (1.0, -1.0):
-                peak = v_max * (-slope + branch * root) / (2 * curvature)
-                up, down, _ = both_held(v0, a0, peak)
-                durations = np.concatenate([up.durations, zeros[None], down.durations])
-                jerks = np.broadcast_to(np.concatenate([up.jerks, [[0.0]], down.jerks]), every)
-                valid = (durations >= -_TOLERANCE).all(axis=0) & (np.abs(peak) <= v_max)
-                profile.keep(valid, list(durations), jerks, v0, a0, v_max)
+        # At the peaks −v_max, 0 and v_max, for all lanes in one call.
+        peaks = np.repeat(np.array([-1.0, 0.0, 1.0]) * v_max, 2 * lanes)
+        at = np.split(both_held(np.tile(v0, 3), np.tile(a0, 3), peaks, np.tile(sign, 3))[2], 3)
+        curvature, slope = (at[0] + at[2]) / 2 - at[1], (at[2] - at[0]) / 2
+        offset = at[1] - distance
+        root = np.sqrt(slope * slope - 4 * curvature * offset)
+        for branch in (1.0, -1.0):
+            peak = v_max * (-slope + branch * root) / (2 * curvature)
+            up, down, _ = both_held(v0, a0, peak, sign)
+            durations = np.concatenate([up.durations, zeros[None], down.durations])
+            jerks = np.concatenate([up.jerks, zeros[None], down.jerks])
+            valid = (durations >= -_TOLERANCE).all(axis=0) & (np.abs(peak) <= v_max)
+            both.keep(valid, list(durations), jerks, v0, a0, v_max)
+    # Each lane's shorter of its two solutions, the first sign's on a tie.
+    first, second = slice(None, lanes), slice(lanes, None)
+    shorter = both.total[second] < both.total[first]
+    profile = _Profile(p0, v0[first], a0[first], 7)
+    profile.total = np.where(shorter, both.total[second], both.total[first])
+    profile.durations = np.where(shorter, both.durations[:, second], both.durations[:, first])
+    profile.jerks = np.where(shorter, both.jerks[:, second], both.jerks[:, first])
+    v0, a0, distance = v0[first], a0[first], distance[first]
     # At rest on the target (to round-off): nothing to do, and no quartic to trust.
     at_rest = (np.abs(distance) < 1e-13) & (np.abs(v0) < 1e-13) & (np.abs(a0) < 1e-12)
     profile.total[at_rest] = 0.0
@@ -347,20 +346,21 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     return profile, solved
 
 
-def _quartics(j, sign, v0, a0, distance, a_max):
+def _quartics(j, sign, powers, v0, a0, distance, a_max):
     """The coefficients ``(c3, c2, c1, c0)`` of the two quartics of ``_position_profile``
-    for the first jerk ``j = sign·j_max``: in the duration ``t`` of the −j ramp (no limit
-    reached), and in the duration ``u`` of the first ramp (the acceleration limit held on
-    the way down)."""
+    for the first jerk ``j = sign·j_max`` (``powers``: j², j³, j⁴): in the duration ``t`` of
+    the −j ramp (no limit reached), and in the duration ``u`` of the first ramp (the
+    acceleration limit held on the way down)."""
+    j2, j3, j4 = powers
     w = 2 * j * v0 - a0 * a0
     unlimited = (
         np.zeros(len(v0)),
-        2 * w / j**2,
-        4 * (a0**3 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j**3),
-        -w * w / (4 * j**4),
+        2 * w / j2,
+        4 * (a0**3 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j3),
+        -w * w / (4 * j4),
     )
     c3 = 2 * (sign * a_max + 2 * a0) / j
-    c2 = (a_max**2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j**2
+    c2 = (a_max**2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j2
     c1 = (
         2
         * (
@@ -370,7 +370,7 @@ def _quartics(j, sign, v0, a0, distance, a_max):
             + a0**3
             + 2 * a0 * j * v0
         )
-        / j**3
+        / j3
     )
     c0 = (
         6 * a_max**2 * a0 * a0
@@ -381,21 +381,21 @@ def _quartics(j, sign, v0, a0, distance, a_max):
         + 3 * a0**4
         + 12 * a0 * a0 * j * v0
         + 12 * j * j * v0 * v0
-    ) / (12 * j**4)
+    ) / (12 * j4)
     return unlimited, (c3, c2, c1, c0)
 
 
 @functools.lru_cache(maxsize=16)
 def _braking(cruise_speed: float, a_max: float, j_max: float):
-    """The change of velocity from ``cruise_speed`` to rest (the same for every lane, as one
-    lane), whether it solved, and the distance it covers; computed once for each speed and
-    limits, never written to."""
+    """The change of velocity from ``cruise_speed`` to rest, the same for every lane, as one
+    lane: its ``(3, 1)`` durations and jerks, whether it solved and the distance it covers
+    (``(1,)`` each); computed once for each speed and limits, never written to."""
     speed, rest = np.full(1, cruise_speed), np.zeros(1)
     profile, solved = _velocity_profile(speed, rest, rest, a_max, j_max)
-    braked = _travel(profile, speed, rest)
-    for shared in (profile.durations, profile.jerks, solved, braked):
-        shared.flags.writeable = False
-    return profile, solved, braked
+    parts = (profile.durations, profile.jerks, solved, _travel(profile, speed, rest))
+    for part in parts:
+        part.flags.writeable = False
+    return parts
 
 
 class _Phase(NamedTuple):
@@ -415,7 +415,7 @@ def _held_phase(v0, a0, vf, sign, a_max, j_max) -> _Phase:
     gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
     hold = (vf - v0 - gained) / (sign * a_max)
     durations = np.stack([up, hold, np.full(len(hold), a_max / j_max)])
-    return _Phase(durations, np.array([[j], [0.0], [-j]]))
+    return _Phase(durations, np.reshape(np.stack(np.broadcast_arrays(j, 0.0, -j)), (3, -1)))
 
 
 def _travel(profile: _Profile | _Phase, v0: np.ndarray, a0: np.ndarray) -> np.ndarray:
