@@ -99,3 +99,31 @@ def test_commands_that_drive_no_network_import_no_network_library(argv):
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     code, loaded = json.loads(done.stdout.strip().splitlines()[-1])
     assert code == 0 and loaded == []
+
+
+def _options(parser, argv):
+    """The option strings of the (sub)command ``argv`` runs."""
+    while parser._subparsers is not None:
+        choices = parser._subparsers._group_actions[0].choices
+        if not argv or argv[0] not in choices:
+            break
+        parser, argv = choices[argv[0]], argv[1:]
+    return {option for action in parser._actions for option in action.option_strings}
+
+
+def test_every_rebuild_step_is_quiet_when_asked_and_reruns_over_its_own_output(tmp_path):
+    """With the bars off every step whose command has them runs with ``--no-progress``,
+    and every step whose command refuses its own earlier output without ``--force`` gets
+    it (``dagger`` is started afresh instead), so that a second rebuild into the same
+    work folder runs."""
+    from forkctl.zoo.rebuild import command, command_line
+
+    parser = build_parser()
+    for step in REBUILD:
+        argv = step_argv(step, tmp_path, small=False)
+        options = _options(parser, argv)
+        quiet = command_line(argv, progress=False)
+        assert ("--no-progress" in quiet) == ("--no-progress" in options), step.name
+        assert "--no-progress" not in command_line(argv, progress=True), step.name
+        if "--force" in options and command(argv) != "dagger":
+            assert quiet[-1] == "--force", step.name

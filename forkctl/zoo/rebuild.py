@@ -21,10 +21,24 @@ from pathlib import Path
 from forkctl.files import atomic_write, replacing, sha256
 from forkctl.zoo import OUTPUTS, PRODUCED_BY, REBUILD, ZOO_DIR, dataset_checksum, step_argv
 
-QUIET = ("demos", "train", "dagger", "learn-online")
+QUIET = ("demos", "train", "dagger", "learn-online", "rl train")
 """The commands whose progress bars ``progress=False`` turns off."""
-RERUN = ("train", "export-onnx", "learn-online")
-"""The commands that overwrite their own earlier output in the work folder (``--force``)."""
+RERUN = ("train", "export-onnx", "learn-online", "rl train")
+"""The commands that overwrite their own earlier output in the work folder (``--force``);
+``dagger`` instead starts afresh (its rounds' datasets would grow on a rerun)."""
+
+
+def command(argv: Sequence[str]) -> str:
+    """The command a step's argv runs: its first word, or the first two for ``rl``."""
+    return " ".join(argv[:2]) if argv[0] == "rl" else argv[0]
+
+
+def command_line(argv: Sequence[str], progress: bool = True) -> list[str]:
+    """What a step runs: its argv, with ``--no-progress`` where the bars are off and
+    ``--force`` where the command overwrites its own earlier output."""
+    name = command(argv)
+    extra = ["--no-progress"] if not progress and name in QUIET else []
+    return [*argv, *extra, *(["--force"] if name in RERUN else [])]
 
 
 class RebuildError(RuntimeError):
@@ -91,8 +105,7 @@ def rebuild(
         start = time.perf_counter()
         if argv[0] == "dagger":  # its rounds' datasets would grow on a rerun: start afresh
             shutil.rmtree(argv[argv.index("--out") + 1], ignore_errors=True)
-        extra = ["--no-progress"] if not progress and argv[0] in QUIET else []
-        rc = run([*argv, *extra, *(["--force"] if argv[0] in RERUN else [])])
+        rc = run(command_line(argv, progress))
         entry = {
             "argv": argv,
             "command": "forkctl " + shlex.join(step_argv(step, "WORK", small=small)),
