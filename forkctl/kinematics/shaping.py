@@ -30,11 +30,13 @@ would part there. On that brink, where the motion cruises at the limit, ``Setpoi
 itself takes the cruise's closed form, which is continuous there, and the two agree.
 
 ``python benchmarks/shaping.py`` (4,096 lanes on the targets of the MPC experts' runs,
-staggered so that many lanes start a run mid-way): 11.6 ms a period, 353,000
-lane-periods/s on one core against 155,000 for ruckig one lane at a time (2.3×); 0.65 %
+staggered so that many lanes start a run mid-way): 10.0 ms a period, 408,000
+lane-periods/s on one core against 165,000 for ruckig one lane at a time (2.5×); 0.65 %
 of the lane-periods went to ruckig. Most of a call is the four quartics and the
 sampling at the internal steps. The profiles are held segment first, ``(segments,
-lanes)``, so that every operation and every sum runs along the lanes.
+lanes)``, so that every operation and every sum runs along the lanes, and a call is a
+fixed number of numpy operations (both signs of the first jerk in one pass, the four
+quartics in one call), so that small batches pay little for the calls.
 """
 
 from __future__ import annotations
