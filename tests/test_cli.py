@@ -101,7 +101,7 @@ def test_commands_that_drive_no_network_import_no_network_library(argv):
     assert code == 0 and loaded == []
 
 
-def _options(parser, argv):
+def _command_options(parser, argv):
     """The option strings of the (sub)command ``argv`` runs."""
     while parser._subparsers is not None:
         choices = parser._subparsers._group_actions[0].choices
@@ -121,7 +121,7 @@ def test_every_rebuild_step_is_quiet_when_asked_and_reruns_over_its_own_output(t
     parser = build_parser()
     for step in REBUILD:
         argv = step_argv(step, tmp_path, small=False)
-        options = _options(parser, argv)
+        options = _command_options(parser, argv)
         quiet = command_line(argv, progress=False)
         assert ("--no-progress" in quiet) == ("--no-progress" in options), step.name
         assert "--no-progress" not in command_line(argv, progress=True), step.name
