@@ -9,7 +9,9 @@ whose run has ended holds its last targets. ``BatchSetpointShaper`` shapes all l
 per control period; ``SetpointShaper`` (ruckig) shapes each lane in turn, on a subset
 of the lanes (its cost is the same for every lane). Both run interleaved, period by
 period, in this process; the figures are medians over the periods. The largest
-difference between the two over the subset is printed too.
+difference between the two over the subset is printed too, and the time of ruckig's
+own calculation alone (its C++ through its binding, without the sampling), repeated on
+the inputs the single shapers set.
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ def main() -> None:
     params = ForkliftParams()
     batch = BatchSetpointShaper(params, DT, LANES)
     singles = [SetpointShaper(params, DT) for _ in range(SUBSET)]
-    batch_times, single_times, worst = [], [], 0.0
+    batch_times, single_times, calculate_times, worst = [], [], [], 0.0
     for period in range(PERIODS):
         targets = np.array(
             [runs[r][min(period + o, len(runs[r]) - 1)] for r, o in zip(lane_runs, offsets)]
@@ -67,6 +69,11 @@ def main() -> None:
         start = time.perf_counter()
         expected = [single.profile(*targets[lane], STEPS) for lane, single in enumerate(singles)]
         single_times.append((time.perf_counter() - start) / SUBSET)
+        # ruckig's own calculation alone, again on the inputs each single shaper just set.
+        start = time.perf_counter()
+        for single in singles:
+            single._otg.calculate(single._input, single._trajectory)
+        calculate_times.append((time.perf_counter() - start) / SUBSET)
         for lane, (lane_speeds, lane_swivels) in enumerate(expected):
             worst = max(
                 worst,
@@ -81,6 +88,7 @@ def main() -> None:
         f"{batch_rate:,.0f} lane-periods/s\n"
         f"  SetpointShaper       {1e6 * np.median(single_times):.1f} µs a lane, "
         f"{single_rate:,.0f} lane-periods/s\n"
+        f"  of which ruckig's calculate alone {1e6 * np.median(calculate_times):.2f} µs a lane\n"
         f"  {batch_rate / single_rate:.1f}× on one core; {batch.handed_to_ruckig} of "
         f"{LANES * PERIODS} lane-periods handed to ruckig; largest difference over "
         f"{SUBSET} lanes {worst:.1e}"
