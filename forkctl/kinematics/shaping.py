@@ -187,7 +187,7 @@ class _Profile:
         durations = np.zeros((len(columns), index.size))
         for row, column in zip(durations, columns):
             if np.ndim(column):
-                np.maximum(column[index] if len(column) == lanes else column, 0.0, out=row)
+                np.maximum(column[index], 0.0, out=row)
             elif column:
                 row[:] = max(column, 0.0)
         jerks = (
@@ -335,11 +335,11 @@ def _position_profile(p0, v0, a0, pf, v_max, a_max, j_max) -> tuple[_Profile, np
     # Each lane's shorter of its two solutions, the first sign's on a tie.
     first, second = slice(None, lanes), slice(lanes, None)
     shorter = both.total[second] < both.total[first]
-    profile = _Profile(p0, v0[first], a0[first], 7)
+    v0, a0, distance = v0[first], a0[first], distance[first]
+    profile = _Profile(p0, v0, a0, 7)
     profile.total = np.where(shorter, both.total[second], both.total[first])
     profile.durations = np.where(shorter, both.durations[:, second], both.durations[:, first])
     profile.jerks = np.where(shorter, both.jerks[:, second], both.jerks[:, first])
-    v0, a0, distance = v0[first], a0[first], distance[first]
     # At rest on the target (to round-off): nothing to do, and no quartic to trust.
     at_rest = (np.abs(distance) < 1e-13) & (np.abs(v0) < 1e-13) & (np.abs(a0) < 1e-12)
     profile.total[at_rest] = 0.0
