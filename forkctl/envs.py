@@ -395,6 +395,8 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
             the last metres early; 0 (the default) is the protocol's start.
         vehicle: ``"kinematic"`` (the batch simulates that vehicle; other vehicles
             vectorize with ``vectorization_mode="sync"`` or ``"async"``).
+        backend: the batch's (``BatchKinematicSim``'s): ``"auto"``, ``"numpy"`` or
+            ``"numba"``.
     """
 
     metadata = {
@@ -420,6 +422,7 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         vehicle: str = "kinematic",
         near_starts: float = 0.0,
+        backend: str = "auto",
     ) -> None:
         _check_modes(render_mode, observation_keys)
         if vehicle != "kinematic":
@@ -436,7 +439,7 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         self.near_starts = near_starts
         self.situations = _situations(situations)
         self.batch = BatchKinematicSim(
-            num_envs, params, pallet, noise, render=images, resolution=resolution
+            num_envs, params, pallet, noise, render=images, resolution=resolution, backend=backend
         )
         self.num_envs = self.batch.lanes
         self.render_mode, self.privileged, self.images = render_mode, privileged, images

@@ -7,10 +7,19 @@ import pytest
 
 from forkctl import KNOWN, UNKNOWN_BOTH, Command, KinematicSim
 from forkctl.planning import MPCExpert
-from forkctl.sim.batch import OUTCOMES, BatchKinematicSim
+from forkctl.sim import batch as batch_module
+from forkctl.sim.batch import BACKENDS, OUTCOMES, BatchKinematicSim
 from forkctl.types import Outcome
 from forkctl.world.situations import Situation
 from forkctl.world.success import PlacementError
+
+
+@pytest.fixture(params=["numpy", "numba"])
+def backend(request):
+    """Each test of a batch runs on both backends (the compiled one where numba is)."""
+    if request.param == "numba" and not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    return request.param
 
 
 def _drive_singles(situations, seeds, choose, noise=True):
@@ -59,7 +68,7 @@ def _check_ends(batch, result, runs):
         assert batch.contact_steps[lane] == single.info["contact_steps"]
 
 
-def test_lanes_driven_by_the_expert_are_the_single_simulator_over_whole_runs():
+def test_lanes_driven_by_the_expert_are_the_single_simulator_over_whole_runs(backend):
     situations = [*KNOWN[::10], *UNKNOWN_BOTH[::6]]
     seeds = list(range(3, 3 + len(situations)))
     experts = [MPCExpert(style_seed=0) for _ in situations]
@@ -67,14 +76,14 @@ def test_lanes_driven_by_the_expert_are_the_single_simulator_over_whole_runs():
         expert.reset()
     runs = _drive_singles(situations, seeds, lambda lane, _, obs: experts[lane].act(obs))
     assert sum(single.outcome is Outcome.SUCCESS for *_, single in runs) >= len(runs) - 1
-    batch = BatchKinematicSim(len(situations))
+    batch = BatchKinematicSim(len(situations), backend=backend)
     batch.reset(situations, seeds)
     worst, result = _replay(batch, runs)
     assert worst <= 1e-9
     _check_ends(batch, result, runs)
 
 
-def test_lanes_under_random_swings_end_as_the_single_simulator_does():
+def test_lanes_under_random_swings_end_as_the_single_simulator_does(backend):
     """Commands drawn at random and held for a few steps, past the limits: the swivel
     swings from lock to lock, through the velocity limit's brink, and runs end every way."""
     rng = np.random.default_rng(5)
@@ -86,7 +95,7 @@ def test_lanes_under_random_swings_end_as_the_single_simulator_does():
         return Command(*held[lane, min(step // 6, 99)])
 
     runs = _drive_singles(situations, range(lanes), choose)
-    batch = BatchKinematicSim(lanes)
+    batch = BatchKinematicSim(lanes, backend=backend)
     batch.reset(situations, range(lanes))
     worst, result = _replay(batch, runs)
     # ruckig's profile is ill-conditioned near some targets (1e-15 in the state moves a
@@ -96,8 +105,8 @@ def test_lanes_under_random_swings_end_as_the_single_simulator_does():
     assert len({single.outcome for *_, single in runs}) >= 2
 
 
-def test_a_lane_reset_alone_starts_afresh_and_ended_lanes_stay_put():
-    batch = BatchKinematicSim(3, noise=False)
+def test_a_lane_reset_alone_starts_afresh_and_ended_lanes_stay_put(backend):
+    batch = BatchKinematicSim(3, noise=False, backend=backend)
     batch.reset([KNOWN[0]] * 3, [0, 1, 2])
     for _ in range(30):
         batch.step(np.array([[1.0, 0.0], [1.0, 0.0], [-1.0, 0.0]]))
@@ -117,8 +126,8 @@ def test_a_lane_reset_alone_starts_afresh_and_ended_lanes_stay_put():
     assert batch.lanes == 3 and observation.lane(1).privileged.pallet == KNOWN[5].pallet_pose
 
 
-def test_bad_input_is_refused_before_anything_changes():
-    batch = BatchKinematicSim(2)
+def test_bad_input_is_refused_before_anything_changes(backend):
+    batch = BatchKinematicSim(2, backend=backend)
     batch.reset([KNOWN[0], KNOWN[1]], [0, 1])
     before = batch.poses.copy()
     with pytest.raises(ValueError, match="non-finite"):
@@ -134,9 +143,64 @@ def test_bad_input_is_refused_before_anything_changes():
         BatchKinematicSim(0)
 
 
-def test_rendered_lanes_show_the_single_simulators_view():
-    batch = BatchKinematicSim(2, render=True, resolution=64, noise=False)
+def test_rendered_lanes_show_the_single_simulators_view(backend):
+    batch = BatchKinematicSim(2, render=True, resolution=64, noise=False, backend=backend)
     observation = batch.reset([KNOWN[3], KNOWN[40]], [0, 0])
     assert observation.images.shape == (2, 64, 64, 3)
     single = KinematicSim(noise=False, resolution=64)
     np.testing.assert_array_equal(observation.images[1], single.reset(KNOWN[40], 0).image)
+
+
+def test_the_compiled_step_is_the_numpy_step_lane_for_lane():
+    """Both backends from the same resets under the same staggered, swinging commands
+    (past the limits, runs ending every way and lanes reset as they end): the same
+    outcomes and counters, the same poses to round-off."""
+    if not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(11)
+    lanes = 96
+    situations = [KNOWN[i] for i in rng.integers(0, len(KNOWN), lanes)]
+    batches = [BatchKinematicSim(lanes, backend=name) for name in ("numpy", "numba")]
+    for batch in batches:
+        batch.reset(situations, range(lanes))
+    held = rng.uniform(-1.3, 1.3, (400, lanes, 2))
+    kinds, ended_runs, worst = set(), 0, 0.0
+    for step in range(400):
+        results = [batch.step(held[step // 5]) for batch in batches]
+        numpy_result, numba_result = results
+        np.testing.assert_array_equal(numpy_result.outcomes, numba_result.outcomes)
+        worst = max(worst, float(np.abs(batches[0].poses - batches[1].poses).max()))
+        ended = np.flatnonzero(numpy_result.ended)
+        ended_runs += len(ended)
+        kinds |= {numpy_result.outcome(lane) for lane in ended}
+        for batch in batches:
+            batch.reset([situations[i] for i in ended], (ended + 1000 * step).tolist(), ended)
+    assert worst <= 1e-9
+    for name in ("steps", "contact_steps", "clipped_commands"):
+        np.testing.assert_array_equal(getattr(batches[0], name), getattr(batches[1], name))
+    np.testing.assert_allclose(
+        batches[0].max_contact_area_seen, batches[1].max_contact_area_seen, atol=1e-12
+    )
+    # The hand-over to ruckig was taken (the numpy step also shapes the ended lanes).
+    assert 0 < batches[1].shaper.handed_to_ruckig <= batches[0].shaper.handed_to_ruckig
+    assert ended_runs >= 10 and len(kinds) >= 2, kinds
+
+
+def test_a_backend_is_chosen_or_refused_in_one_line(monkeypatch):
+    from forkctl.cli import build_parser
+
+    parser = build_parser()
+    for name in BACKENDS:  # the CLI's choices, written out there, are the batch's
+        assert parser.parse_args(["rl", "train", "--out", "x", "--backend", name]).backend == name
+    with pytest.raises(SystemExit):
+        parser.parse_args(["rl", "train", "--out", "x", "--backend", "cuda"])
+    assert BatchKinematicSim(2, backend="numpy").backend == "numpy"
+    automatic = BatchKinematicSim(2).backend
+    assert automatic == ("numba" if batch_module.NUMBA_AVAILABLE else "numpy")
+    assert BatchKinematicSim(2, backend="auto", jerk_limited=False).backend == "numpy"
+    with pytest.raises(ValueError, match="backend must be one of auto, numpy, numba"):
+        BatchKinematicSim(2, backend="cuda")
+    monkeypatch.setattr(batch_module, "NUMBA_AVAILABLE", False)
+    with pytest.raises(ImportError, match=r"pip install 'forkctl\[fast\]'"):
+        BatchKinematicSim(2, backend="numba")
+    assert BatchKinematicSim(2).backend == "numpy"

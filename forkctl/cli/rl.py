@@ -80,6 +80,14 @@ def add_rl(commands, name: str, help: str) -> None:
     )
     train.add_argument("--lr", type=number(float, 0.0, 1.0, above=True), default=3e-4)
     train.add_argument("--threads", type=COUNT, default=1, help="torch CPU threads")
+    train.add_argument(
+        "--backend",
+        choices=("auto", "numpy", "numba"),  # BatchKinematicSim's (not imported here)
+        default="auto",
+        help="the batch simulator's: numba (compiled, pip install 'forkctl[fast]'), numpy, or "
+        "auto (numba where it is installed; the default). Both drive every lane as the single "
+        "simulator does, with different round-off: the shipped weights were trained on numpy",
+    )
     train.set_defaults(run=run_train)
 
 
@@ -103,6 +111,7 @@ def run_train(args: argparse.Namespace) -> None:
         warm_start=args.warm_start,
         learning_rate=args.lr,
         threads=args.threads,
+        backend=args.backend,
     )
     teacher = None
     if args.warm_start:

@@ -57,6 +57,8 @@ class BatchSetpointShaper:
     """The set-point shaping of ``lanes`` trucks, each as its own ``SetpointShaper``.
 
     Attributes:
+        state: ``(5, lanes)`` the rows below, in this order (one array, for the compiled
+            batch step).
         speed, swivel: ``(lanes,)`` shaped set-points now (m/s, rad).
         drive_acceleration: ``(lanes,)`` the drive set-point's rate, m/s².
         swivel_rate, swivel_acceleration: ``(lanes,)`` the swivel set-point's first and
@@ -76,20 +78,18 @@ class BatchSetpointShaper:
         self.params, self.dt, self.lanes, self.jerk_limited = params, dt, lanes, jerk_limited
         self._single = SetpointShaper(params, dt, jerk_limited)  # ruckig, for the rest
         self.handed_to_ruckig = 0
-        self.speed, self.swivel = np.zeros(lanes), np.zeros(lanes)
-        self.drive_acceleration = np.zeros(lanes)
-        self.swivel_rate, self.swivel_acceleration = np.zeros(lanes), np.zeros(lanes)
-
-    def reset(self, lanes: np.ndarray | slice = slice(None)) -> None:
-        """Put ``lanes`` (all by default) at rest, wheel straight."""
-        for state in (
+        self.state = np.zeros((5, lanes))
+        (
             self.speed,
             self.swivel,
             self.drive_acceleration,
             self.swivel_rate,
             self.swivel_acceleration,
-        ):
-            state[lanes] = 0.0
+        ) = self.state
+
+    def reset(self, lanes: np.ndarray | slice = slice(None)) -> None:
+        """Put ``lanes`` (all by default) at rest, wheel straight."""
+        self.state[:, lanes] = 0.0
 
     def profile(
         self, speed_targets: np.ndarray, swivel_targets: np.ndarray, steps: int
@@ -118,17 +118,19 @@ class BatchSetpointShaper:
         end_swivel, end_rate, end_acceleration = swivel_end
         swivel_ok &= np.abs(end_swivel - swivel_targets) <= 1e-12
         swivel_ok &= (np.abs(end_rate) <= 1e-9) & (np.abs(end_acceleration) <= 1e-7)
-        for lane in np.flatnonzero(~(drive_ok & swivel_ok)):
-            self._by_ruckig(lane, speed_targets[lane], swivel_targets[lane], steps, speeds, swivels)
-            swivel_rates[-1, lane] = self._single.swivel_rate
-            drive_accelerations[-1, lane] = self._single.drive_acceleration
-            swivel_accelerations[-1, lane] = self._single.swivel_acceleration
+        handed = np.flatnonzero(~(drive_ok & swivel_ok))
+        handed_states = np.empty((5, len(handed)))
+        for k, lane in enumerate(handed.tolist()):  # from the states before this period
+            speeds[:, lane], swivels[:, lane] = self.by_ruckig(
+                lane, speed_targets[lane], swivel_targets[lane], steps, handed_states[:, k]
+            )
         self.speed[:], self.swivel[:] = speeds[-1], swivels[-1]
         self.drive_acceleration[:] = drive_accelerations[-1]
         self.swivel_rate[:], self.swivel_acceleration[:] = (
             swivel_rates[-1],
             swivel_accelerations[-1],
         )
+        self.state[:, handed] = handed_states
         return speeds, swivels
 
     def single_at(self, lane: int, shaper: SetpointShaper | None = None) -> SetpointShaper:
@@ -143,11 +145,24 @@ class BatchSetpointShaper:
         )
         return shaper
 
-    def _by_ruckig(self, lane, speed_target, swivel_target, steps, speeds, swivels) -> None:
+    def by_ruckig(
+        self, lane: int, speed_target: float, swivel_target: float, steps: int, state=None
+    ) -> tuple[list[float], list[float]]:
+        """``lane``'s next ``steps`` set-points shaped by ruckig from its state, and the state
+        they end in, written to the lane's own (or to ``state``, a ``(5,)`` array, where
+        given)."""
         single = self.single_at(lane)
-        lane_speeds, lane_swivels = single.profile(float(speed_target), float(swivel_target), steps)
-        speeds[:, lane], swivels[:, lane] = lane_speeds, lane_swivels
+        speeds, swivels = single.profile(float(speed_target), float(swivel_target), steps)
+        state = self.state[:, lane] if state is None else state
+        state[:] = (
+            speeds[-1],
+            swivels[-1],
+            single.drive_acceleration,
+            single.swivel_rate,
+            single.swivel_acceleration,
+        )
         self.handed_to_ruckig += 1
+        return speeds, swivels
 
     def _rate_limited(self, speed_targets, swivel_targets, steps):
         """``SetpointShaper(jerk_limited=False)``: rate limits alone, step by step."""
@@ -398,6 +413,17 @@ def _braking(cruise_speed: float, a_max: float, j_max: float):
     for part in parts:
         part.flags.writeable = False
     return parts
+
+
+def braking_profiles(v_max: float, a_max: float, j_max: float) -> np.ndarray:
+    """``(2, 8)`` the braking from ``+v_max`` and from ``−v_max`` to rest, as the compiled
+    batch step takes it: each row three durations, three jerks, whether it solved (1.0)
+    and the distance it covers."""
+    rows = []
+    for sign in (1.0, -1.0):
+        durations, jerks, solved, braked = _braking(sign * v_max, a_max, j_max)
+        rows.append([*durations[:, 0], *jerks[:, 0], float(solved[0]), braked[0]])
+    return np.array(rows)
 
 
 class _Phase(NamedTuple):

@@ -24,6 +24,7 @@ batch moves only the running lanes.
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -32,7 +33,7 @@ import numpy as np
 from forkctl.kinematics.integration import exact_arc_lanes
 from forkctl.kinematics.model import body_rates
 from forkctl.kinematics.params import ForkliftParams
-from forkctl.kinematics.shaping import BatchSetpointShaper
+from forkctl.kinematics.shaping import BatchSetpointShaper, braking_profiles
 from forkctl.sim.camera import TopViewCamera
 from forkctl.sim.kinematic import KinematicSim, NoiseConfig, Workspace
 from forkctl.types import (
@@ -49,6 +50,8 @@ from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import START_POSE, Situation, StartPerturbation
 from forkctl.world.success import (
     AREA_TOLERANCE,
+    MIN_INSERTION_DEPTH,
+    STOP_SPEED,
     check_lanes,
     check_placement,
     relative_poses,
@@ -57,6 +60,11 @@ from forkctl.world.success import (
 NOISE_CHUNK = 64
 """Control steps of noise drawn at a time from each lane's generator (the same stream as
 the single simulator's, which draws four numbers a step)."""
+BACKENDS = ("auto", "numpy", "numba")
+"""The ways a batch can be stepped (``BatchKinematicSim``'s ``backend``)."""
+NUMBA_AVAILABLE = importlib.util.find_spec("numba") is not None
+"""Whether numba is installed, and with it the compiled backend (``forkctl.sim.kernel``,
+imported, and compiled on its first use, only when a batch takes it)."""
 OUTCOMES: tuple[Outcome, ...] = tuple(Outcome)
 """The outcome codes of a batch: ``OUTCOMES[code]``; code 0 is ``RUNNING``."""
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (
@@ -135,9 +143,14 @@ class BatchKinematicSim:
         render: whether observations carry top views (the same camera model, drawn
             lane by lane).
         resolution: the default camera's side, px (``camera`` overrides it).
+        backend: ``"numpy"`` (array operations on all lanes), ``"numba"`` (the step
+            compiled lane by lane, ``forkctl.sim.kernel``; needs numba) or ``"auto"``
+            (numba where it is installed). Both give every lane the single simulator's
+            run; without jerk limits the batch is numpy's.
 
     Attributes:
         outcomes: ``(lanes,)`` each lane's outcome code now (``OUTCOMES``).
+        backend: ``"numpy"`` or ``"numba"``, the one that steps the lanes.
         max_steps: the time limit of a run, in control steps.
         steps, contact_steps, clipped_commands: ``(lanes,)`` per-run counters.
     """
@@ -159,9 +172,18 @@ class BatchKinematicSim:
         perturbation: StartPerturbation = StartPerturbation(),
         workspace: Workspace = Workspace(),
         max_contact_area: float = 0.02,
+        backend: str = "auto",
     ) -> None:
         if not isinstance(lanes, (int, np.integer)) or isinstance(lanes, bool) or lanes < 1:
             raise ValueError(f"BatchKinematicSim: lanes must be an integer ≥ 1, got {lanes!r}")
+        if backend not in BACKENDS:
+            raise ValueError(
+                f"BatchKinematicSim: backend must be one of {', '.join(BACKENDS)}, got {backend!r}"
+            )
+        if backend == "numba" and not NUMBA_AVAILABLE:
+            raise ImportError(
+                "BatchKinematicSim: the numba backend needs numba: pip install 'forkctl[fast]'"
+            )
         # One KinematicSim checks the options and holds the truck's parts: its lags'
         # coefficients, footprint and limits are the batch's.
         self.single = KinematicSim(
@@ -208,7 +230,8 @@ class BatchKinematicSim:
         n = self.lanes
         self.poses = np.zeros((n, 3))
         self.pallets = np.zeros((n, 3))
-        self.speed, self.swivel = np.zeros(n), np.zeros(n)  # the actuators' outputs
+        self._actuators = np.zeros((2, n))
+        self.speed, self.swivel = self._actuators  # the actuators' outputs
         self.twists = np.zeros((n, 2))
         self.steps = np.zeros(n, dtype=np.int64)
         self.contact_steps = np.zeros(n, dtype=np.int64)
@@ -223,6 +246,13 @@ class BatchKinematicSim:
         side = self.camera.resolution if self.camera is not None else 0
         self._images = np.zeros((n, side, side, 3), dtype=np.uint8)
         self.seeds = np.zeros(n, dtype=np.int64)
+        use_numba = backend == "numba" or (backend == "auto" and NUMBA_AVAILABLE)
+        self.backend = "numba" if use_numba and jerk_limited else "numpy"
+        if self.backend == "numba":
+            from forkctl.sim import kernel
+
+            self._step_lanes, self._step_given = kernel.shape_and_step, kernel.step_given
+            self._kernel = self._kernel_arguments()
 
     # -- runs --------------------------------------------------------------------------------
     def reset(
@@ -284,6 +314,13 @@ class BatchKinematicSim:
             steps = self.steps[run]
             for lane in run[(steps % NOISE_CHUNK == 0) & (steps > 0)].tolist():
                 self._noise[lane] = self._generators[lane].standard_normal((NOISE_CHUNK, 4))
+        if self.backend == "numba":
+            self._step_compiled(run, np.stack([speed_targets, swivel_targets]))
+            ended = running & (self.outcomes != _RUNNING)
+            return BatchStepResult(
+                self.observe(run), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
+            )
+        if self.noise:
             drawn = self._noise[run, steps % NOISE_CHUNK] * self._sigmas
             noise = np.zeros((self.lanes, 4))
             noise[run] = drawn
@@ -339,6 +376,67 @@ class BatchKinematicSim:
         return self.steps * self.control_period
 
     # -- internals -----------------------------------------------------------------------------
+    def _kernel_arguments(self) -> dict:
+        """The constants of ``kernel.shape_and_step``, as it takes them."""
+        p, pallet, footprint = self.params, self.pallet, self.footprint
+        j_max, a_max = p.swivel_jerk_limit, p.swivel_acceleration_limit
+        boxes = [pallet.outline, *pallet.block_strips, *pallet.pockets]
+        (x0, x1), (y0, y1) = self.workspace.x, self.workspace.y
+        return dict(
+            shaping=(
+                self.substep * np.arange(1, self.substeps + 1),
+                np.array([p.acceleration_limit, p.jerk_limit, p.swivel_rate_limit, a_max, j_max]),
+                # The powers as the numpy shaper takes them: Python's, of each first jerk.
+                np.array([[(s * j_max) ** k for k in (2, 3, 4)] + [a_max**2] for s in (1, -1)]),
+                braking_profiles(p.swivel_rate_limit, a_max, j_max),
+            ),
+            sigmas=self._sigmas if self.noise else np.zeros(0),
+            dynamics=(np.array(self._lag), np.array([p.max_swivel, p.wheelbase]), self.substep),
+            geometry=(
+                np.stack([footprint.body, footprint.left_tine, footprint.right_tine]),
+                np.array(footprint.part_bounds),
+                np.array([[*box.min(axis=0), *box.max(axis=0)] for box in boxes]),
+                np.array(
+                    [
+                        pallet.length / 2,
+                        pallet.width / 2,
+                        p.tine_tip,
+                        p.tine_offset,
+                        AREA_TOLERANCE,
+                        STOP_SPEED,
+                        MIN_INSERTION_DEPTH,
+                    ]
+                ),
+            ),
+            rules=np.array([self._reach, self.max_contact_area, x0, x1, y0, y1, self.max_steps]),
+        )
+
+    def _step_compiled(self, run: np.ndarray, targets: np.ndarray) -> None:
+        """``step`` for the lanes ``run`` in ``kernel``; the lanes whose shaping is ruckig's
+        (the closed forms' exceptions) are shaped here and stepped after."""
+        k = self._kernel
+        state = (
+            self.poses,
+            self.pallets,
+            self._actuators,
+            self.twists,
+            self.steps,
+            self.outcomes,
+            self.contact_steps,
+            self.max_contact_area_seen,
+        )
+        common = (state, self._noise, k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
+        pending = np.empty(len(run), dtype=np.int64)
+        waiting = self._step_lanes(run, targets, self.shaper.state, k["shaping"], *common, pending)
+        if waiting:
+            lanes = pending[:waiting]
+            speeds, swivels = np.empty((self.substeps, waiting)), np.empty((self.substeps, waiting))
+            for i, lane in enumerate(lanes.tolist()):
+                speeds[:, i], swivels[:, i] = self.shaper.by_ruckig(
+                    lane, targets[0, lane], targets[1, lane], self.substeps
+                )
+            self._step_given(lanes, speeds, swivels, *common)
+
     def _judge(self, run: np.ndarray) -> None:
         """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks for the
         lanes within reach of it, all at once (``check_lanes``)."""

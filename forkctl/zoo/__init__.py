@@ -313,7 +313,18 @@ REBUILD: tuple[Step, ...] = (
     _online(4, 0.0),
     Step(
         "ppo",
-        ("rl", "train", "--steps", "14000000", "--seed", "0", "--out", "{work}/ppo"),
+        (
+            "rl",
+            "train",
+            "--steps",
+            "14000000",
+            "--seed",
+            "0",
+            "--backend",
+            "numpy",
+            "--out",
+            "{work}/ppo",
+        ),
         {"--steps": "4096"},
     ),
 )

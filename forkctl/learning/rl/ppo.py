@@ -84,6 +84,11 @@ class PPOConfig:
     minutes: float | None = None
     """Stop after this many minutes of training (the best checkpoint so far is kept)."""
     threads: int = 1
+    backend: str = "auto"
+    """The batch simulator's (``BatchKinematicSim``'s): ``"auto"`` (numba where it is
+    installed), ``"numpy"`` or ``"numba"``. The lanes are the single simulator's either
+    way, but round-off differs, and with it the run: the shipped weights were trained on
+    ``"numpy"``."""
 
 
 class Agent(nn.Module):
@@ -139,9 +144,11 @@ def validate(
     policy_network: PPONetwork,
     situations: tuple[Situation, ...] = VALIDATION,
     first_seed: int = VALIDATION_SEED,
+    backend: str = "auto",
 ) -> Validation:
-    """The actor's mean driving every placement once, closed loop, all lanes at once."""
-    batch = BatchKinematicSim(len(situations))
+    """The actor's mean driving every placement once, closed loop, all lanes at once (on a
+    batch with ``backend``)."""
+    batch = BatchKinematicSim(len(situations), backend=backend)
     observation = batch.reset(situations, [first_seed + i for i in range(len(situations))])
     last = np.zeros((len(situations), 2), dtype=np.float32)
     while batch.running.any():
@@ -169,6 +176,7 @@ class _Rollouts:
             images=False,
             autoreset_mode="SameStep",
             near_starts=config.near_starts,
+            backend=config.backend,
         )
         self.noise, self.bias_sigma = np.array(config.pose_noise), np.array(config.pose_bias)
         self.bias = rng.standard_normal((n, 3)) * self.bias_sigma
@@ -236,11 +244,13 @@ class _Rollouts:
         return advantages, advantages + buffers["value"]
 
 
-def demonstrations(teacher, situations, seeds) -> tuple[np.ndarray, np.ndarray]:
+def demonstrations(
+    teacher, situations, seeds, backend: str = "auto"
+) -> tuple[np.ndarray, np.ndarray]:
     """The actor's inputs and the ``teacher``'s commands (a factory of ``Policy``, one per
     lane) where it drives ``situations`` with ``seeds``, all lanes on one batch."""
     lanes = len(situations)
-    batch = BatchKinematicSim(lanes)
+    batch = BatchKinematicSim(lanes, backend=backend)
     observation = batch.reset(situations, seeds)
     teachers = [teacher() for _ in range(lanes)]
     for policy in teachers:
@@ -296,7 +306,8 @@ def train(
             raise ValueError("a warm start needs a teacher")
         situations = DOMAIN.sample(config.warm_start, seed=config.seed + 1_000)
         seeds = [20_000 + i for i in range(len(situations))]
-        _clone(agent, *demonstrations(teacher, situations, seeds), config.warm_start_epochs, log)
+        demonstrated = demonstrations(teacher, situations, seeds, config.backend)
+        _clone(agent, *demonstrated, config.warm_start_epochs, log)
     optimizer = torch.optim.Adam(agent.parameters(), lr=config.learning_rate, eps=1e-5)
     per_update = config.num_envs * config.rollout_steps
     updates = max(1, config.total_steps // per_update)
@@ -326,7 +337,7 @@ def train(
             timed_out = config.minutes is not None and elapsed >= config.minutes
             if update % config.validate_every == 0 or update == updates or timed_out:
                 network = agent.network({**header, "steps": steps})
-                result = validate(network)
+                result = validate(network, backend=config.backend)
                 rows.append(
                     {
                         "steps": steps,

@@ -1,0 +1,714 @@
+"""The batch simulator's step compiled, lane by lane: ``BatchKinematicSim(backend="numba")``.
+
+``BatchKinematicSim`` steps its lanes in numpy, a fixed number of array operations a
+step; its cost is the work of every closed form on every lane. Compiled, a lane is
+settled as soon as its answer is known: a candidate profile that is not shorter than
+the best one found is not checked further, a truck out of the pallet's reach is not
+clipped against it. This module holds that step, one loop over the running lanes,
+compiled by numba where it is installed (``pip install 'forkctl[fast]'``):
+
+- the set-point shaping of ``BatchSetpointShaper``, the same closed forms in the same
+  order of operations, and the same hand-over to ruckig for the lanes they do not solve
+  (the caller's, between ``shape_and_step`` and ``step_given``);
+- the actuator lags, the exact arc and the measured twist of ``BatchKinematicSim.step``;
+- the judging of ``BatchKinematicSim._judge``: the pallet's contact and success tests
+  (``check_lanes``, ``box_areas``), the workspace and the time limit.
+
+Every formula is written as its numpy twin writes it, operand for operand, so that a
+lane gives the numpy batch's numbers to the last bit wherever the two libraries' sine,
+cube root and power agree; ``tests/test_batch.py`` holds both backends to the single
+simulator over whole runs. Without numba the functions are plain Python and are not
+used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from forkctl.kinematics.actuators import advance
+from forkctl.types import Outcome
+
+try:
+    import numba
+except ImportError:  # the numpy backend needs nothing more
+    numba = None
+
+_TOLERANCE = 1e-12  # BatchSetpointShaper's slack of the validity checks
+_SMALL_TURN = 1e-4  # exact_arc's Taylor threshold
+_INF = math.inf
+_RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
+    tuple(Outcome).index(o)
+    for o in (
+        Outcome.RUNNING,
+        Outcome.SUCCESS,
+        Outcome.TIMEOUT,
+        Outcome.OUT_OF_WORKSPACE,
+        Outcome.COLLISION,
+    )
+)
+
+
+def _compiled(function):
+    """``function`` compiled where numba is installed (cached on disk), else as it is."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True, error_model="numpy")(function)
+
+
+# -- the set-point shaping ---------------------------------------------------------------------
+@_compiled
+def _floor0(x):
+    """``np.maximum(x, 0.0)``: NaN stays NaN."""
+    return 0.0 if x < 0.0 else x
+
+
+_advance = _compiled(advance)  # the one integrator of ruckig's profiles, compiled
+
+
+@_compiled
+def _velocity_profile(v0, a0, vf, a_max, j_max):
+    """``shaping._velocity_profile`` for one lane: ``(total, solved, d0, d1, d2, j)``, the
+    shortest valid profile's durations (zeros where none), its jerks ``j, 0, −j``."""
+    best, d0, d1, d2, jerk = _INF, 0.0, 0.0, 0.0, 0.0
+    for k in range(2):
+        sign = 1.0 if k == 0 else -1.0
+        j = sign * j_max
+        # No plateau: the peak acceleration j·T2 is reached at T1 = T2 − a0/j.
+        t2 = np.sqrt((vf - v0) / j + a0 * a0 / (2 * j_max * j_max))
+        t1 = t2 - a0 / j
+        if np.isfinite(t2) and t1 >= -_TOLERANCE and j_max * t2 <= a_max + _TOLERANCE:
+            e0, e2 = _floor0(t1), _floor0(t2)
+            total = e0 + 0.0 + e2
+            if total < best:
+                best, d0, d1, d2, jerk = total, e0, 0.0, e2, j
+        # A plateau at ±a_max between the ramps.
+        up, hold, down, _ = _held_phase(v0, a0, vf, sign, a_max, j_max)
+        if up >= -_TOLERANCE and hold >= -_TOLERANCE:
+            e0, e1 = _floor0(up), _floor0(hold)
+            total = e0 + e1 + down
+            if total < best:
+                best, d0, d1, d2, jerk = total, e0, e1, down, j
+    solved = np.isfinite(best) and abs(a0) <= a_max + _TOLERANCE
+    return best, solved, d0, d1, d2, jerk
+
+
+@_compiled
+def _held_phase(v0, a0, vf, sign, a_max, j_max):
+    """``shaping._held_phase`` for one lane: its raw durations and first jerk (the others
+    are 0 and minus it)."""
+    j = sign * j_max
+    up = (sign * a_max - a0) / j
+    gained = a0 * up + 0.5 * j * up * up + sign * a_max * a_max / (2 * j_max)
+    return up, (vf - v0 - gained) / (sign * a_max), a_max / j_max, j
+
+
+@_compiled
+def _travel(d0, d1, d2, j, v0, a0):
+    """The distance of the three segments of jerk ``j, 0, −j`` from ``(v0, a0)``."""
+    p, v, a = _advance(0.0, v0, a0, d0, j)
+    p, v, a = _advance(p, v, a, d1, 0.0)
+    return _advance(p, v, a, d2, -j)[0]
+
+
+@_compiled
+def _within_velocity(v0, a0, durations, jerks, v_max):
+    """``shaping._within_velocity`` for one lane."""
+    v, a = v0, a0
+    if not abs(v) <= v_max + _TOLERANCE:
+        return False
+    for i in range(len(durations)):
+        t, j = durations[i], jerks[i]
+        end = a + t * j
+        if a * end < 0 and j != 0:
+            if not abs(v - a * a / (2 * j)) <= v_max + _TOLERANCE:
+                return False
+        v, a = v + t * (a + t * j / 2), end
+        if not abs(v) <= v_max + _TOLERANCE:
+            return False
+    return True
+
+
+@_compiled
+def _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max):
+    """``_Profile.keep`` for one lane whose candidate is valid: its durations floored at
+    zero; taken where it is shorter than ``best`` and keeps within ``±v_max``. Returns
+    the best total."""
+    total = 0.0
+    for i in range(len(candidate)):
+        candidate[i] = _floor0(candidate[i])
+        total = candidate[i] if i == 0 else total + candidate[i]
+    if total < best and _within_velocity(v0, a0, candidate, candidate_jerks, v_max):
+        durations[:] = candidate
+        jerks[:] = candidate_jerks
+        return total
+    return best
+
+
+@_compiled
+def _polish(x, c3, c2, c1, c0):
+    """Four Newton steps on ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN stays NaN)."""
+    for _ in range(4):
+        value = (((x + c3) * x + c2) * x + c1) * x + c0
+        slope = ((4 * x + 3 * c3) * x + 2 * c2) * x + c1
+        x = x - (value / slope if slope != 0 else 0.0)
+    return x
+
+
+@_compiled
+def _quartic_roots(c3, c2, c1, c0):
+    """``shaping._quartic_roots`` for one quartic: its four roots, NaN where complex."""
+    shift, square = c3 / 4, c3 * c3
+    p = c2 - 3 * square / 8
+    q = c1 - c3 * c2 / 2 + square * c3 / 8
+    r = c0 - c3 * c1 / 4 + square * c2 / 16 - 3 * square * square / 256
+    P, Q = -p * p / 12 - r, -(p * p * p) / 108 + p * r / 3 - q * q / 8
+    third = P / 3
+    discriminant = (Q / 2) * (Q / 2) + third * third * third
+    if discriminant >= 0:
+        root = np.sqrt(discriminant)
+        m = np.cbrt(-Q / 2 + root) + np.cbrt(-Q / 2 - root)
+    else:
+        cosine = 1.5 * Q / P * np.sqrt(_floor0(-3 / P))
+        cosine = -1.0 if cosine < -1.0 else (1.0 if cosine > 1.0 else cosine)
+        m = 2 * np.sqrt(_floor0(-P / 3)) * np.cos(np.arccos(cosine) / 3)
+    m = _floor0(m - p / 3)
+    if m < 1e-300:  # the biquadratic case
+        spread = np.sqrt(p * p - 4 * r)
+        high, low = np.sqrt((-p + spread) / 2), np.sqrt((-p - spread) / 2)
+        roots = (high, low, -high, -low)
+    else:
+        w = np.sqrt(2 * m)
+        plus = np.sqrt(-2 * p - 2 * m - q * w / m)
+        minus = np.sqrt(-2 * p - 2 * m + q * w / m)
+        roots = ((w + plus) / 2, (w - plus) / 2, (-w + minus) / 2, (-w - minus) / 2)
+    return (
+        _polish(roots[0] - shift, c3, c2, c1, c0),
+        _polish(roots[1] - shift, c3, c2, c1, c0),
+        _polish(roots[2] - shift, c3, c2, c1, c0),
+        _polish(roots[3] - shift, c3, c2, c1, c0),
+    )
+
+
+@_compiled
+def _position_one_sign(
+    sign, powers, v0, a0, distance, limits, brake, durations, jerks, candidate, candidate_jerks
+):
+    """The best profile of ``_position_profile`` whose first jerk is ``j = sign·j_max``,
+    into ``durations, jerks`` ``(7,)``; returns its total (inf: none). ``powers``: j², j³,
+    j⁴, a_max²; ``limits``: v_max, a_max, j_max; ``brake``: ``braking_profiles``' row."""
+    j2, j3, j4, a_max2 = powers[0], powers[1], powers[2], powers[3]
+    v_max, a_max, j_max = limits[0], limits[1], limits[2]
+    j = sign * j_max
+    best = _INF
+    # Jerk j for T0, −j for t, j for T6, no limit reached: a quartic in t.
+    w = 2 * j * v0 - a0 * a0
+    a03 = a0 * a0 * a0
+    roots = _quartic_roots(
+        0.0,
+        2 * w / j2,
+        4 * (a03 - 3 * a0 * j * v0 - 3 * j * j * distance) / (3 * j3),
+        -w * w / (4 * j4),
+    )
+    c = a0 * a0 / (2 * j) - v0
+    for t in roots:
+        first = (j * t * t - 2 * a0 * t + c) / (2 * j * t)
+        last = (j * t * t - c) / (2 * j * t)
+        peak, trough = (j * t * t + c) / (2 * t), (c - j * t * t) / (2 * t)
+        if (
+            t > 0
+            and first >= -_TOLERANCE
+            and last >= -_TOLERANCE
+            and abs(peak) <= a_max + _TOLERANCE
+            and abs(trough) <= a_max + _TOLERANCE
+        ):
+            candidate[:] = 0.0
+            candidate[0], candidate[1], candidate[2] = first, t, last
+            candidate_jerks[:] = 0.0
+            candidate_jerks[0], candidate_jerks[1], candidate_jerks[2] = j, -j, j
+            best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+    # Jerk j for u, −j down to −sign·a_max, held, j back to zero: a quartic in u.
+    c3 = 2 * (sign * a_max + 2 * a0) / j
+    c2 = (a_max2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j2
+    c1 = (
+        2
+        * (
+            a_max2 * a0
+            + 2 * a_max * a0 * a0 * sign
+            + 2 * a_max * j * sign * v0
+            + a03
+            + 2 * a0 * j * v0
+        )
+        / j3
+    )
+    c0 = (
+        6 * a_max2 * a0 * a0
+        + 12 * a_max2 * j * v0
+        + 8 * a_max * a03 * sign
+        + 24 * a_max * a0 * j * sign * v0
+        - 24 * a_max * j * j * sign * distance
+        + 3 * (a03 * a0)
+        + 12 * a0 * a0 * j * v0
+        + 12 * j * j * v0 * v0
+    ) / (12 * j4)
+    ramp = a_max / j_max
+    for u in _quartic_roots(c3, c2, c1, c0):
+        down = u + (a0 + sign * a_max) / j
+        hold = (2 * j * j * u * u + 4 * a0 * j * u + a0 * a0 + 2 * j * v0 - 2 * a_max2) / (
+            2 * a_max * j * sign
+        )
+        if (
+            u >= -_TOLERANCE
+            and down >= -_TOLERANCE
+            and hold >= -_TOLERANCE
+            and abs(a0 + j * u) <= a_max + _TOLERANCE
+        ):
+            candidate[:] = 0.0
+            candidate[0], candidate[1], candidate[2], candidate[3] = u, down, hold, ramp
+            candidate_jerks[:] = 0.0
+            candidate_jerks[0], candidate_jerks[1], candidate_jerks[3] = j, -j, j
+            best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+    # At the velocity limit on the way: to it, a cruise, the braking from it.
+    cruise_speed = sign * v_max
+    _, up_ok, d0, d1, d2, j_up = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
+    cruise = (distance - (_travel(d0, d1, d2, j_up, v0, a0) + brake[7])) / cruise_speed
+    if up_ok and brake[6] != 0 and cruise >= -_TOLERANCE:
+        candidate[0], candidate[1], candidate[2], candidate[3] = d0, d1, d2, cruise
+        candidate[4:7] = brake[0:3]
+        candidate_jerks[0], candidate_jerks[1], candidate_jerks[2] = j_up, 0.0, -j_up
+        candidate_jerks[3] = 0.0
+        candidate_jerks[4:7] = brake[3:6]
+        best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+    # The acceleration limit held both ways: the distance a quadratic in the peak velocity.
+    at_low = _both_held(v0, a0, -v_max, sign, a_max, j_max)
+    at_zero = _both_held(v0, a0, 0.0, sign, a_max, j_max)
+    at_high = _both_held(v0, a0, v_max, sign, a_max, j_max)
+    curvature, slope = (at_low + at_high) / 2 - at_zero, (at_high - at_low) / 2
+    offset = at_zero - distance
+    root = np.sqrt(slope * slope - 4 * curvature * offset)
+    for branch in (1.0, -1.0):
+        peak = v_max * (-slope + branch * root) / (2 * curvature)
+        up0, up1, up2, j_up = _held_phase(v0, a0, peak, sign, a_max, j_max)
+        down0, down1, down2, j_down = _held_phase(peak, 0.0, 0.0, -sign, a_max, j_max)
+        if (
+            abs(peak) <= v_max
+            and up0 >= -_TOLERANCE
+            and up1 >= -_TOLERANCE
+            and up2 >= -_TOLERANCE
+            and down0 >= -_TOLERANCE
+            and down1 >= -_TOLERANCE
+            and down2 >= -_TOLERANCE
+        ):
+            candidate[0], candidate[1], candidate[2], candidate[3] = up0, up1, up2, 0.0
+            candidate[4], candidate[5], candidate[6] = down0, down1, down2
+            candidate_jerks[0], candidate_jerks[1], candidate_jerks[2] = j_up, 0.0, -j_up
+            candidate_jerks[3] = 0.0
+            candidate_jerks[4], candidate_jerks[5], candidate_jerks[6] = j_down, 0.0, -j_down
+            best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+    return best
+
+
+@_compiled
+def _both_held(v0, a0, peak, sign, a_max, j_max):
+    """The distance of the two held phases through ``peak`` (``both_held``'s third part)."""
+    up0, up1, up2, j_up = _held_phase(v0, a0, peak, sign, a_max, j_max)
+    down0, down1, down2, j_down = _held_phase(peak, 0.0, 0.0, -sign, a_max, j_max)
+    return _travel(up0, up1, up2, j_up, v0, a0) + _travel(down0, down1, down2, j_down, peak, 0.0)
+
+
+@_compiled
+def _sample(durations, jerks, p0, v0, a0, times, out, column):
+    """``shaping._sample`` for one lane: its position (``column`` 0) or velocity (1) at
+    ``times`` into ``out``; returns the state at the last time and at the profile's end,
+    ``(p, v, a)`` each. The segments are walked once, in order, as the times rise."""
+    segments = len(durations)
+    p, v, a = p0, v0, a0  # at the start of segment ``at``
+    at, start = 0, 0.0
+    end = durations[0]
+    last = (p0, v0, a0)
+    for k in range(len(times)):
+        time = times[k]
+        while at < segments and time >= end:
+            p, v, a = _advance(p, v, a, durations[at], jerks[at])
+            start = end
+            at += 1
+            if at < segments:
+                end = start + durations[at]
+        if at < segments:
+            last = _advance(p, v, a, time - start, jerks[at])
+        else:  # after the last segment: held, at the final velocity
+            last = _advance(p, v, 0.0, time - start, 0.0)
+        out[k] = last[column]
+    while at < segments:
+        p, v, a = _advance(p, v, a, durations[at], jerks[at])
+        at += 1
+    return last, (p, v, a)
+
+
+@_compiled
+def _shape(
+    lane,
+    speed_target,
+    swivel_target,
+    shaper,
+    times,
+    limits,
+    powers,
+    braking,
+    speeds_out,
+    swivels_out,
+    scratch,
+):
+    """``BatchSetpointShaper.profile`` for one lane: its set-points at ``times`` into
+    ``speeds_out, swivels_out`` and its state (``shaper``: ``(5, lanes)``) moved on;
+    ``False`` where its closed forms do not apply (the state untouched: ruckig's lane).
+    ``limits``: the drive's a_max, j_max, the swivel's v_max, a_max, j_max."""
+    _, drive_ok, d0, d1, d2, j = _velocity_profile(
+        shaper[0, lane], shaper[2, lane], speed_target, limits[0], limits[1]
+    )
+    if not drive_ok:
+        return False
+    drive_durations, drive_jerks = scratch[0, :3], scratch[1, :3]
+    drive_durations[0], drive_durations[1], drive_durations[2] = d0, d1, d2
+    drive_jerks[0], drive_jerks[1], drive_jerks[2] = j, 0.0, -j
+    drive_last, drive_end = _sample(
+        drive_durations, drive_jerks, 0.0, shaper[0, lane], shaper[2, lane], times, speeds_out, 1
+    )
+    if not (abs(drive_end[1] - speed_target) <= 1e-12 and abs(drive_end[2]) <= 1e-9):
+        return False
+    swivel_limits = limits[2:5]
+    p0, v0, a0 = shaper[1, lane], shaper[3, lane], shaper[4, lane]
+    distance = swivel_target - p0
+    durations, jerks = scratch[2], scratch[3]
+    other_durations, other_jerks = scratch[4], scratch[5]
+    candidate, candidate_jerks = scratch[6], scratch[7]
+    for row in (durations, jerks, other_durations, other_jerks):
+        row[:] = 0.0
+    first = _position_one_sign(
+        1.0,
+        powers[0],
+        v0,
+        a0,
+        distance,
+        swivel_limits,
+        braking[0],
+        durations,
+        jerks,
+        candidate,
+        candidate_jerks,
+    )
+    second = _position_one_sign(
+        -1.0,
+        powers[1],
+        v0,
+        a0,
+        distance,
+        swivel_limits,
+        braking[1],
+        other_durations,
+        other_jerks,
+        candidate,
+        candidate_jerks,
+    )
+    total = first
+    if second < first:
+        total = second
+        durations[:], jerks[:] = other_durations, other_jerks
+    if abs(distance) < 1e-13 and abs(v0) < 1e-13 and abs(a0) < 1e-12:  # at rest on it
+        total = 0.0
+        durations[:] = 0.0
+    if not (np.isfinite(total) and abs(a0) <= swivel_limits[1] + _TOLERANCE):
+        return False
+    swivel_last, swivel_end = _sample(durations, jerks, p0, v0, a0, times, swivels_out, 0)
+    if not (
+        abs(swivel_end[0] - swivel_target) <= 1e-12
+        and abs(swivel_end[1]) <= 1e-9
+        and abs(swivel_end[2]) <= 1e-7
+    ):
+        return False
+    shaper[0, lane], shaper[1, lane] = drive_last[1], swivel_last[0]
+    shaper[2, lane] = drive_last[2]
+    shaper[3, lane], shaper[4, lane] = swivel_last[1], swivel_last[2]
+    return True
+
+
+# -- the truck ---------------------------------------------------------------------------------
+@_compiled
+def _drive(
+    lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
+):
+    """``BatchKinematicSim.step`` after the shaping, for one lane: the actuator lags, the
+    exact arc at the mean outputs of each substep, the measured twist. ``actuators``:
+    ``(2, lanes)`` speed and swivel outputs; ``noise``: slip, swivel error and the twist's
+    two noises; ``lags``: ``a_v, b_v, a_d, b_d``; ``truck``: max swivel, wheelbase."""
+    a_v, b_v, a_d, b_d = lags[0], lags[1], lags[2], lags[3]
+    limit, wheelbase = truck[0], truck[1]
+    slip, swivel_error = noise[0], noise[1]
+    speed, swivel = actuators[0, lane], actuators[1, lane]
+    x, y, yaw = poses[lane, 0], poses[lane, 1], poses[lane, 2]
+    for k in range(len(speed_setpoints)):
+        next_speed = a_v * speed + b_v * speed_setpoints[k]
+        next_swivel = a_d * swivel + b_d * swivel_setpoints[k]
+        next_swivel = -limit if next_swivel < -limit else min(next_swivel, limit)
+        v = 0.5 * (1.0 + slip) * (speed + next_speed)
+        delta = 0.5 * (swivel + next_swivel) + swivel_error
+        forward, yaw_rate = v * np.cos(delta), -v * np.sin(delta) / wheelbase
+        half = 0.5 * yaw_rate * dt
+        ratio = 1.0 - half * half / 6.0 if abs(half) <= _SMALL_TURN else np.sin(half) / half
+        chord = forward * dt * ratio
+        heading = yaw + half
+        x += chord * np.cos(heading)
+        y += chord * np.sin(heading)
+        yaw += 2.0 * half
+        speed, swivel = next_speed, next_swivel
+    poses[lane, 0], poses[lane, 1], poses[lane, 2] = x, y, yaw
+    actuators[0, lane], actuators[1, lane] = speed, swivel
+    v, delta = speed * (1.0 + slip), swivel + swivel_error
+    twists[lane, 0] = v * np.cos(delta) + noise[2]
+    twists[lane, 1] = -v * np.sin(delta) / wheelbase + noise[3]
+
+
+# -- the pallet's tests ------------------------------------------------------------------------
+@_compiled
+def _clip(x, y, dx, dy, nx, ny, offset, lower, upper, outside):
+    """One half-plane ``n · p ≤ offset`` of ``success._clipped_sum`` on the segment from
+    ``(x, y)`` along ``(dx, dy)``: the bounds of the part inside, narrowed."""
+    along = nx * dx + ny * dy
+    room = offset - (nx * x + ny * y)
+    if along < 0:
+        lower = max(lower, room / along)
+    elif along > 0:
+        upper = min(upper, room / along)
+    elif room < 0:
+        outside = True
+    return lower, upper, outside
+
+
+@_compiled
+def _piece(x, y, dx, dy, lower, upper, outside):
+    """A segment's ``x dy − y dx`` along its part ``[lower, upper]`` (0 where none)."""
+    lower = min(max(lower, 0.0), 1.0)
+    upper = min(max(upper, 0.0), 1.0)
+    if upper > lower and not outside:
+        ax, ay = x + lower * dx, y + lower * dy
+        bx, by = x + upper * dx, y + upper * dy
+        return ax * by - bx * ay
+    return 0.0
+
+
+@_compiled
+def _box_area(xs, ys, x0, y0, x1, y1):
+    """``success.box_areas`` for one quadrilateral ``(4,)``, counter-clockwise, and box."""
+    x_low, x_high, y_low, y_high = xs.min(), xs.max(), ys.min(), ys.max()
+    if x_low >= x0 and x_high <= x1 and y_low >= y0 and y_high <= y1:  # wholly inside
+        total = 0.0
+        for k in range(4):
+            total += xs[k] * ys[(k + 1) % 4] - xs[(k + 1) % 4] * ys[k]
+        return 0.5 * total
+    if x_high <= x0 or x_low >= x1 or y_high <= y0 or y_low >= y1:  # clear of it
+        return 0.0
+    total = 0.0
+    for k in range(4):  # the quadrilateral's edges inside the box
+        x, y = xs[k], ys[k]
+        dx, dy = xs[(k + 1) % 4] - x, ys[(k + 1) % 4] - y
+        bounds = (-_INF, _INF, False)
+        bounds = _clip(x, y, dx, dy, -1.0, 0.0, -x0, *bounds)
+        bounds = _clip(x, y, dx, dy, 1.0, 0.0, x1, *bounds)
+        bounds = _clip(x, y, dx, dy, 0.0, -1.0, -y0, *bounds)
+        bounds = _clip(x, y, dx, dy, 0.0, 1.0, y1, *bounds)
+        total += _piece(x, y, dx, dy, *bounds)
+    corners_x, corners_y = (x0, x1, x1, x0), (y0, y0, y1, y1)
+    for k in range(4):  # the box's edges inside the quadrilateral
+        x, y = corners_x[k], corners_y[k]
+        dx, dy = corners_x[(k + 1) % 4] - x, corners_y[(k + 1) % 4] - y
+        bounds = (-_INF, _INF, False)
+        for h in range(4):  # the quadrilateral's outward normals
+            nx, ny = ys[(h + 1) % 4] - ys[h], xs[h] - xs[(h + 1) % 4]
+            bounds = _clip(x, y, dx, dy, nx, ny, nx * xs[h] + ny * ys[h], *bounds)
+        total += _piece(x, y, dx, dy, *bounds)
+    return _floor0(0.5 * total)
+
+
+@_compiled
+def _check(x, y, yaw, wheel_speed, geometry, corners):
+    """``success.check_lanes`` for one truck at ``(x, y, yaw)`` in its pallet's frame:
+    ``(overlaps, area, success)``. ``geometry``: ``BatchKinematicSim``'s ``(parts (3, 4, 2),
+    part bounds (3, 4), boxes (6, 4), numbers)``; ``corners``: ``(3, 2, 4)`` scratch."""
+    parts, part_bounds, boxes, numbers = geometry
+    hl, hw, tip, offset = numbers[0], numbers[1], numbers[2], numbers[3]
+    tolerance, stop_speed, least_depth = numbers[4], numbers[5], numbers[6]
+    c, s = np.cos(yaw), np.sin(yaw)
+    # The pallet's corners in the truck frame.
+    px_min = py_min = _INF
+    px_max = py_max = -_INF
+    for k in range(4):
+        u = (-hl if k < 2 else hl) - x
+        v = (-hw if k % 2 == 0 else hw) - y
+        px, py = c * u + s * v, -s * u + c * v
+        px_min, px_max = min(px_min, px), max(px_max, px)
+        py_min, py_max = min(py_min, py), max(py_max, py)
+    overlaps = False
+    for part in range(3):
+        for k in range(4):
+            u, v = parts[part, k, 0], parts[part, k, 1]
+            corners[part, 0, k] = x + c * u - s * v
+            corners[part, 1, k] = y + s * u + c * v
+        x0, x1 = part_bounds[part, 0], part_bounds[part, 1]
+        y0, y1 = part_bounds[part, 2], part_bounds[part, 3]
+        us, vs = corners[part, 0], corners[part, 1]
+        apart = px_max <= x0 or px_min >= x1 or py_max <= y0 or py_min >= y1
+        apart = apart or us.max() <= -hl or us.min() >= hl or vs.max() <= -hw or vs.min() >= hw
+        overlaps = overlaps or not apart
+    if not overlaps:
+        return False, 0.0, False
+    correct_face = c > 0.0
+    outline = boxes[0]
+    area = _box_area(corners[0, 0], corners[0, 1], outline[0], outline[1], outline[2], outline[3])
+    in_pockets = True
+    for k in range(2):  # each tine: over the outline, the strips, its own pocket
+        xs, ys = corners[1 + k, 0], corners[1 + k, 1]
+        over = _box_area(xs, ys, outline[0], outline[1], outline[2], outline[3])
+        strips = 0.0
+        for b in range(1, 4):
+            box = boxes[b]
+            strip = _box_area(xs, ys, box[0], box[1], box[2], box[3])
+            strips = strip if b == 1 else strips + strip
+        area = area + strips
+        own = boxes[4 + k if correct_face else 5 - k]
+        pocket = _box_area(xs, ys, own[0], own[1], own[2], own[3])
+        in_pockets = in_pockets and over > tolerance and over - pocket <= tolerance
+    face = 1.0 if correct_face else -1.0
+    left_tip = x + c * tip - s * offset
+    right_tip = x + c * tip - -s * offset
+    depth = min(face * left_tip, face * right_tip) + hl
+    stopped = abs(wheel_speed) < stop_speed
+    return True, area, correct_face and depth >= least_depth and in_pockets and stopped
+
+
+@_compiled
+def _judge(lane, state, geometry, rules, corners):
+    """``BatchKinematicSim._judge`` for one lane that has just moved. ``rules``: reach²,
+    the largest contact area, the workspace's x0, x1, y0, y1, the time limit in steps."""
+    poses, pallets, actuators, _, steps, outcomes, contact_steps, seen = state
+    tx, ty, tyaw = poses[lane, 0], poses[lane, 1], poses[lane, 2]
+    px, py, pyaw = pallets[lane, 0], pallets[lane, 1], pallets[lane, 2]
+    dx, dy = tx - px, ty - py
+    if dx * dx + dy * dy <= rules[0]:
+        c, s = np.cos(pyaw), np.sin(pyaw)
+        heading = (tyaw - pyaw + np.pi) % (2 * np.pi) - np.pi
+        overlaps, area, success = _check(
+            c * dx + s * dy, -s * dx + c * dy, heading, actuators[0, lane], geometry, corners
+        )
+        touching = overlaps and area > geometry[3][4]
+        if touching:
+            contact_steps[lane] += 1
+            seen[lane] = max(seen[lane], area)
+            if area > rules[1]:
+                outcomes[lane] = _COLLISION
+                return
+        if overlaps and success:
+            outcomes[lane] = _SUCCESS
+            return
+    if not (rules[2] <= tx <= rules[3] and rules[4] <= ty <= rules[5]):
+        outcomes[lane] = _OUT
+    elif steps[lane] >= rules[6]:
+        outcomes[lane] = _TIMEOUT
+
+
+# -- the step ----------------------------------------------------------------------------------
+@_compiled
+def _finish(
+    lane,
+    speed_setpoints,
+    swivel_setpoints,
+    state,
+    draws,
+    sigmas,
+    dynamics,
+    geometry,
+    rules,
+    noise,
+    corners,
+):
+    """A lane's step after its shaping: its noise, the drive, its counters, the judging."""
+    poses, _, actuators, twists, steps = state[0], state[1], state[2], state[3], state[4]
+    lags, truck, dt = dynamics
+    if len(sigmas):
+        row = steps[lane] % draws.shape[1]
+        for i in range(4):
+            noise[i] = draws[lane, row, i] * sigmas[i]
+    _drive(
+        lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
+    )
+    steps[lane] += 1
+    _judge(lane, state, geometry, rules, corners)
+
+
+@_compiled
+def shape_and_step(
+    run, targets, shaper, shaping, state, draws, sigmas, dynamics, geometry, rules, pending
+):
+    """One control period of the running lanes ``run`` towards their targets ``targets``
+    ``(2, lanes)`` (speed, swivel). ``shaping``: ``(times, limits, powers, braking)`` of
+    ``_shape``; ``state``: the batch's arrays, in ``BatchKinematicSim._state``'s order.
+    The lanes whose shaping is ruckig's are not moved but written to ``pending``, their
+    count returned, for ``step_given``."""
+    times, limits, powers, braking = shaping
+    steps = len(times)
+    speed_setpoints, swivel_setpoints = np.empty(steps), np.empty(steps)
+    scratch, corners, noise = np.empty((8, 7)), np.empty((3, 2, 4)), np.zeros(4)
+    waiting = 0
+    for lane in run:
+        if _shape(
+            lane,
+            targets[0, lane],
+            targets[1, lane],
+            shaper,
+            times,
+            limits,
+            powers,
+            braking,
+            speed_setpoints,
+            swivel_setpoints,
+            scratch,
+        ):
+            _finish(
+                lane,
+                speed_setpoints,
+                swivel_setpoints,
+                state,
+                draws,
+                sigmas,
+                dynamics,
+                geometry,
+                rules,
+                noise,
+                corners,
+            )
+        else:
+            pending[waiting] = lane
+            waiting += 1
+    return waiting
+
+
+@_compiled
+def step_given(
+    lanes, speed_setpoints, swivel_setpoints, state, draws, sigmas, dynamics, geometry, rules
+):
+    """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given."""
+    corners, noise = np.empty((3, 2, 4)), np.zeros(4)
+    for k in range(len(lanes)):
+        _finish(
+            lanes[k],
+            np.ascontiguousarray(speed_setpoints[:, k]),
+            np.ascontiguousarray(swivel_setpoints[:, k]),
+            state,
+            draws,
+            sigmas,
+            dynamics,
+            geometry,
+            rules,
+            noise,
+            corners,
+        )
