@@ -34,6 +34,7 @@ from forkctl.kinematics.integration import exact_arc_lanes
 from forkctl.kinematics.model import body_rates
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.kinematics.shaping import BatchSetpointShaper, braking_profiles
+from forkctl.seeding import seeded_generators
 from forkctl.sim.camera import TopViewCamera
 from forkctl.sim.kinematic import KinematicSim, NoiseConfig, Workspace
 from forkctl.types import (
@@ -272,20 +273,25 @@ class BatchKinematicSim:
                 f"reset: {len(index)} lanes need as many situations and seeds, got "
                 f"{len(situations)} and {len(seeds)}"
             )
-        given = [None] * len(index) if starts is None else list(starts)
-        starts = []
-        for situation, seed, start in zip(situations, seeds, given):  # what can fail, first
-            if start is None:
-                start = self.perturbation.start_pose(int(seed)) if self.noise else START_POSE
-                check_placement(situation, start, self.footprint, self.pallet)
-            starts.append(start)
-        for lane, situation, seed, start in zip(index.tolist(), situations, seeds, starts):
+        seeds = [int(seed) for seed in seeds]
+        starts = [None] * len(index) if starts is None else list(starts)
+        drawn = [k for k, start in enumerate(starts) if start is None]
+        if self.noise and drawn:  # the single simulator's start poses, drawn together
+            perturbed = self.perturbation.start_poses([seeds[k] for k in drawn]).tolist()
+        else:
+            perturbed = [START_POSE.as_array().tolist()] * len(drawn)
+        for k, pose in zip(drawn, perturbed):  # what can fail, first
+            starts[k] = Pose2D(*pose)
+            check_placement(situations[k], starts[k], self.footprint, self.pallet)
+        lanes = index.tolist()
+        for lane, situation, seed, start in zip(lanes, situations, seeds, starts):
             self.situations[lane] = situation
-            self.seeds[lane] = int(seed)
+            self.seeds[lane] = seed
             self.pallets[lane] = situation.pallet_pose.as_array()
             self.poses[lane] = (float(start.x), float(start.y), float(start.yaw))
-            if self.noise:  # the single simulator's draws, four a step, taken in chunks
-                rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xA11CE]))
+        if self.noise:  # the single simulator's draws, four a step, taken in chunks
+            kept = [self._generators[lane] for lane in lanes]
+            for lane, rng in zip(lanes, seeded_generators(seeds, 0xA11CE, kept)):
                 self._noise[lane] = rng.standard_normal((NOISE_CHUNK, 4))
                 self._generators[lane] = rng
         self.shaper.reset(index)

@@ -148,7 +148,10 @@ def _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max):
 
 @_compiled
 def _polish(x, c3, c2, c1, c0):
-    """Four Newton steps on ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN stays NaN)."""
+    """Four Newton steps on ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN, a complex root, stays
+    NaN without them)."""
+    if x != x:
+        return x
     for _ in range(4):
         value = (((x + c3) * x + c2) * x + c1) * x + c0
         slope = ((4 * x + 3 * c3) * x + 2 * c2) * x + c1

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from forkctl.seeding import standard_normals
 from forkctl.types import Pose2D
 
 START_POSE = Pose2D(0.0, 0.0, -math.pi / 2)
@@ -147,12 +148,21 @@ class StartPerturbation:
 
     def start_pose(self, seed: int, nominal: Pose2D = START_POSE) -> Pose2D:
         """The perturbed start pose for ``seed`` (a pure function of the seed)."""
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
-        dx, dy, dyaw = np.clip(rng.standard_normal(3), -self.truncate, self.truncate)
-        return Pose2D(
-            nominal.x + self.position_sigma * float(dx),
-            nominal.y + self.position_sigma * float(dy),
-            nominal.yaw + math.radians(self.yaw_sigma_deg) * float(dyaw),
+        return Pose2D(*self.start_poses([seed], nominal)[0].tolist())
+
+    def start_poses(self, seeds: Sequence[int], nominal: Pose2D = START_POSE) -> np.ndarray:
+        """``(len(seeds), 3)`` the start poses ``(x, y, yaw)`` of ``seeds``, drawn together
+        (a batch's resets): each seed's generator is ``SeedSequence([seed, 0x5EED])``'s."""
+        offsets = np.clip(standard_normals(seeds, 0x5EED, 3), -self.truncate, self.truncate)
+        scales = (self.position_sigma, self.position_sigma, math.radians(self.yaw_sigma_deg))
+        return np.stack(
+            [
+                origin + scale * column
+                for origin, scale, column in zip(
+                    (nominal.x, nominal.y, nominal.yaw), scales, offsets.T
+                )
+            ],
+            axis=1,
         )
 
     @property

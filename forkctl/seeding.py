@@ -1,0 +1,122 @@
+"""Seeded generators for many runs at once, numpy's own streams bit for bit.
+
+forkctl seeds each run's draws with ``np.random.default_rng(np.random.SeedSequence([seed,
+key]))``, ``key`` naming the draws (the start perturbation's, the sensor noise's). Built
+one at a time, such a generator costs about 15 µs: SeedSequence's hashing, then PCG64's
+seeding from its words. A batch simulator resetting a hundred lanes a step would spend
+most of its reset there. ``pcg64_states`` computes the same PCG64 states for many seeds
+in one pass (SeedSequence's hash over ``uint32`` arrays, the lanes last; PCG64's two
+seeding steps in Python integers), and ``reseed`` puts a kept generator in one of them:
+its draws are then those of a generator built afresh, to the bit.
+
+This is written by hand, after numpy's documented algorithms (``SeedSequence``: the
+entropy mixed into a pool of four words, as in M. E. O'Neill's ``seed_seq``
+alternative; PCG64's ``srandom``), because numpy has no batch form of either;
+``tests/test_seeding.py`` holds it to numpy's own objects on edge and random seeds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+
+_MASK32, _MASK128 = 0xFFFFFFFF, (1 << 128) - 1
+_INIT_A, _MULT_A = 0x43B0D7E5, 0x931E8875  # SeedSequence's hashmix
+_INIT_B, _MULT_B = 0x8B51F9DD, 0x58F38DED  # its generate_state
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715  # its mix
+_PCG_MULTIPLIER = 0x2360ED051FC65DA44385DF649FCCF645  # PCG64's 128-bit LCG
+_POOL = 4
+
+
+def _hash_constants(start: int, multiplier: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(xor, multiply)`` constants of ``count`` hash steps, ``(count, 1)`` each: a
+    running constant, multiplied on after each xor (the same for every seed)."""
+    xors, multiplies, value = [], [], start
+    for _ in range(count):
+        xors.append(value)
+        value = (value * multiplier) & _MASK32
+        multiplies.append(value)
+    return tuple(np.array(c, dtype=np.uint32)[:, None] for c in (xors, multiplies))
+
+
+_FILL = _hash_constants(_INIT_A, _MULT_A, _POOL + _POOL * (_POOL - 1))  # hashmix, in order
+_GENERATE = _hash_constants(_INIT_B, _MULT_B, 2 * _POOL)  # generate_state's eight words
+_SHIFT = np.uint32(16)
+
+
+def _hash(values: np.ndarray, xor: np.ndarray, multiply: np.ndarray) -> np.ndarray:
+    values = (values ^ xor) * multiply
+    return values ^ (values >> _SHIFT)
+
+
+def pcg64_states(seeds: Sequence[int] | np.ndarray, key: int) -> list[tuple[int, int]]:
+    """``(state, inc)`` of ``np.random.PCG64(np.random.SeedSequence([seed, key]))`` for each
+    of ``seeds`` (each and ``key`` in ``[0, 2³²)``; others are refused)."""
+    seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
+    if seeds.size and (seeds.min() < 0 or seeds.max() > _MASK32) or not 0 <= key <= _MASK32:
+        raise ValueError("pcg64_states: seeds and key must lie in [0, 2**32)")
+    # SeedSequence([seed, key]): two words of entropy; the pool's other two hash 0.
+    pool = np.zeros((_POOL, seeds.size), np.uint32)
+    pool[0], pool[1] = seeds, key
+    xors, multiplies = _FILL
+    pool = _hash(pool, xors[:_POOL], multiplies[:_POOL])
+    step = _POOL
+    for source in range(_POOL):  # every word mixed into every other, in turn
+        for target in range(_POOL):
+            if source != target:
+                hashed = _hash(pool[source], xors[step], multiplies[step])
+                mixed = np.uint32(_MIX_L) * pool[target] - np.uint32(_MIX_R) * hashed
+                pool[target] = mixed ^ (mixed >> _SHIFT)
+                step += 1
+    # generate_state(4, uint64): eight words from the pool in turn, paired low word first.
+    words = _hash(pool[np.arange(2 * _POOL) % _POOL], *_GENERATE).astype(np.uint64)
+    pairs = (words[0::2] | (words[1::2] << np.uint64(32))).tolist()
+    states = []
+    for seed_high, seed_low, inc_high, inc_low in zip(*pairs):
+        initial, sequence = (seed_high << 64) | seed_low, (inc_high << 64) | inc_low
+        inc = ((sequence << 1) | 1) & _MASK128  # PCG64's srandom: step, add, step
+        state = (((inc + initial) & _MASK128) * _PCG_MULTIPLIER + inc) & _MASK128
+        states.append((state, inc))
+    return states
+
+
+def reseed(generator: np.random.Generator, state: tuple[int, int]) -> np.random.Generator:
+    """``generator`` (on PCG64) put in ``state`` (``pcg64_states``' entry): from here it draws
+    what a generator built from that seed draws."""
+    generator.bit_generator.state = {
+        "bit_generator": "PCG64",
+        "state": {"state": state[0], "inc": state[1]},
+        "has_uint32": 0,
+        "uinteger": 0,
+    }
+    return generator
+
+
+BATCHED = 16
+"""From this many seeds on, their states are computed together; below, numpy builds each
+generator itself (the same generator: only the cost differs)."""
+
+
+def seeded_generators(
+    seeds: Sequence[int], key: int, kept: Sequence[np.random.Generator | None] | None = None
+) -> Iterator[np.random.Generator]:
+    """``np.random.default_rng(np.random.SeedSequence([seed, key]))`` for each seed in turn,
+    put into the generators of ``kept`` where given (``None``: a new one). Each is seeded
+    as it is taken, so a generator kept twice serves both seeds in turn."""
+    seeds = [int(seed) for seed in seeds]
+    if len(seeds) < BATCHED or min(seeds) < 0 or max(seeds) > _MASK32:
+        for seed in seeds:
+            yield np.random.default_rng(np.random.SeedSequence([seed, key]))
+        return
+    kept = [None] * len(seeds) if kept is None else kept
+    for generator, state in zip(kept, pcg64_states(seeds, key)):
+        yield reseed(generator or np.random.Generator(np.random.PCG64(0)), state)
+
+
+def standard_normals(seeds: Sequence[int], key: int, count: int) -> np.ndarray:
+    """``(len(seeds), count)``: each row the first ``count`` standard normals of the seed's
+    generator (``seeded_generators``), drawn on one kept generator for large batches."""
+    kept = [np.random.Generator(np.random.PCG64(0))] * len(seeds)
+    rows = [generator.standard_normal(count) for generator in seeded_generators(seeds, key, kept)]
+    return np.array(rows).reshape(-1, count)
