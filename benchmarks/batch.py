@@ -1,14 +1,15 @@
 """The batch simulator against ``KinematicSim`` one truck at a time, side by side.
 
-    python benchmarks/batch.py          # about two minutes
+    python benchmarks/batch.py          # under a minute
 
 Every lane drives the commands of the MPC expert's runs on every fourth KNOWN
 placement, one run per lane with staggered starts (so that lanes are at every stage
 of a run, the last metres under the pallet included); a lane whose run has ended is
 reset and starts its run again. ``KinematicSim`` steps the same commands truck by truck.
-Both run in this process on one thread, taking turns in rounds; the figures are
-medians over the rounds: truck-steps per second without images at several batch
-sizes, and frames per second with 96² top views.
+The batch runs on both of its backends, numpy and (where numba is installed) the
+compiled step. All run in this process on one thread, taking turns in rounds; the
+figures are medians over the rounds: truck-steps per second without images at several
+batch sizes, and frames per second with 96² top views.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from threadpoolctl import threadpool_limits
 
 from forkctl import KNOWN, Command, KinematicSim
 from forkctl.planning import MPCExpert
-from forkctl.sim.batch import BatchKinematicSim
+from forkctl.sim.batch import NUMBA_AVAILABLE, BatchKinematicSim
 
 ROUNDS, BATCH_STEPS, SINGLE_STEPS = 5, 40, 2000
 LANES = (64, 512, 4096)
@@ -112,32 +113,40 @@ def timed_single(runs, steps: int, render: bool = False) -> float:
 
 
 def main() -> None:
+    backends = ("numpy", "numba") if NUMBA_AVAILABLE else ("numpy",)
     with threadpool_limits(1):
         runs = recorded_runs()
-        drives = {n: Drive(runs, n) for n in LANES}
-        imaged = Drive(runs, IMAGE_LANES, render=True, resolution=IMAGE_SIDE)
-        figures: dict[str, list[float]] = {"single": [], "single 96²": [], "images": []}
-        for n in LANES:
-            figures[f"batch {n}"] = []
+        drives = {(b, n): Drive(runs, n, backend=b) for b in backends for n in LANES}
+        imaged = {
+            b: Drive(runs, IMAGE_LANES, render=True, resolution=IMAGE_SIDE, backend=b)
+            for b in backends
+        }
+        figures: dict[str, list[float]] = {"single": [], "single 96²": []}
         for _ in range(ROUNDS):
             figures["single"].append(timed_single(runs, SINGLE_STEPS))
             figures["single 96²"].append(timed_single(runs, SINGLE_STEPS // 4, render=True))
-            for n, drive in drives.items():
-                figures[f"batch {n}"].append(timed_batch(drive, max(4, BATCH_STEPS * 64 // n)))
-            figures["images"].append(timed_batch(imaged, 4))
+            for (b, n), drive in drives.items():
+                rate = timed_batch(drive, max(4, BATCH_STEPS * 64 // n))
+                figures.setdefault(f"{b} {n}", []).append(rate)
+            for b, drive in imaged.items():
+                figures.setdefault(f"{b} images", []).append(timed_batch(drive, 4))
     median = {name: statistics.median(values) for name, values in figures.items()}
     single = median["single"]
-    print(f"KinematicSim, one truck, no images:   {single:>12,.0f} steps/s")
-    for n in LANES:
-        rate = median[f"batch {n}"]
-        ratio = rate / single
-        print(f"BatchKinematicSim, {n:>5} lanes:   {rate:>12,.0f} truck-steps/s  {ratio:5.1f}×")
-    print(f"KinematicSim, one truck, 96² images:  {median['single 96²']:>12,.0f} frames/s")
-    rate = median["images"]
-    print(
-        f"BatchKinematicSim, {IMAGE_LANES} lanes, 96²:  {rate:>12,.0f} frames/s  "
-        f"{rate / median['single 96²']:5.1f}×"
-    )
+    print(f"KinematicSim, one truck, no images:          {single:>12,.0f} steps/s")
+    for b in backends:
+        for n in LANES:
+            rate = median[f"{b} {n}"]
+            print(
+                f"BatchKinematicSim, {b:>5}, {n:>5} lanes:   {rate:>12,.0f} truck-steps/s  "
+                f"{rate / single:5.1f}×"
+            )
+    print(f"KinematicSim, one truck, 96² images:         {median['single 96²']:>12,.0f} frames/s")
+    for b in backends:
+        rate = median[f"{b} images"]
+        print(
+            f"BatchKinematicSim, {b:>5}, {IMAGE_LANES} lanes, 96²: {rate:>12,.0f} frames/s  "
+            f"{rate / median['single 96²']:5.1f}×"
+        )
     print(f"(medians of {ROUNDS} rounds, one thread)")
 
 

@@ -12,6 +12,14 @@ holds them to 1e-9 m over whole runs.
 A lane whose run has ended keeps its pose and outcome until it is reset; stepping the
 batch moves only the running lanes.
 
+Two backends step the lanes: ``"numpy"``, a fixed number of array operations a step on
+all lanes, and ``"numba"`` (``forkctl.sim.kernel``, where numba is installed: ``pip
+install 'forkctl[fast]'``), the same step compiled lane by lane, which settles each lane
+as soon as its answer is known. ``"auto"``, the default, takes numba where it can. Both
+are held to the single simulator by the same tests; they differ from each other in
+round-off only (about 1e-14 m over a run). Resets draw their lanes' start perturbations
+and noise generators together (``forkctl.seeding``: numpy's own streams).
+
 >>> import numpy as np
 >>> from forkctl import KNOWN
 >>> batch = BatchKinematicSim(3, noise=False)

@@ -14,11 +14,11 @@ compiled by numba where it is installed (``pip install 'forkctl[fast]'``):
 - the judging of ``BatchKinematicSim._judge``: the pallet's contact and success tests
   (``check_lanes``, ``box_areas``), the workspace and the time limit.
 
-Every formula is written as its numpy twin writes it, operand for operand, so that a
-lane gives the numpy batch's numbers to the last bit wherever the two libraries' sine,
-cube root and power agree; ``tests/test_batch.py`` holds both backends to the single
-simulator over whole runs. Without numba the functions are plain Python and are not
-used.
+Every formula is written as its numpy twin writes it, operand for operand, but for the
+powers, which are products here (numpy's ``pow`` and a product differ in the last bit
+now and then, and ``pow`` is slow). The two backends' lanes agree to about 1e-14 m over
+a run; ``tests/test_batch.py`` holds both to the single simulator over whole runs and
+to each other. Without numba the functions are plain Python and are not used.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ import math
 import numpy as np
 
 from forkctl.kinematics.actuators import advance
+from forkctl.kinematics.integration import _SMALL_TURN  # exact_arc's Taylor threshold
+from forkctl.kinematics.shaping import _TOLERANCE  # the shaper's slack of its checks
 from forkctl.types import Outcome
 
 try:
@@ -35,8 +37,6 @@ try:
 except ImportError:  # the numpy backend needs nothing more
     numba = None
 
-_TOLERANCE = 1e-12  # BatchSetpointShaper's slack of the validity checks
-_SMALL_TURN = 1e-4  # exact_arc's Taylor threshold
 _INF = math.inf
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
     tuple(Outcome).index(o)
