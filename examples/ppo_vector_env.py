@@ -5,7 +5,7 @@
 ``gym.make_vec(..., vectorization_mode="vector_entry_point")`` builds the environment on
 one batch simulator (no subprocesses); the actor (numpy only) answers all lanes in one
 call. Each lane's first episode is counted; the script prints the success and clean
-shares and the steps per second (about 4 s on a 2-core machine).
+shares and the steps per second (about 5 s on a 2-core machine).
 """
 
 from __future__ import annotations
