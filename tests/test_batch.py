@@ -204,3 +204,21 @@ def test_a_backend_is_chosen_or_refused_in_one_line(monkeypatch):
     with pytest.raises(ImportError, match=r"pip install 'forkctl\[fast\]'"):
         BatchKinematicSim(2, backend="numba")
     assert BatchKinematicSim(2).backend == "numpy"
+
+
+def test_the_compiled_step_is_built_ahead_and_its_failures_reach_the_caller(monkeypatch):
+    if not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    from forkctl.sim import kernel
+
+    assert batch_module.compile_step(progress=False) >= 0.0
+    assert kernel.shape_and_step.signatures and kernel.step_given.signatures  # both built
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(batch_module.BatchKinematicSim, "step", broken)
+    with pytest.raises(RuntimeError, match="no compiler here"):
+        batch_module.compile_step(progress=False)
+    monkeypatch.setattr(batch_module, "NUMBA_AVAILABLE", False)
+    assert batch_module.compile_step(progress=False) == 0.0

@@ -33,10 +33,13 @@ and noise generators together (``forkctl.seeding``: numpy's own streams).
 from __future__ import annotations
 
 import importlib.util
+import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from forkctl.kinematics.integration import exact_arc_lanes
 from forkctl.kinematics.model import body_rates
@@ -56,7 +59,7 @@ from forkctl.types import (
     Twist,
 )
 from forkctl.world.pallet import EuroPallet
-from forkctl.world.situations import START_POSE, Situation, StartPerturbation
+from forkctl.world.situations import KNOWN, START_POSE, Situation, StartPerturbation
 from forkctl.world.success import (
     AREA_TOLERANCE,
     MIN_INSERTION_DEPTH,
@@ -425,9 +428,8 @@ class BatchKinematicSim:
             rules=np.array([self._reach, self.max_contact_area, x0, x1, y0, y1, self.max_steps]),
         )
 
-    def _step_compiled(self, run: np.ndarray, targets: np.ndarray) -> None:
-        """``step`` for the lanes ``run`` in ``kernel``; the lanes whose shaping is ruckig's
-        (the closed forms' exceptions) are shaped here and stepped after."""
+    def _kernel_state(self) -> tuple:
+        """The arguments the compiled steps share: the batch's arrays and constants."""
         k = self._kernel
         state = (
             self.poses,
@@ -439,7 +441,12 @@ class BatchKinematicSim:
             self.contact_steps,
             self.max_contact_area_seen,
         )
-        common = (state, self._noise, k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
+        return (state, self._noise, k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
+
+    def _step_compiled(self, run: np.ndarray, targets: np.ndarray) -> None:
+        """``step`` for the lanes ``run`` in ``kernel``; the lanes whose shaping is ruckig's
+        (the closed forms' exceptions) are shaped here and stepped after."""
+        k, common = self._kernel, self._kernel_state()
         pending = np.empty(len(run), dtype=np.int64)
         waiting = self._step_lanes(run, targets, self.shaper.state, k["shaping"], *common, pending)
         if waiting:
@@ -491,3 +498,40 @@ class BatchKinematicSim:
             self.poses.copy(),
             self.pallets.copy(),
         )
+
+
+def compile_step(progress: bool = True) -> float:
+    """Compile the numba backend's step now, not in a batch's first step, and return the
+    seconds it took (0 without numba). numba compiles it once after an install, about ten
+    seconds, and then reads it from its cache on disk in well under a second; while it
+    takes more than a second, a line on stderr says what is going on (``progress``)."""
+    if not NUMBA_AVAILABLE:
+        return 0.0
+    started = time.perf_counter()
+    failed: list[BaseException] = []
+
+    def compile_both() -> None:
+        try:
+            batch = BatchKinematicSim(1, backend="numba")
+            batch.reset([KNOWN[0]], [0])
+            batch.step(np.zeros((1, 2)))  # shape_and_step
+            substeps = np.empty((batch.substeps, 0))
+            batch._step_given(np.empty(0, np.int64), substeps, substeps, *batch._kernel_state())
+        except BaseException as error:  # raised again in the caller's thread
+            failed.append(error)
+
+    worker = threading.Thread(target=compile_both, name="forkctl-compile", daemon=True)
+    worker.start()
+    worker.join(1.0)
+    if worker.is_alive():
+        with tqdm(
+            desc="compiling the batch step (numba; cached for the runs after)",
+            bar_format="{desc}: {elapsed}",
+            disable=not progress,
+        ) as line:
+            while worker.is_alive():
+                worker.join(0.25)
+                line.refresh()
+    if failed:
+        raise failed[0]
+    return time.perf_counter() - started

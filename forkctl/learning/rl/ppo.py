@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from forkctl.envs import PalletPickupVectorEnv
 from forkctl.learning.rl.policy import FEATURES, FORMAT, PPONetwork, features
-from forkctl.sim.batch import OUTCOMES, BatchKinematicSim
+from forkctl.sim.batch import OUTCOMES, BatchKinematicSim, compile_step
 from forkctl.types import Outcome
 from forkctl.world.situations import DOMAIN, Situation
 from forkctl.world.success import relative_poses
@@ -300,6 +300,8 @@ def train(
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     rollouts = _Rollouts(config, np.random.default_rng(config.seed))
+    if rollouts.envs.batch.backend == "numba":  # before the bar, with its own line
+        compile_step(progress)
     agent = Agent(config.hidden, config.initial_log_std)
     if config.warm_start:
         if teacher is None:
