@@ -28,7 +28,6 @@ import math
 import numpy as np
 
 from forkctl.kinematics.actuators import advance
-from forkctl.kinematics.integration import _SMALL_TURN  # exact_arc's Taylor threshold
 from forkctl.kinematics.shaping import _TOLERANCE  # the shaper's slack of its checks
 from forkctl.types import Outcome
 
@@ -38,6 +37,9 @@ except ImportError:  # the numpy backend needs nothing more
     numba = None
 
 _INF = math.inf
+_BESIDE_STOP = 1e-9  # rad: this near the braking point, both signs of the first jerk are tried
+_TAYLOR = 0.01  # rad: below this, a small angle's sine and cosine by their Taylor series
+_NEGATIVE = -1e-6  # a root below this is no duration, polished or not (Ferrari errs far less)
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
     tuple(Outcome).index(o)
     for o in (
@@ -55,6 +57,14 @@ def _compiled(function):
     if numba is None:
         return function
     return numba.njit(cache=True, error_model="numpy")(function)
+
+
+def _inlined(function):
+    """``_compiled``, and inlined into its callers by numba itself (a call that passes
+    many arrays costs far more than the little a far lane's judging does)."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True, error_model="numpy", inline="always")(function)
 
 
 # -- the set-point shaping ---------------------------------------------------------------------
@@ -150,7 +160,7 @@ def _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max):
 def _polish(x, c3, c2, c1, c0):
     """Four Newton steps on ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN, a complex root, stays
     NaN without them)."""
-    if x != x:
+    if not x >= _NEGATIVE:  # NaN, or a negative duration, refused whatever the polish
         return x
     for _ in range(4):
         value = (((x + c3) * x + c2) * x + c1) * x + c0
@@ -272,6 +282,31 @@ def _position_one_sign(
             candidate_jerks[:] = 0.0
             candidate_jerks[0], candidate_jerks[1], candidate_jerks[3] = j, -j, j
             best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+    # Jerk j up to sign·a_max, held, −j down to a peak short of the limit, j back to zero
+    # (the numpy shaper leaves this one to ruckig). With r = a_max/j_max the last ramp's
+    # duration s solves (s·(s + r))² = −c0: two square roots, no quartic (r is ``ramp``).
+    held = sign * a_max
+    up = (held - a0) / j
+    c0 = -(
+        6 * a_max2 * a0 * a0
+        - 12 * a_max2 * j * v0
+        + 24 * held * distance * j2
+        - 8 * held * a03
+        + 24 * held * a0 * j * v0
+        + 3 * (a03 * a0)
+        - 12 * a0 * a0 * j * v0
+        + 12 * j2 * v0 * v0
+    ) / (12 * j4)
+    product = np.sqrt(-c0)  # NaN where no real root
+    last = 2 * product / (ramp + np.sqrt(ramp * ramp + 4 * product))  # without cancellation
+    reached = v0 + a0 * up + 0.5 * j * up * up
+    hold = (j * last * last - 0.5 * held * ramp - reached) / held
+    if up >= -_TOLERANCE and hold >= -_TOLERANCE and last <= ramp + _TOLERANCE:
+        candidate[:] = 0.0
+        candidate[0], candidate[1], candidate[2], candidate[6] = up, hold, last + ramp, last
+        candidate_jerks[:] = 0.0
+        candidate_jerks[0], candidate_jerks[2], candidate_jerks[6] = j, -j, j
+        best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
     # At the velocity limit on the way: to it, a cruise, the braking from it.
     cruise_speed = sign * v_max
     _, up_ok, d0, d1, d2, j_up = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
@@ -349,7 +384,7 @@ def _sample(durations, jerks, p0, v0, a0, times, out, column):
     return last, (p, v, a)
 
 
-@_compiled
+@_inlined
 def _shape(
     lane,
     speed_target,
@@ -388,32 +423,55 @@ def _shape(
     candidate, candidate_jerks = scratch[6], scratch[7]
     for row in (durations, jerks, other_durations, other_jerks):
         row[:] = 0.0
-    first = _position_one_sign(
-        1.0,
-        powers[0],
-        v0,
-        a0,
-        distance,
-        swivel_limits,
-        braking[0],
-        durations,
-        jerks,
-        candidate,
-        candidate_jerks,
+    # The shortest profile's first move is towards the target from where braking now
+    # would stop: the other sign is tried only near that point, or where this one fails.
+    _, braking_ok, b0, b1, b2, braking_jerk = _velocity_profile(
+        v0, a0, 0.0, swivel_limits[1], swivel_limits[2]
     )
-    second = _position_one_sign(
-        -1.0,
-        powers[1],
-        v0,
-        a0,
-        distance,
-        swivel_limits,
-        braking[1],
-        other_durations,
-        other_jerks,
-        candidate,
-        candidate_jerks,
-    )
+    ahead = distance - _travel(b0, b1, b2, braking_jerk, v0, a0) if braking_ok else math.nan
+    first = second = _INF
+    if not ahead < -_BESIDE_STOP:  # NaN tries both
+        first = _position_one_sign(
+            1.0,
+            powers[0],
+            v0,
+            a0,
+            distance,
+            swivel_limits,
+            braking[0],
+            durations,
+            jerks,
+            candidate,
+            candidate_jerks,
+        )
+    if not ahead > _BESIDE_STOP or first == _INF:
+        second = _position_one_sign(
+            -1.0,
+            powers[1],
+            v0,
+            a0,
+            distance,
+            swivel_limits,
+            braking[1],
+            other_durations,
+            other_jerks,
+            candidate,
+            candidate_jerks,
+        )
+    if second == _INF and ahead < -_BESIDE_STOP:
+        first = _position_one_sign(
+            1.0,
+            powers[0],
+            v0,
+            a0,
+            distance,
+            swivel_limits,
+            braking[0],
+            durations,
+            jerks,
+            candidate,
+            candidate_jerks,
+        )
     total = first
     if second < first:
         total = second
@@ -438,32 +496,66 @@ def _shape(
 
 # -- the truck ---------------------------------------------------------------------------------
 @_compiled
+def _turned(cos_a, sin_a, angle):
+    """``(cos, sin)`` of ``a + angle`` from those of ``a``: the small angles of a substep by
+    their Taylor series, exact to the last bit below ``_TAYLOR`` (the first term left out
+    is under 1e-22 of the sum), others by the library."""
+    if abs(angle) <= _TAYLOR:
+        square = angle * angle
+        sine = angle * (1.0 - square / 6.0 * (1.0 - square / 20.0 * (1.0 - square / 42.0)))
+        cosine = 1.0 - square / 2.0 * (
+            1.0 - square / 12.0 * (1.0 - square / 30.0 * (1.0 - square / 56.0))
+        )
+    else:
+        sine, cosine = np.sin(angle), np.cos(angle)
+    return cos_a * cosine - sin_a * sine, sin_a * cosine + cos_a * sine
+
+
+@_inlined
 def _drive(
     lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
 ):
     """``BatchKinematicSim.step`` after the shaping, for one lane: the actuator lags, the
     exact arc at the mean outputs of each substep, the measured twist. ``actuators``:
     ``(2, lanes)`` speed and swivel outputs; ``noise``: slip, swivel error and the twist's
-    two noises; ``lags``: ``a_v, b_v, a_d, b_d``; ``truck``: max swivel, wheelbase."""
+    two noises; ``lags``: ``a_v, b_v, a_d, b_d``; ``truck``: max swivel, wheelbase.
+
+    The numpy step's sines and cosines of each substep are turned on from the last ones
+    here (``_turned``): the heading by half a substep's turn at a time, the swivel by its
+    change, so that a step takes six of the library's, not fifty-two; the pose differs
+    in round-off only (about 1e-16 m a substep)."""
     a_v, b_v, a_d, b_d = lags[0], lags[1], lags[2], lags[3]
     limit, wheelbase = truck[0], truck[1]
     slip, swivel_error = noise[0], noise[1]
     speed, swivel = actuators[0, lane], actuators[1, lane]
     x, y, yaw = poses[lane, 0], poses[lane, 1], poses[lane, 2]
+    cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
+    delta_before = 0.0
+    cos_delta = sin_delta = 0.0
     for k in range(len(speed_setpoints)):
         next_speed = a_v * speed + b_v * speed_setpoints[k]
         next_swivel = a_d * swivel + b_d * swivel_setpoints[k]
         next_swivel = -limit if next_swivel < -limit else min(next_swivel, limit)
         v = 0.5 * (1.0 + slip) * (speed + next_speed)
         delta = 0.5 * (swivel + next_swivel) + swivel_error
-        forward, yaw_rate = v * np.cos(delta), -v * np.sin(delta) / wheelbase
+        if k == 0:
+            cos_delta, sin_delta = np.cos(delta), np.sin(delta)
+        else:
+            cos_delta, sin_delta = _turned(cos_delta, sin_delta, delta - delta_before)
+        delta_before = delta
+        forward, yaw_rate = v * cos_delta, -v * sin_delta / wheelbase
         half = 0.5 * yaw_rate * dt
-        ratio = 1.0 - half * half / 6.0 if abs(half) <= _SMALL_TURN else np.sin(half) / half
+        if abs(half) <= _TAYLOR:  # sin(h)/h, as sine/h would lose digits near 0
+            square = half * half
+            ratio = 1.0 - square / 6.0 * (1.0 - square / 20.0 * (1.0 - square / 42.0))
+        else:
+            ratio = np.sin(half) / half
         chord = forward * dt * ratio
-        heading = yaw + half
-        x += chord * np.cos(heading)
-        y += chord * np.sin(heading)
+        cos_heading, sin_heading = _turned(cos_yaw, sin_yaw, half)
+        x += chord * cos_heading
+        y += chord * sin_heading
         yaw += 2.0 * half
+        cos_yaw, sin_yaw = _turned(cos_heading, sin_heading, half)
         speed, swivel = next_speed, next_swivel
     poses[lane, 0], poses[lane, 1], poses[lane, 2] = x, y, yaw
     actuators[0, lane], actuators[1, lane] = speed, swivel
@@ -566,30 +658,33 @@ def _check(x, y, yaw, wheel_speed, geometry, corners):
     if not overlaps:
         return False, 0.0, False
     correct_face = c > 0.0
+    face = 1.0 if correct_face else -1.0
+    left_tip = x + c * tip - s * offset
+    right_tip = x + c * tip - -s * offset
+    depth = min(face * left_tip, face * right_tip) + hl
+    stopped = abs(wheel_speed) < stop_speed
+    # The tines' pockets decide success alone: asked only where the rest of it holds.
+    placed = correct_face and depth >= least_depth and stopped
     outline = boxes[0]
     area = _box_area(corners[0, 0], corners[0, 1], outline[0], outline[1], outline[2], outline[3])
-    in_pockets = True
-    for k in range(2):  # each tine: over the outline, the strips, its own pocket
+    in_pockets = placed
+    for k in range(2):  # each tine: over the strips, and over the outline and its own pocket
         xs, ys = corners[1 + k, 0], corners[1 + k, 1]
-        over = _box_area(xs, ys, outline[0], outline[1], outline[2], outline[3])
         strips = 0.0
         for b in range(1, 4):
             box = boxes[b]
             strip = _box_area(xs, ys, box[0], box[1], box[2], box[3])
             strips = strip if b == 1 else strips + strip
         area = area + strips
-        own = boxes[4 + k if correct_face else 5 - k]
-        pocket = _box_area(xs, ys, own[0], own[1], own[2], own[3])
-        in_pockets = in_pockets and over > tolerance and over - pocket <= tolerance
-    face = 1.0 if correct_face else -1.0
-    left_tip = x + c * tip - s * offset
-    right_tip = x + c * tip - -s * offset
-    depth = min(face * left_tip, face * right_tip) + hl
-    stopped = abs(wheel_speed) < stop_speed
-    return True, area, correct_face and depth >= least_depth and in_pockets and stopped
+        if in_pockets:
+            over = _box_area(xs, ys, outline[0], outline[1], outline[2], outline[3])
+            own = boxes[4 + k if correct_face else 5 - k]
+            pocket = _box_area(xs, ys, own[0], own[1], own[2], own[3])
+            in_pockets = over > tolerance and over - pocket <= tolerance
+    return True, area, in_pockets
 
 
-@_compiled
+@_inlined
 def _judge(lane, state, geometry, rules, corners):
     """``BatchKinematicSim._judge`` for one lane that has just moved. ``rules``: reach²,
     the largest contact area, the workspace's x0, x1, y0, y1, the time limit in steps."""
@@ -620,7 +715,7 @@ def _judge(lane, state, geometry, rules, corners):
 
 
 # -- the step ----------------------------------------------------------------------------------
-@_compiled
+@_inlined
 def _finish(
     lane,
     speed_setpoints,
