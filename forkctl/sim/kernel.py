@@ -39,6 +39,9 @@ except ImportError:  # the numpy backend needs nothing more
 _INF = math.inf
 _BESIDE_STOP = 1e-9  # rad: this near the braking point, both signs of the first jerk are tried
 _TAYLOR = 0.01  # rad: below this, a small angle's sine and cosine by their Taylor series
+# The Taylor coefficients of sine and cosine, 1/3!, 1/5!, 1/7! and 1/2!, 1/4!, 1/6!, 1/8!.
+_S3, _S5, _S7 = 1.0 / 6.0, 1.0 / 120.0, 1.0 / 5040.0
+_C2, _C4, _C6, _C8 = 0.5, 1.0 / 24.0, 1.0 / 720.0, 1.0 / 40320.0
 _NEGATIVE = -1e-6  # a root below this is no duration, polished or not (Ferrari errs far less)
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
     tuple(Outcome).index(o)
@@ -496,16 +499,21 @@ def _shape(
 
 # -- the truck ---------------------------------------------------------------------------------
 @_compiled
+def _sine_ratio(square):
+    """``sin(h)/h`` for ``h² = square``, ``h`` under ``_TAYLOR``: its Taylor series to h⁶
+    (products by the coefficients, not quotients: a division costs several products)."""
+    return 1.0 - square * (_S3 - square * (_S5 - square * _S7))
+
+
+@_compiled
 def _turned(cos_a, sin_a, angle):
     """``(cos, sin)`` of ``a + angle`` from those of ``a``: the small angles of a substep by
     their Taylor series, exact to the last bit below ``_TAYLOR`` (the first term left out
     is under 1e-22 of the sum), others by the library."""
     if abs(angle) <= _TAYLOR:
         square = angle * angle
-        sine = angle * (1.0 - square / 6.0 * (1.0 - square / 20.0 * (1.0 - square / 42.0)))
-        cosine = 1.0 - square / 2.0 * (
-            1.0 - square / 12.0 * (1.0 - square / 30.0 * (1.0 - square / 56.0))
-        )
+        sine = angle * _sine_ratio(square)
+        cosine = 1.0 - square * (_C2 - square * (_C4 - square * (_C6 - square * _C8)))
     else:
         sine, cosine = np.sin(angle), np.cos(angle)
     return cos_a * cosine - sin_a * sine, sin_a * cosine + cos_a * sine
@@ -526,6 +534,7 @@ def _drive(
     in round-off only (about 1e-16 m a substep)."""
     a_v, b_v, a_d, b_d = lags[0], lags[1], lags[2], lags[3]
     limit, wheelbase = truck[0], truck[1]
+    per_wheelbase = 1.0 / wheelbase
     slip, swivel_error = noise[0], noise[1]
     speed, swivel = actuators[0, lane], actuators[1, lane]
     x, y, yaw = poses[lane, 0], poses[lane, 1], poses[lane, 2]
@@ -543,11 +552,10 @@ def _drive(
         else:
             cos_delta, sin_delta = _turned(cos_delta, sin_delta, delta - delta_before)
         delta_before = delta
-        forward, yaw_rate = v * cos_delta, -v * sin_delta / wheelbase
+        forward, yaw_rate = v * cos_delta, -v * sin_delta * per_wheelbase
         half = 0.5 * yaw_rate * dt
         if abs(half) <= _TAYLOR:  # sin(h)/h, as sine/h would lose digits near 0
-            square = half * half
-            ratio = 1.0 - square / 6.0 * (1.0 - square / 20.0 * (1.0 - square / 42.0))
+            ratio = _sine_ratio(half * half)
         else:
             ratio = np.sin(half) / half
         chord = forward * dt * ratio
@@ -593,16 +601,20 @@ def _piece(x, y, dx, dy, lower, upper, outside):
 
 
 @_compiled
-def _box_area(xs, ys, x0, y0, x1, y1):
-    """``success.box_areas`` for one quadrilateral ``(4,)``, counter-clockwise, and box."""
-    x_low, x_high, y_low, y_high = xs.min(), xs.max(), ys.min(), ys.max()
+def _box_area(corners, part, boxes, box):
+    """``success.box_areas`` for one quadrilateral, ``corners[part]`` (counter-clockwise,
+    its extents after the corners: ``_check``'s layout), and the box ``boxes[box]``."""
+    x0, y0, x1, y1 = boxes[box, 0], boxes[box, 1], boxes[box, 2], boxes[box, 3]
+    x_low, x_high = corners[part, 0, 4], corners[part, 0, 5]
+    y_low, y_high = corners[part, 1, 4], corners[part, 1, 5]
+    if x_high <= x0 or x_low >= x1 or y_high <= y0 or y_low >= y1:  # clear of it
+        return 0.0
+    xs, ys = corners[part, 0], corners[part, 1]
     if x_low >= x0 and x_high <= x1 and y_low >= y0 and y_high <= y1:  # wholly inside
         total = 0.0
         for k in range(4):
             total += xs[k] * ys[(k + 1) % 4] - xs[(k + 1) % 4] * ys[k]
         return 0.5 * total
-    if x_high <= x0 or x_low >= x1 or y_high <= y0 or y_low >= y1:  # clear of it
-        return 0.0
     total = 0.0
     for k in range(4):  # the quadrilateral's edges inside the box
         x, y = xs[k], ys[k]
@@ -629,7 +641,8 @@ def _box_area(xs, ys, x0, y0, x1, y1):
 def _check(x, y, yaw, wheel_speed, geometry, corners):
     """``success.check_lanes`` for one truck at ``(x, y, yaw)`` in its pallet's frame:
     ``(overlaps, area, success)``. ``geometry``: ``BatchKinematicSim``'s ``(parts (3, 4, 2),
-    part bounds (3, 4), boxes (6, 4), numbers)``; ``corners``: ``(3, 2, 4)`` scratch."""
+    part bounds (3, 4), boxes (6, 4), numbers)``; ``corners``: ``(3, 2, 6)`` scratch, each
+    part's four corners' x then y, each followed by their least and greatest."""
     parts, part_bounds, boxes, numbers = geometry
     hl, hw, tip, offset = numbers[0], numbers[1], numbers[2], numbers[3]
     tolerance, stop_speed, least_depth = numbers[4], numbers[5], numbers[6]
@@ -645,15 +658,20 @@ def _check(x, y, yaw, wheel_speed, geometry, corners):
         py_min, py_max = min(py_min, py), max(py_max, py)
     overlaps = False
     for part in range(3):
+        x_low = y_low = _INF
+        x_high = y_high = -_INF
         for k in range(4):
             u, v = parts[part, k, 0], parts[part, k, 1]
-            corners[part, 0, k] = x + c * u - s * v
-            corners[part, 1, k] = y + s * u + c * v
+            corner_x, corner_y = x + c * u - s * v, y + s * u + c * v
+            corners[part, 0, k], corners[part, 1, k] = corner_x, corner_y
+            x_low, x_high = min(x_low, corner_x), max(x_high, corner_x)
+            y_low, y_high = min(y_low, corner_y), max(y_high, corner_y)
+        corners[part, 0, 4], corners[part, 0, 5] = x_low, x_high
+        corners[part, 1, 4], corners[part, 1, 5] = y_low, y_high
         x0, x1 = part_bounds[part, 0], part_bounds[part, 1]
         y0, y1 = part_bounds[part, 2], part_bounds[part, 3]
-        us, vs = corners[part, 0], corners[part, 1]
         apart = px_max <= x0 or px_min >= x1 or py_max <= y0 or py_min >= y1
-        apart = apart or us.max() <= -hl or us.min() >= hl or vs.max() <= -hw or vs.min() >= hw
+        apart = apart or x_high <= -hl or x_low >= hl or y_high <= -hw or y_low >= hw
         overlaps = overlaps or not apart
     if not overlaps:
         return False, 0.0, False
@@ -665,21 +683,17 @@ def _check(x, y, yaw, wheel_speed, geometry, corners):
     stopped = abs(wheel_speed) < stop_speed
     # The tines' pockets decide success alone: asked only where the rest of it holds.
     placed = correct_face and depth >= least_depth and stopped
-    outline = boxes[0]
-    area = _box_area(corners[0, 0], corners[0, 1], outline[0], outline[1], outline[2], outline[3])
+    area = _box_area(corners, 0, boxes, 0)  # the body over the outline
     in_pockets = placed
     for k in range(2):  # each tine: over the strips, and over the outline and its own pocket
-        xs, ys = corners[1 + k, 0], corners[1 + k, 1]
         strips = 0.0
         for b in range(1, 4):
-            box = boxes[b]
-            strip = _box_area(xs, ys, box[0], box[1], box[2], box[3])
+            strip = _box_area(corners, 1 + k, boxes, b)
             strips = strip if b == 1 else strips + strip
         area = area + strips
         if in_pockets:
-            over = _box_area(xs, ys, outline[0], outline[1], outline[2], outline[3])
-            own = boxes[4 + k if correct_face else 5 - k]
-            pocket = _box_area(xs, ys, own[0], own[1], own[2], own[3])
+            over = _box_area(corners, 1 + k, boxes, 0)
+            pocket = _box_area(corners, 1 + k, boxes, 4 + k if correct_face else 5 - k)
             in_pockets = over > tolerance and over - pocket <= tolerance
     return True, area, in_pockets
 
@@ -755,7 +769,7 @@ def shape_and_step(
     times, limits, powers, braking = shaping
     steps = len(times)
     speed_setpoints, swivel_setpoints = np.empty(steps), np.empty(steps)
-    scratch, corners, noise = np.empty((8, 7)), np.empty((3, 2, 4)), np.zeros(4)
+    scratch, corners, noise = np.empty((8, 7)), np.empty((3, 2, 6)), np.zeros(4)
     waiting = 0
     for lane in run:
         if _shape(
@@ -795,7 +809,7 @@ def step_given(
     lanes, speed_setpoints, swivel_setpoints, state, draws, sigmas, dynamics, geometry, rules
 ):
     """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given."""
-    corners, noise = np.empty((3, 2, 4)), np.zeros(4)
+    corners, noise = np.empty((3, 2, 6)), np.zeros(4)
     for k in range(len(lanes)):
         _finish(
             lanes[k],
