@@ -42,6 +42,9 @@ _TAYLOR = 0.01  # rad: below this, a small angle's sine and cosine by their Tayl
 # The Taylor coefficients of sine and cosine, 1/3!, 1/5!, 1/7! and 1/2!, 1/4!, 1/6!, 1/8!.
 _S3, _S5, _S7 = 1.0 / 6.0, 1.0 / 120.0, 1.0 / 5040.0
 _C2, _C4, _C6, _C8 = 0.5, 1.0 / 24.0, 1.0 / 720.0, 1.0 / 40320.0
+# The rows of ``_shape``'s scratch (8, 7): each profile's durations, then its jerks.
+_DRIVE, _FIRST, _SECOND, _CANDIDATE = 0, 2, 4, 6
+_SEGMENTS = 7  # of a swivel profile
 _NEGATIVE = -1e-6  # a root below this is no duration, polished or not (Ferrari errs far less)
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
     tuple(Outcome).index(o)
@@ -126,13 +129,14 @@ def _travel(d0, d1, d2, j, v0, a0):
 
 
 @_compiled
-def _within_velocity(v0, a0, durations, jerks, v_max):
-    """``shaping._within_velocity`` for one lane."""
+def _within_velocity(v0, a0, scratch, row, v_max):
+    """``shaping._within_velocity`` for one lane's profile ``scratch[row]`` (its jerks in
+    the next row)."""
     v, a = v0, a0
     if not abs(v) <= v_max + _TOLERANCE:
         return False
-    for i in range(len(durations)):
-        t, j = durations[i], jerks[i]
+    for i in range(_SEGMENTS):
+        t, j = scratch[row, i], scratch[row + 1, i]
         end = a + t * j
         if a * end < 0 and j != 0:
             if not abs(v - a * a / (2 * j)) <= v_max + _TOLERANCE:
@@ -144,19 +148,29 @@ def _within_velocity(v0, a0, durations, jerks, v_max):
 
 
 @_compiled
-def _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max):
-    """``_Profile.keep`` for one lane whose candidate is valid: its durations floored at
-    zero; taken where it is shorter than ``best`` and keeps within ``±v_max``. Returns
-    the best total."""
+def _keep(best, scratch, into, v0, a0, v_max):
+    """``_Profile.keep`` for one lane whose candidate (``scratch``'s row ``_CANDIDATE``) is
+    valid: its durations floored at zero; copied to row ``into`` where it is shorter than
+    ``best`` and keeps within ``±v_max``. Returns the best total."""
     total = 0.0
-    for i in range(len(candidate)):
-        candidate[i] = _floor0(candidate[i])
-        total = candidate[i] if i == 0 else total + candidate[i]
-    if total < best and _within_velocity(v0, a0, candidate, candidate_jerks, v_max):
-        durations[:] = candidate
-        jerks[:] = candidate_jerks
+    for i in range(_SEGMENTS):
+        duration = _floor0(scratch[_CANDIDATE, i])
+        scratch[_CANDIDATE, i] = duration
+        total = duration if i == 0 else total + duration
+    if total < best and _within_velocity(v0, a0, scratch, _CANDIDATE, v_max):
+        for i in range(_SEGMENTS):
+            scratch[into, i] = scratch[_CANDIDATE, i]
+            scratch[into + 1, i] = scratch[_CANDIDATE + 1, i]
         return total
     return best
+
+
+@_compiled
+def _clear(scratch, row):
+    """A profile's durations and jerks, ``scratch``'s rows ``row`` and ``row + 1``, zeroed."""
+    for i in range(_SEGMENTS):
+        scratch[row, i] = 0.0
+        scratch[row + 1, i] = 0.0
 
 
 @_compiled
@@ -208,14 +222,21 @@ def _quartic_roots(c3, c2, c1, c0):
 
 
 @_compiled
-def _position_one_sign(
-    sign, powers, v0, a0, distance, limits, brake, durations, jerks, candidate, candidate_jerks
-):
+def _set(scratch, segment, duration, jerk):
+    """The candidate's ``segment``: its duration and jerk."""
+    scratch[_CANDIDATE, segment] = duration
+    scratch[_CANDIDATE + 1, segment] = jerk
+
+
+@_compiled
+def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch, into):
     """The best profile of ``_position_profile`` whose first jerk is ``j = sign·j_max``,
-    into ``durations, jerks`` ``(7,)``; returns its total (inf: none). ``powers``: j², j³,
-    j⁴, a_max²; ``limits``: v_max, a_max, j_max; ``brake``: ``braking_profiles``' row."""
-    j2, j3, j4, a_max2 = powers[0], powers[1], powers[2], powers[3]
-    v_max, a_max, j_max = limits[0], limits[1], limits[2]
+    into ``scratch``'s rows ``into`` (durations) and ``into + 1`` (jerks); returns its
+    total (inf: none). ``limits``: ``_shape``'s; ``powers``: j², j³, j⁴, a_max² of each
+    sign, ``braking``: ``braking_profiles``, the row of ``sign`` read."""
+    k = 0 if sign > 0 else 1
+    j2, j3, j4, a_max2 = powers[k, 0], powers[k, 1], powers[k, 2], powers[k, 3]
+    v_max, a_max, j_max = limits[2], limits[3], limits[4]
     j = sign * j_max
     best = _INF
     # Jerk j for T0, −j for t, j for T6, no limit reached: a quartic in t.
@@ -239,11 +260,11 @@ def _position_one_sign(
             and abs(peak) <= a_max + _TOLERANCE
             and abs(trough) <= a_max + _TOLERANCE
         ):
-            candidate[:] = 0.0
-            candidate[0], candidate[1], candidate[2] = first, t, last
-            candidate_jerks[:] = 0.0
-            candidate_jerks[0], candidate_jerks[1], candidate_jerks[2] = j, -j, j
-            best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+            _clear(scratch, _CANDIDATE)
+            _set(scratch, 0, first, j)
+            _set(scratch, 1, t, -j)
+            _set(scratch, 2, last, j)
+            best = _keep(best, scratch, into, v0, a0, v_max)
     # Jerk j for u, −j down to −sign·a_max, held, j back to zero: a quartic in u.
     c3 = 2 * (sign * a_max + 2 * a0) / j
     c2 = (a_max2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j2
@@ -280,11 +301,12 @@ def _position_one_sign(
             and hold >= -_TOLERANCE
             and abs(a0 + j * u) <= a_max + _TOLERANCE
         ):
-            candidate[:] = 0.0
-            candidate[0], candidate[1], candidate[2], candidate[3] = u, down, hold, ramp
-            candidate_jerks[:] = 0.0
-            candidate_jerks[0], candidate_jerks[1], candidate_jerks[3] = j, -j, j
-            best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+            _clear(scratch, _CANDIDATE)
+            _set(scratch, 0, u, j)
+            _set(scratch, 1, down, -j)
+            _set(scratch, 2, hold, 0.0)
+            _set(scratch, 3, ramp, j)
+            best = _keep(best, scratch, into, v0, a0, v_max)
     # Jerk j up to sign·a_max, held, −j down to a peak short of the limit, j back to zero
     # (the numpy shaper leaves this one to ruckig). With r = a_max/j_max the last ramp's
     # duration s solves (s·(s + r))² = −c0: two square roots, no quartic (r is ``ramp``).
@@ -305,22 +327,24 @@ def _position_one_sign(
     reached = v0 + a0 * up + 0.5 * j * up * up
     hold = (j * last * last - 0.5 * held * ramp - reached) / held
     if up >= -_TOLERANCE and hold >= -_TOLERANCE and last <= ramp + _TOLERANCE:
-        candidate[:] = 0.0
-        candidate[0], candidate[1], candidate[2], candidate[6] = up, hold, last + ramp, last
-        candidate_jerks[:] = 0.0
-        candidate_jerks[0], candidate_jerks[2], candidate_jerks[6] = j, -j, j
-        best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+        _clear(scratch, _CANDIDATE)
+        _set(scratch, 0, up, j)
+        _set(scratch, 1, hold, 0.0)
+        _set(scratch, 2, last + ramp, -j)
+        _set(scratch, 6, last, j)
+        best = _keep(best, scratch, into, v0, a0, v_max)
     # At the velocity limit on the way: to it, a cruise, the braking from it.
     cruise_speed = sign * v_max
     _, up_ok, d0, d1, d2, j_up = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
-    cruise = (distance - (_travel(d0, d1, d2, j_up, v0, a0) + brake[7])) / cruise_speed
-    if up_ok and brake[6] != 0 and cruise >= -_TOLERANCE:
-        candidate[0], candidate[1], candidate[2], candidate[3] = d0, d1, d2, cruise
-        candidate[4:7] = brake[0:3]
-        candidate_jerks[0], candidate_jerks[1], candidate_jerks[2] = j_up, 0.0, -j_up
-        candidate_jerks[3] = 0.0
-        candidate_jerks[4:7] = brake[3:6]
-        best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+    cruise = (distance - (_travel(d0, d1, d2, j_up, v0, a0) + braking[k, 7])) / cruise_speed
+    if up_ok and braking[k, 6] != 0 and cruise >= -_TOLERANCE:
+        _set(scratch, 0, d0, j_up)
+        _set(scratch, 1, d1, 0.0)
+        _set(scratch, 2, d2, -j_up)
+        _set(scratch, 3, cruise, 0.0)
+        for i in range(3):
+            _set(scratch, 4 + i, braking[k, i], braking[k, 3 + i])
+        best = _keep(best, scratch, into, v0, a0, v_max)
     # The acceleration limit held both ways: the distance a quadratic in the peak velocity.
     at_low = _both_held(v0, a0, -v_max, sign, a_max, j_max)
     at_zero = _both_held(v0, a0, 0.0, sign, a_max, j_max)
@@ -341,12 +365,14 @@ def _position_one_sign(
             and down1 >= -_TOLERANCE
             and down2 >= -_TOLERANCE
         ):
-            candidate[0], candidate[1], candidate[2], candidate[3] = up0, up1, up2, 0.0
-            candidate[4], candidate[5], candidate[6] = down0, down1, down2
-            candidate_jerks[0], candidate_jerks[1], candidate_jerks[2] = j_up, 0.0, -j_up
-            candidate_jerks[3] = 0.0
-            candidate_jerks[4], candidate_jerks[5], candidate_jerks[6] = j_down, 0.0, -j_down
-            best = _keep(best, candidate, candidate_jerks, durations, jerks, v0, a0, v_max)
+            _set(scratch, 0, up0, j_up)
+            _set(scratch, 1, up1, 0.0)
+            _set(scratch, 2, up2, -j_up)
+            _set(scratch, 3, 0.0, 0.0)
+            _set(scratch, 4, down0, j_down)
+            _set(scratch, 5, down1, 0.0)
+            _set(scratch, 6, down2, -j_down)
+            best = _keep(best, scratch, into, v0, a0, v_max)
     return best
 
 
@@ -359,30 +385,30 @@ def _both_held(v0, a0, peak, sign, a_max, j_max):
 
 
 @_compiled
-def _sample(durations, jerks, p0, v0, a0, times, out, column):
-    """``shaping._sample`` for one lane: its position (``column`` 0) or velocity (1) at
-    ``times`` into ``out``; returns the state at the last time and at the profile's end,
-    ``(p, v, a)`` each. The segments are walked once, in order, as the times rise."""
-    segments = len(durations)
+def _sample(scratch, row, segments, p0, v0, a0, times, out, column):
+    """``shaping._sample`` for one lane's profile of ``segments``, its durations and jerks
+    ``scratch``'s rows ``row`` and ``row + 1``: its position (``column`` 0) or velocity
+    (1) at ``times`` into ``out``; returns the state at the last time and at the profile's
+    end, ``(p, v, a)`` each. The segments are walked once, in order, as the times rise."""
     p, v, a = p0, v0, a0  # at the start of segment ``at``
     at, start = 0, 0.0
-    end = durations[0]
+    end = scratch[row, 0]
     last = (p0, v0, a0)
     for k in range(len(times)):
         time = times[k]
         while at < segments and time >= end:
-            p, v, a = _advance(p, v, a, durations[at], jerks[at])
+            p, v, a = _advance(p, v, a, scratch[row, at], scratch[row + 1, at])
             start = end
             at += 1
             if at < segments:
-                end = start + durations[at]
+                end = start + scratch[row, at]
         if at < segments:
-            last = _advance(p, v, a, time - start, jerks[at])
+            last = _advance(p, v, a, time - start, scratch[row + 1, at])
         else:  # after the last segment: held, at the final velocity
             last = _advance(p, v, 0.0, time - start, 0.0)
         out[k] = last[column]
     while at < segments:
-        p, v, a = _advance(p, v, a, durations[at], jerks[at])
+        p, v, a = _advance(p, v, a, scratch[row, at], scratch[row + 1, at])
         at += 1
     return last, (p, v, a)
 
@@ -410,81 +436,39 @@ def _shape(
     )
     if not drive_ok:
         return False
-    drive_durations, drive_jerks = scratch[0, :3], scratch[1, :3]
-    drive_durations[0], drive_durations[1], drive_durations[2] = d0, d1, d2
-    drive_jerks[0], drive_jerks[1], drive_jerks[2] = j, 0.0, -j
+    scratch[_DRIVE, 0], scratch[_DRIVE, 1], scratch[_DRIVE, 2] = d0, d1, d2
+    scratch[_DRIVE + 1, 0], scratch[_DRIVE + 1, 1], scratch[_DRIVE + 1, 2] = j, 0.0, -j
     drive_last, drive_end = _sample(
-        drive_durations, drive_jerks, 0.0, shaper[0, lane], shaper[2, lane], times, speeds_out, 1
+        scratch, _DRIVE, 3, 0.0, shaper[0, lane], shaper[2, lane], times, speeds_out, 1
     )
     if not (abs(drive_end[1] - speed_target) <= 1e-12 and abs(drive_end[2]) <= 1e-9):
         return False
-    swivel_limits = limits[2:5]
     p0, v0, a0 = shaper[1, lane], shaper[3, lane], shaper[4, lane]
     distance = swivel_target - p0
-    durations, jerks = scratch[2], scratch[3]
-    other_durations, other_jerks = scratch[4], scratch[5]
-    candidate, candidate_jerks = scratch[6], scratch[7]
-    for row in (durations, jerks, other_durations, other_jerks):
-        row[:] = 0.0
+    _clear(scratch, _FIRST)
+    _clear(scratch, _SECOND)
     # The shortest profile's first move is towards the target from where braking now
     # would stop: the other sign is tried only near that point, or where this one fails.
-    _, braking_ok, b0, b1, b2, braking_jerk = _velocity_profile(
-        v0, a0, 0.0, swivel_limits[1], swivel_limits[2]
-    )
+    _, braking_ok, b0, b1, b2, braking_jerk = _velocity_profile(v0, a0, 0.0, limits[3], limits[4])
     ahead = distance - _travel(b0, b1, b2, braking_jerk, v0, a0) if braking_ok else math.nan
     first = second = _INF
     if not ahead < -_BESIDE_STOP:  # NaN tries both
-        first = _position_one_sign(
-            1.0,
-            powers[0],
-            v0,
-            a0,
-            distance,
-            swivel_limits,
-            braking[0],
-            durations,
-            jerks,
-            candidate,
-            candidate_jerks,
-        )
+        first = _position_one_sign(1.0, v0, a0, distance, limits, powers, braking, scratch, _FIRST)
     if not ahead > _BESIDE_STOP or first == _INF:
         second = _position_one_sign(
-            -1.0,
-            powers[1],
-            v0,
-            a0,
-            distance,
-            swivel_limits,
-            braking[1],
-            other_durations,
-            other_jerks,
-            candidate,
-            candidate_jerks,
+            -1.0, v0, a0, distance, limits, powers, braking, scratch, _SECOND
         )
     if second == _INF and ahead < -_BESIDE_STOP:
-        first = _position_one_sign(
-            1.0,
-            powers[0],
-            v0,
-            a0,
-            distance,
-            swivel_limits,
-            braking[0],
-            durations,
-            jerks,
-            candidate,
-            candidate_jerks,
-        )
-    total = first
+        first = _position_one_sign(1.0, v0, a0, distance, limits, powers, braking, scratch, _FIRST)
+    total, chosen = first, _FIRST
     if second < first:
-        total = second
-        durations[:], jerks[:] = other_durations, other_jerks
+        total, chosen = second, _SECOND
     if abs(distance) < 1e-13 and abs(v0) < 1e-13 and abs(a0) < 1e-12:  # at rest on it
         total = 0.0
-        durations[:] = 0.0
-    if not (np.isfinite(total) and abs(a0) <= swivel_limits[1] + _TOLERANCE):
+        _clear(scratch, chosen)
+    if not (np.isfinite(total) and abs(a0) <= limits[3] + _TOLERANCE):
         return False
-    swivel_last, swivel_end = _sample(durations, jerks, p0, v0, a0, times, swivels_out, 0)
+    swivel_last, swivel_end = _sample(scratch, chosen, _SEGMENTS, p0, v0, a0, times, swivels_out, 0)
     if not (
         abs(swivel_end[0] - swivel_target) <= 1e-12
         and abs(swivel_end[1]) <= 1e-9
