@@ -124,3 +124,47 @@ def test_long_swivel_moves_are_solved_in_closed_form_as_ruckig_solves_them():
             expected = single.profile(0.0, swivel_targets[lane], STEPS)
             assert np.allclose(swivels[:, lane], expected[1], rtol=0, atol=1e-12), (period, lane)
     assert batch.handed_to_ruckig <= 0.2 * 12 * lanes
+
+
+def test_the_compiled_shaping_is_ruckigs_where_the_numpy_shaper_hands_lanes_over():
+    """The compiled step's closed forms (``forkctl.sim.kernel``) on random states within the
+    limits: every lane they solve is ruckig's, and they solve every lane the numpy shaper
+    solves and more (the acceleration held on the way up alone; only the first jerk's sign
+    towards the target from the braking point tried)."""
+    from forkctl.sim import batch as batch_module
+
+    if not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    from forkctl.sim import kernel
+
+    params, lanes = ForkliftParams(), 600
+    rng = np.random.default_rng(3)
+    batch = BatchSetpointShaper(params, DT, lanes)
+    batch.speed[:] = rng.uniform(-0.6, params.max_speed, lanes)
+    batch.swivel[:] = rng.uniform(-1.2, 1.2, lanes)
+    batch.swivel_rate[:] = rng.uniform(-1.0, 1.0, lanes) * params.swivel_rate_limit
+    batch.swivel_acceleration[:] = rng.uniform(-1.0, 1.0, lanes) * params.swivel_acceleration_limit
+    speed_targets = rng.uniform(-0.6, params.max_speed, lanes)
+    swivel_targets = rng.uniform(-1.5, 1.5, lanes)
+    shaping = batch_module.BatchKinematicSim(1, backend="numba")._kernel["shaping"]
+    compiled = batch.state.copy()
+    speeds, swivels = np.empty(STEPS), np.empty(STEPS)
+    scratch = np.empty((8, 7))
+    singles = [_single_at(batch, lane) for lane in range(lanes)]
+    solved = np.zeros(lanes, dtype=bool)
+    for lane, single in enumerate(singles):
+        solved[lane] = kernel._shape(
+            lane, speed_targets[lane], swivel_targets[lane], compiled, shaping[0], *shaping[1:],
+            speeds, swivels, scratch,
+        )  # fmt: skip
+        if solved[lane]:
+            expected_speeds, expected_swivels = single.profile(
+                speed_targets[lane], swivel_targets[lane], STEPS
+            )
+            assert np.allclose(speeds, expected_speeds, rtol=0, atol=1e-12), lane
+            assert np.allclose(swivels, expected_swivels, rtol=0, atol=1e-12), lane
+            assert compiled[3, lane] == pytest.approx(single.swivel_rate, abs=1e-12)
+    handed_before = batch.handed_to_ruckig
+    batch.profile(speed_targets, swivel_targets, STEPS)
+    closed_form = lanes - (batch.handed_to_ruckig - handed_before)
+    assert solved.sum() > closed_form > lanes // 2, (solved.sum(), closed_form)

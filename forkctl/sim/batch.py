@@ -287,23 +287,33 @@ class BatchKinematicSim:
         seeds = [int(seed) for seed in seeds]
         starts = [None] * len(index) if starts is None else list(starts)
         drawn = [k for k, start in enumerate(starts) if start is None]
-        if self.noise and drawn:  # the single simulator's start poses, drawn together
-            perturbed = self.perturbation.start_poses([seeds[k] for k in drawn]).tolist()
-        else:
-            perturbed = [START_POSE.as_array().tolist()] * len(drawn)
-        for k, pose in zip(drawn, perturbed):  # what can fail, first
-            starts[k] = Pose2D(*pose)
-            check_placement(situations[k], starts[k], self.footprint, self.pallet)
+        poses = np.empty((len(index), 3))
+        for k, start in enumerate(starts):
+            if start is not None:
+                poses[k] = (float(start.x), float(start.y), float(start.yaw))
+        if drawn and self.noise:  # the single simulator's start poses, drawn together
+            poses[drawn] = self.perturbation.start_poses([seeds[k] for k in drawn])
+        elif drawn:
+            poses[drawn] = START_POSE.as_array()
+        # Each situation's ``pallet_pose``, the same arithmetic on all of them at once.
+        placed = np.array([(s.x, s.y, s.yaw_deg) for s in situations], dtype=float)
+        pallets = placed.reshape(-1, 3).copy()
+        pallets[:, 2] = np.radians(-90.0 + pallets[:, 2])
+        # What can fail, first: ``check_placement`` on the drawn starts within reach of
+        # their pallet (beyond it, its first test clears them, as it would here).
+        dx, dy = poses[drawn, 0] - pallets[drawn, 0], poses[drawn, 1] - pallets[drawn, 1]
+        for k in np.asarray(drawn, dtype=np.int64)[dx * dx + dy * dy <= self._reach].tolist():
+            check_placement(situations[k], Pose2D(*poses[k].tolist()), self.footprint, self.pallet)
         lanes = index.tolist()
-        for lane, situation, seed, start in zip(lanes, situations, seeds, starts):
+        for lane, situation in zip(lanes, situations):
             self.situations[lane] = situation
-            self.seeds[lane] = seed
-            self.pallets[lane] = situation.pallet_pose.as_array()
-            self.poses[lane] = (float(start.x), float(start.y), float(start.yaw))
+        self.seeds[index] = seeds
+        self.pallets[index] = pallets
+        self.poses[index] = poses
         if self.noise:  # the single simulator's draws, four a step, taken in chunks
             kept = [self._generators[lane] for lane in lanes]
             for lane, rng in zip(lanes, seeded_generators(seeds, 0xA11CE, kept)):
-                self._noise[lane] = rng.standard_normal((NOISE_CHUNK, 4))
+                rng.standard_normal(out=self._noise[lane])
                 self._generators[lane] = rng
         self.shaper.reset(index)
         for state in (self.speed, self.swivel, self.twists, self.max_contact_area_seen):
