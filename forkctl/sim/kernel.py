@@ -7,18 +7,30 @@ the best one found is not checked further, a truck out of the pallet's reach is 
 clipped against it. This module holds that step, one loop over the running lanes,
 compiled by numba where it is installed (``pip install 'forkctl[fast]'``):
 
-- the set-point shaping of ``BatchSetpointShaper``, the same closed forms in the same
-  order of operations, and the same hand-over to ruckig for the lanes they do not solve
-  (the caller's, between ``shape_and_step`` and ``step_given``);
-- the actuator lags, the exact arc and the measured twist of ``BatchKinematicSim.step``;
+- the set-point shaping of ``BatchSetpointShaper``: its closed forms in the same order
+  of operations, and the same hand-over to ruckig for the lanes they do not solve (the
+  caller's, between ``shape_and_step`` and ``step_given``). Three things differ, none
+  in what a lane does: the swivel profile with the acceleration held on the way up
+  alone is solved here too (the numpy shaper hands it to ruckig; its last ramp solves
+  ``(s·(s + a_max/j_max))² = c``, two square roots); only the profiles whose first
+  jerk points from where braking now would stop towards the target are solved (the
+  other sign is not shorter: the same choice as trying both on four million random
+  states; both are tried within 1e-9 rad of that point, or where the first fails); and
+  roots below ``_NEGATIVE`` are refused without polishing;
+- the actuator lags, the exact arc and the measured twist of ``BatchKinematicSim.step``,
+  the sines and cosines of each substep turned on from the last ones by the Taylor
+  series of the small angle (exact to the last bit below ``_TAYLOR``);
 - the judging of ``BatchKinematicSim._judge``: the pallet's contact and success tests
-  (``check_lanes``, ``box_areas``), the workspace and the time limit.
+  (``check_lanes``, ``box_areas``), the workspace and the time limit; the tines' pockets
+  are clipped only where the rest of success (face, depth, standstill) holds.
 
-Every formula is written as its numpy twin writes it, operand for operand, but for the
-powers, which are products here (numpy's ``pow`` and a product differ in the last bit
-now and then, and ``pow`` is slow). The two backends' lanes agree to about 1e-14 m over
-a run; ``tests/test_batch.py`` holds both to the single simulator over whole runs and
-to each other. Without numba the functions are plain Python and are not used.
+numba gives each array view a reference count, taken and given back, so the per-lane
+code reads its arrays by index and keeps its scratch in place rather than slicing rows.
+Without numba the functions are plain Python and are not used.
+
+The two backends' lanes agree to a few 1e-15 m over the experts' runs, and each is the
+single simulator to 1e-9 m (``tests/test_batch.py``); the compiled shaping is ruckig's on
+random states, more of which it solves than the numpy shaper (``tests/test_shaping.py``).
 """
 
 from __future__ import annotations
