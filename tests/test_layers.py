@@ -9,6 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "forkctl"
 ORDER = [
     "types",
     "lazy",
+    "seeding",
     "files",
     "signals",
     "registry",
@@ -30,17 +31,18 @@ ORDER = [
     "cli",
     "__main__",
 ]
-BASE = {"types", "lazy", "files", "signals", "registry", "imaging", "interface"}
+BASE = {"types", "lazy", "seeding", "files", "signals", "registry", "imaging", "interface"}
 ALLOWED = {
     "types": set(),
     "lazy": set(),
+    "seeding": set(),  # numpy only
     "files": {"types"},  # UserError
     "signals": set(),  # Ctrl-C and SIGTERM: the standard library only, imported first
     "registry": {"types"},  # UserError
     "imaging": set(),
     "interface": {"types", "world"},  # world only for type hints (TYPE_CHECKING)
     "kinematics": {"types", "lazy"},
-    "world": {"types", "lazy", "kinematics"},
+    "world": {"types", "lazy", "seeding", "kinematics"},  # seeding: the start poses of a batch
     "pool": set(),  # executors: the standard library's concurrency
     "rollout": BASE | {"world", "pool"},
     "sim": BASE | {"kinematics", "world"},

@@ -319,9 +319,22 @@ def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch,
             _set(scratch, 2, hold, 0.0)
             _set(scratch, 3, ramp, j)
             best = _keep(best, scratch, into, v0, a0, v_max)
-    # Jerk j up to sign·a_max, held, −j down to a peak short of the limit, j back to zero
-    # (the numpy shaper leaves this one to ruckig). With r = a_max/j_max the last ramp's
-    # duration s solves (s·(s + r))² = −c0: two square roots, no quartic (r is ``ramp``).
+    best = _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, best)
+    return _at_the_limits(sign, v0, a0, distance, limits, braking, scratch, into, best)
+
+
+@_compiled
+def _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, best):
+    """``_position_one_sign``'s profile with the acceleration held on the way up alone
+    (the numpy shaper leaves it to ruckig), kept into row ``into`` where it is shorter
+    than ``best``; returns the best total."""
+    k = 0 if sign > 0 else 1
+    j2, j4, a_max2 = powers[k, 0], powers[k, 2], powers[k, 3]
+    v_max, a_max, j_max = limits[2], limits[3], limits[4]
+    j, ramp, a03 = sign * j_max, a_max / j_max, a0 * a0 * a0
+    # Jerk j up to sign·a_max, held, −j down to a peak short of the limit, j back to zero.
+    # With r = a_max/j_max the last ramp's duration s solves (s·(s + r))² = −c0: two
+    # square roots, no quartic (r is ``ramp``).
     held = sign * a_max
     up = (held - a0) / j
     c0 = -(
@@ -345,6 +358,16 @@ def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch,
         _set(scratch, 2, last + ramp, -j)
         _set(scratch, 6, last, j)
         best = _keep(best, scratch, into, v0, a0, v_max)
+    return best
+
+
+@_compiled
+def _at_the_limits(sign, v0, a0, distance, limits, braking, scratch, into, best):
+    """``_position_one_sign``'s profiles that reach a limit both ways (the velocity, or the
+    acceleration up and down), kept into row ``into`` where shorter than ``best``;
+    returns the best total."""
+    k = 0 if sign > 0 else 1
+    v_max, a_max, j_max = limits[2], limits[3], limits[4]
     # At the velocity limit on the way: to it, a cruise, the braking from it.
     cruise_speed = sign * v_max
     _, up_ok, d0, d1, d2, j_up = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
