@@ -17,8 +17,8 @@ all lanes, and ``"numba"`` (``forkctl.sim.kernel``, where numba is installed: ``
 install 'forkctl[fast]'``), the same step compiled lane by lane, which settles each lane
 as soon as its answer is known. ``"auto"``, the default, takes numba where it can. Both
 are held to the single simulator by the same tests; they differ from each other in
-round-off only (a few 1e-15 m over the experts' runs). Resets draw their lanes' start perturbations
-and noise generators together (``forkctl.seeding``: numpy's own streams).
+round-off only (a few 1e-15 m over the experts' runs). Resets draw their lanes' start
+perturbations and noise generators together (``forkctl.seeding``: numpy's own streams).
 
 >>> import numpy as np
 >>> from forkctl import KNOWN
