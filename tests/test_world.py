@@ -264,3 +264,14 @@ def test_box_areas_are_shapely_areas_for_every_kind_of_pair():
         else:
             kinds["crossing"] += 1
     assert min(kinds.values()) > 10, kinds
+
+
+def test_pallet_poses_of_many_situations_are_each_ones_pallet_pose_to_the_bit():
+    import numpy as np
+
+    from forkctl.world.situations import DOMAIN, Situation, pallet_poses
+
+    situations = [*KNOWN, *DOMAIN.sample(500, seed=1), Situation(0.0, -10.0, -45.0)]
+    expected = np.array([s.pallet_pose.as_array() for s in situations])
+    np.testing.assert_array_equal(pallet_poses(situations), expected)
+    assert pallet_poses([]).shape == (0, 3)

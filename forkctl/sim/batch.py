@@ -59,7 +59,13 @@ from forkctl.types import (
     Twist,
 )
 from forkctl.world.pallet import EuroPallet
-from forkctl.world.situations import KNOWN, START_POSE, Situation, StartPerturbation
+from forkctl.world.situations import (
+    KNOWN,
+    START_POSE,
+    Situation,
+    StartPerturbation,
+    pallet_poses,
+)
 from forkctl.world.success import (
     AREA_TOLERANCE,
     MIN_INSERTION_DEPTH,
@@ -295,10 +301,7 @@ class BatchKinematicSim:
             poses[drawn] = self.perturbation.start_poses([seeds[k] for k in drawn])
         elif drawn:
             poses[drawn] = START_POSE.as_array()
-        # Each situation's ``pallet_pose``, the same arithmetic on all of them at once.
-        placed = np.array([(s.x, s.y, s.yaw_deg) for s in situations], dtype=float)
-        pallets = placed.reshape(-1, 3).copy()
-        pallets[:, 2] = np.radians(-90.0 + pallets[:, 2])
+        pallets = pallet_poses(situations)
         # What can fail, first: ``check_placement`` on the drawn starts within reach of
         # their pallet (beyond it, its first test clears them, as it would here).
         dx, dy = poses[drawn, 0] - pallets[drawn, 0], poses[drawn, 1] - pallets[drawn, 1]

@@ -18,6 +18,7 @@ from forkctl.seeding import standard_normals
 from forkctl.types import Pose2D
 
 START_POSE = Pose2D(0.0, 0.0, -math.pi / 2)
+_FORK_TRAVEL_DEG = -90.0  # a pallet's yaw at yaw_deg 0: its forks travel along −y
 """The truck's nominal start: front axle at the origin, facing −y."""
 
 
@@ -37,7 +38,7 @@ class Situation:
     @property
     def pallet_pose(self) -> Pose2D:
         """The pallet's pose in the world frame (yaw = direction of fork travel)."""
-        return Pose2D(self.x, self.y, math.radians(-90.0 + self.yaw_deg))
+        return Pose2D(self.x, self.y, math.radians(_FORK_TRAVEL_DEG + self.yaw_deg))
 
     @property
     def position(self) -> tuple[float, float]:
@@ -45,6 +46,14 @@ class Situation:
 
     def __str__(self) -> str:
         return f"({self.x:g}, {self.y:g}, {self.yaw_deg:g}°)"
+
+
+def pallet_poses(situations: Sequence[Situation]) -> np.ndarray:
+    """``(len(situations), 3)``: each situation's ``pallet_pose`` as ``(x, y, yaw)``, the
+    same arithmetic on all of them at once (a batch's resets), equal to the bit."""
+    poses = np.array([(s.x, s.y, s.yaw_deg) for s in situations], dtype=float).reshape(-1, 3)
+    poses[:, 2] = np.radians(_FORK_TRAVEL_DEG + poses[:, 2])
+    return poses
 
 
 def _grid(xs: tuple[float, ...], y: float, yaws: np.ndarray) -> tuple[Situation, ...]:
