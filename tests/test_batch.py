@@ -105,6 +105,16 @@ def test_lanes_under_random_swings_end_as_the_single_simulator_does(backend):
     assert len({single.outcome for *_, single in runs}) >= 2
 
 
+def test_lanes_seeded_beyond_32_bits_draw_the_single_simulators_noise(backend):
+    situations, seeds = [KNOWN[3], KNOWN[30]], [2**40 + 7, 12]
+    runs = _drive_singles(situations, seeds, lambda lane, step, _: Command(0.6, 0.3 - 0.1 * lane))
+    batch = BatchKinematicSim(2, backend=backend)
+    batch.reset(situations, seeds)
+    worst, result = _replay(batch, runs)
+    assert worst <= 1e-9 and max(len(commands) for commands, *_ in runs) > 70
+    _check_ends(batch, result, runs)
+
+
 def test_a_lane_reset_alone_starts_afresh_and_ended_lanes_stay_put(backend):
     batch = BatchKinematicSim(3, noise=False, backend=backend)
     batch.reset([KNOWN[0]] * 3, [0, 1, 2])

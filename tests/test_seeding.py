@@ -7,7 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from forkctl.seeding import BATCHED, pcg64_states, seeded_generators, standard_normals
+from forkctl.seeding import (
+    BATCHED,
+    generator_words,
+    pcg64_states,
+    pcg64_words,
+    seeded_generators,
+    standard_normals,
+)
+from forkctl.sim import batch as batch_module
 from forkctl.types import Pose2D
 from forkctl.world.situations import START_POSE, StartPerturbation
 
@@ -65,3 +73,31 @@ def test_start_poses_together_are_the_start_pose_of_each_seed():
     together = perturbation.start_poses(seeds)
     for seed, row in zip(seeds, together):
         assert Pose2D(*row.tolist()) == one_at_a_time(seed) == perturbation.start_pose(seed)
+
+
+def _words(seed: int, key: int) -> list[int]:
+    state = np.random.PCG64(np.random.SeedSequence([seed, key])).state["state"]
+    mask = (1 << 64) - 1
+    return [state["state"] >> 64, state["state"] & mask, state["inc"] >> 64, state["inc"] & mask]
+
+
+def test_the_words_are_numpys_states_for_any_seed_and_a_key_per_seed():
+    seeds = EDGES + [2**32, 2**40 + 3, 10**30]  # the last three numpy's own path takes
+    keys = [0x5EED if k % 2 else 0xA11CE for k in range(len(seeds))]
+    expected = [_words(seed, key) for seed, key in zip(seeds, keys)]
+    assert generator_words(seeds, keys).tolist() == expected
+    assert pcg64_words(EDGES, keys[: len(EDGES)]).tolist() == expected[: len(EDGES)]
+    with pytest.raises(ValueError, match=r"\[0, 2\*\*32\)"):
+        pcg64_words([1], [2**32])
+
+
+def test_the_compiled_generators_draw_numpys_standard_normals_to_the_bit():
+    if not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    from forkctl.sim.kernel import standard_normals as compiled
+
+    seeds = EDGES + np.random.default_rng(3).integers(0, 2**32, 289).tolist()
+    # 1.2 million draws: thousands outside the ziggurat's boxes, hundreds in its tail.
+    drawn = compiled(generator_words(seeds, 0xA11CE), 4000)
+    expected = np.array([_numpy(seed, 0xA11CE).standard_normal(4000) for seed in seeds])
+    np.testing.assert_array_equal(drawn.view(np.uint64), expected.view(np.uint64))

@@ -3,8 +3,9 @@
 Lane ``i`` of a batch is ``KinematicSim`` with the same situation and seed: the same
 controller layer, the same set-point shaping (``BatchSetpointShaper``, which equals
 ruckig lane by lane), the same actuator lags, the same exact arc, the same noise
-(each lane's generator seeded as the single simulator seeds it, its draws taken
-``NOISE_CHUNK`` steps at a time) and the same success, contact, workspace and timeout rules,
+(each lane's generator seeded as the single simulator seeds it; numpy's draws taken
+``NOISE_CHUNK`` steps at a time, the compiled step's drawn in it from the generator's
+words, numpy's stream to the bit) and the same success, contact, workspace and timeout rules,
 judged by the same functions. It is a batch of the one truck model, not a second
 physics: ``tests/test_batch.py`` drives lanes and single simulators side by side and
 holds them to 1e-9 m over whole runs.
@@ -45,9 +46,9 @@ from forkctl.kinematics.integration import exact_arc_lanes
 from forkctl.kinematics.model import body_rates
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.kinematics.shaping import BatchSetpointShaper, braking_profiles
-from forkctl.seeding import seeded_generators
+from forkctl.seeding import generator_words, seeded_generators
 from forkctl.sim.camera import TopViewCamera
-from forkctl.sim.kinematic import KinematicSim, NoiseConfig, Workspace
+from forkctl.sim.kinematic import NOISE_KEY, KinematicSim, NoiseConfig, Workspace
 from forkctl.types import (
     CONTROL_RATE_HZ,
     IMAGE_RESOLUTION,
@@ -61,6 +62,7 @@ from forkctl.types import (
 from forkctl.world.pallet import EuroPallet
 from forkctl.world.situations import (
     KNOWN,
+    START_KEY,
     START_POSE,
     Situation,
     StartPerturbation,
@@ -256,20 +258,23 @@ class BatchKinematicSim:
         self.clipped_commands = np.zeros(n, dtype=np.int64)
         self.max_contact_area_seen = np.zeros(n)
         self.outcomes = np.full(n, _TIMEOUT, dtype=np.int8)  # no run yet: nothing moves
-        # Each lane's noise generator and its next NOISE_CHUNK steps' draws.
-        self._noise = np.zeros((n, NOISE_CHUNK, 4))
-        self._generators: list[np.random.Generator | None] = [None] * n
+        use_numba = backend == "numba" or (backend == "auto" and NUMBA_AVAILABLE)
+        self.backend = "numba" if use_numba and jerk_limited else "numpy"
+        if self.backend == "numpy":  # each lane's generator and its next NOISE_CHUNK steps' draws
+            self._noise = np.zeros((n, NOISE_CHUNK, 4))
+            self._generators: list[np.random.Generator | None] = [None] * n
+        else:  # each lane's generator as its words, drawn from in the compiled step
+            self._noise_words = np.zeros((n, 4), np.uint64)
         self._reach = (self.footprint.radius + pallet.radius) ** 2
         self.situations: list[Situation | None] = [None] * n
         side = self.camera.resolution if self.camera is not None else 0
         self._images = np.zeros((n, side, side, 3), dtype=np.uint8)
         self.seeds = np.zeros(n, dtype=np.int64)
-        use_numba = backend == "numba" or (backend == "auto" and NUMBA_AVAILABLE)
-        self.backend = "numba" if use_numba and jerk_limited else "numpy"
         if self.backend == "numba":
             from forkctl.sim import kernel
 
             self._step_lanes, self._step_given = kernel.shape_and_step, kernel.step_given
+            self._standard_normals = kernel.standard_normals
             self._kernel = self._kernel_arguments()
 
     # -- runs --------------------------------------------------------------------------------
@@ -297,7 +302,17 @@ class BatchKinematicSim:
         for k, start in enumerate(starts):
             if start is not None:
                 poses[k] = (float(start.x), float(start.y), float(start.yaw))
-        if drawn and self.noise:  # the single simulator's start poses, drawn together
+        compiled = self.backend == "numba" and self.noise
+        if compiled:  # the generators' words: the noise's, then the drawn starts'
+            words = generator_words(
+                seeds + [seeds[k] for k in drawn],
+                [NOISE_KEY] * len(seeds) + [START_KEY] * len(drawn),
+            )
+            noise_words = words[: len(seeds)]
+            if drawn:
+                normals = self._standard_normals(words[len(seeds) :], 3)
+                poses[drawn] = self.perturbation.offset_poses(normals)
+        elif drawn and self.noise:  # the single simulator's start poses, drawn together
             poses[drawn] = self.perturbation.start_poses([seeds[k] for k in drawn])
         elif drawn:
             poses[drawn] = START_POSE.as_array()
@@ -313,9 +328,11 @@ class BatchKinematicSim:
         self.seeds[index] = seeds
         self.pallets[index] = pallets
         self.poses[index] = poses
-        if self.noise:  # the single simulator's draws, four a step, taken in chunks
+        if compiled:  # the single simulator's generators, drawn from four times a step
+            self._noise_words[index] = noise_words
+        elif self.noise:  # the single simulator's draws, four a step, taken in chunks
             kept = [self._generators[lane] for lane in lanes]
-            for lane, rng in zip(lanes, seeded_generators(seeds, 0xA11CE, kept)):
+            for lane, rng in zip(lanes, seeded_generators(seeds, NOISE_KEY, kept)):
                 rng.standard_normal(out=self._noise[lane])
                 self._generators[lane] = rng
         self.shaper.reset(index)
@@ -340,10 +357,6 @@ class BatchKinematicSim:
         clipped = np.clip(actions, -1.0, 1.0)
         speed_targets = np.where(running, clipped[:, 0] * p.max_speed, self.shaper.speed)
         swivel_targets = np.where(running, -clipped[:, 1] * p.max_swivel, self.shaper.swivel)
-        if self.noise:
-            steps = self.steps[run]
-            for lane in run[(steps % NOISE_CHUNK == 0) & (steps > 0)].tolist():
-                self._noise[lane] = self._generators[lane].standard_normal((NOISE_CHUNK, 4))
         if self.backend == "numba":
             self._step_compiled(run, np.stack([speed_targets, swivel_targets]))
             ended = running & (self.outcomes != _RUNNING)
@@ -351,6 +364,9 @@ class BatchKinematicSim:
                 self.observe(run), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
             )
         if self.noise:
+            steps = self.steps[run]
+            for lane in run[(steps % NOISE_CHUNK == 0) & (steps > 0)].tolist():
+                self._noise[lane] = self._generators[lane].standard_normal((NOISE_CHUNK, 4))
             drawn = self._noise[run, steps % NOISE_CHUNK] * self._sigmas
             noise = np.zeros((self.lanes, 4))
             noise[run] = drawn
@@ -454,7 +470,7 @@ class BatchKinematicSim:
             self.contact_steps,
             self.max_contact_area_seen,
         )
-        return (state, self._noise, k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
+        return (state, self._noise_words, k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
 
     def _step_compiled(self, run: np.ndarray, targets: np.ndarray) -> None:
         """``step`` for the lanes ``run`` in ``kernel``; the lanes whose shaping is ruckig's

@@ -17,6 +17,10 @@ compiled by numba where it is installed (``pip install 'forkctl[fast]'``):
   other sign is not shorter: the same choice as trying both on four million random
   states; both are tried within 1e-9 rad of that point, or where the first fails); and
   roots below ``_NEGATIVE`` are refused without polishing;
+- the noise: each lane's generator, numpy's PCG64 on its state's words
+  (``seeding.pcg64_words``), and numpy's ziggurat for its standard normals (numba's copy
+  of numpy's tables), four draws a step as the single simulator draws them: numpy's
+  stream to the bit, with no generator object a lane and no refill between steps;
 - the actuator lags, the exact arc and the measured twist of ``BatchKinematicSim.step``,
   the sines and cosines of each substep turned on from the last ones by the Taylor
   series of the small angle (exact to the last bit below ``_TAYLOR``);
@@ -45,6 +49,15 @@ from forkctl.types import Outcome
 
 try:
     import numba
+
+    # numpy's ziggurat tables for its standard normals, as numba's own generators take them.
+    from numba.np.random._constants import (
+        fi_double,
+        ki_double,
+        wi_double,
+        ziggurat_nor_inv_r,
+        ziggurat_nor_r,
+    )
 except ImportError:  # the numpy backend needs nothing more
     numba = None
 
@@ -83,6 +96,89 @@ def _inlined(function):
     if numba is None:
         return function
     return numba.njit(cache=True, error_model="numpy", inline="always")(function)
+
+
+# -- the noise ---------------------------------------------------------------------------------
+# numpy's PCG64 (XSL-RR 128/64) on a lane's words, ``seeding.pcg64_words``' layout: the
+# state's high and low words, the increment's. Its 128-bit multiplier, high and low.
+_U64 = np.uint64
+_MULTIPLIER_HIGH, _MULTIPLIER_LOW = _U64(0x2360ED051FC65DA4), _U64(0x4385DF649FCCF645)
+_LOW32, _LOW52, _BYTE = _U64(0xFFFFFFFF), _U64(0x000FFFFFFFFFFFFF), _U64(0xFF)
+_U1, _U8, _U11, _U32, _U58, _U63, _U64_BITS = (_U64(k) for k in (1, 8, 11, 32, 58, 63, 64))
+
+
+@_inlined
+def _high_product(a, b):
+    """The high word of the 128-bit product of the words ``a`` and ``b`` (from halves)."""
+    a0, a1, b0, b1 = a & _LOW32, a >> _U32, b & _LOW32, b >> _U32
+    low, cross, other = a0 * b0, a0 * b1, a1 * b0
+    middle = (low >> _U32) + (cross & _LOW32) + (other & _LOW32)
+    return a1 * b1 + (cross >> _U32) + (other >> _U32) + (middle >> _U32)
+
+
+@_inlined
+def _next_word(generators, lane):
+    """``PCG64.random_raw()`` of lane ``lane``'s generator: one step of the 128-bit LCG,
+    then the output of the new state (its words xor-ed, rotated by its top six bits)."""
+    high, low = generators[lane, 0], generators[lane, 1]
+    product = low * _MULTIPLIER_LOW
+    new_low = product + generators[lane, 3]
+    carry = _U1 if new_low < product else _U64(0)
+    new_high = (
+        _high_product(low, _MULTIPLIER_LOW)
+        + high * _MULTIPLIER_LOW
+        + low * _MULTIPLIER_HIGH
+        + generators[lane, 2]
+        + carry
+    )
+    generators[lane, 0], generators[lane, 1] = new_high, new_low
+    rotation, word = new_high >> _U58, new_high ^ new_low
+    return (word >> rotation) | (word << ((_U64_BITS - rotation) & _U63))
+
+
+@_inlined
+def _next_double(generators, lane):
+    """numpy's ``next_double``: the top 53 bits of a word, scaled to [0, 1)."""
+    return np.float64(_next_word(generators, lane) >> _U11) * (1.0 / 9007199254740992.0)
+
+
+@_compiled
+def _standard_normal(generators, lane):
+    """``Generator.standard_normal()`` of lane ``lane``'s generator, numpy's ziggurat in
+    its order of draws (``random_standard_normal`` in numpy's ``distributions.c``)."""
+    while True:
+        word = _next_word(generators, lane)
+        layer = np.intp(word & _BYTE)
+        word >>= _U8
+        magnitude = (word >> _U1) & _LOW52
+        x = np.float64(magnitude) * wi_double[layer]
+        if word & _U1:
+            x = -x
+        if magnitude < ki_double[layer]:
+            return x  # inside the layer's box: nearly every draw
+        if layer == 0:  # the tail, beyond the base layer
+            while True:
+                xx = -ziggurat_nor_inv_r * np.log1p(-_next_double(generators, lane))
+                yy = -np.log1p(-_next_double(generators, lane))
+                if yy + yy > xx * xx:
+                    tail = ziggurat_nor_r + xx
+                    return -tail if (magnitude >> _U8) & _U1 else tail
+        else:
+            below, above = fi_double[layer], fi_double[layer - 1]
+            if (above - below) * _next_double(generators, lane) + below < np.exp(-0.5 * x * x):
+                return x
+
+
+@_compiled
+def standard_normals(words, count):
+    """``(len(words), count)``: the first ``count`` standard normals of each generator
+    whose state is a row of ``words`` (``seeding.pcg64_words``), as numpy draws them."""
+    generators = words.copy()
+    out = np.empty((len(words), count))
+    for lane in range(len(words)):
+        for k in range(count):
+            out[lane, k] = _standard_normal(generators, lane)
+    return out
 
 
 # -- the set-point shaping ---------------------------------------------------------------------
@@ -754,7 +850,7 @@ def _finish(
     speed_setpoints,
     swivel_setpoints,
     state,
-    draws,
+    generators,
     sigmas,
     dynamics,
     geometry,
@@ -762,13 +858,13 @@ def _finish(
     noise,
     corners,
 ):
-    """A lane's step after its shaping: its noise, the drive, its counters, the judging."""
+    """A lane's step after its shaping: its noise (four draws of its generator, in the
+    single simulator's order), the drive, its counters, the judging."""
     poses, _, actuators, twists, steps = state[0], state[1], state[2], state[3], state[4]
     lags, truck, dt = dynamics
     if len(sigmas):
-        row = steps[lane] % draws.shape[1]
         for i in range(4):
-            noise[i] = draws[lane, row, i] * sigmas[i]
+            noise[i] = _standard_normal(generators, lane) * sigmas[i]
     _drive(
         lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
     )
@@ -778,7 +874,7 @@ def _finish(
 
 @_compiled
 def shape_and_step(
-    run, targets, shaper, shaping, state, draws, sigmas, dynamics, geometry, rules, pending
+    run, targets, shaper, shaping, state, generators, sigmas, dynamics, geometry, rules, pending
 ):
     """One control period of the running lanes ``run`` towards their targets ``targets``
     ``(2, lanes)`` (speed, swivel). ``shaping``: ``(times, limits, powers, braking)`` of
@@ -809,7 +905,7 @@ def shape_and_step(
                 speed_setpoints,
                 swivel_setpoints,
                 state,
-                draws,
+                generators,
                 sigmas,
                 dynamics,
                 geometry,
@@ -825,7 +921,7 @@ def shape_and_step(
 
 @_compiled
 def step_given(
-    lanes, speed_setpoints, swivel_setpoints, state, draws, sigmas, dynamics, geometry, rules
+    lanes, speed_setpoints, swivel_setpoints, state, generators, sigmas, dynamics, geometry, rules
 ):
     """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given."""
     corners, noise = np.empty((3, 2, 6)), np.zeros(4)
@@ -835,7 +931,7 @@ def step_given(
             np.ascontiguousarray(speed_setpoints[:, k]),
             np.ascontiguousarray(swivel_setpoints[:, k]),
             state,
-            draws,
+            generators,
             sigmas,
             dynamics,
             geometry,

@@ -61,6 +61,9 @@ from forkctl.world.success import (
 )
 
 _NO_IMAGE = np.zeros((0, 0, 3), dtype=np.uint8)
+NOISE_KEY = 0xA11CE
+"""The sensor and actuator noise's draws: a run's generator is ``SeedSequence([seed,
+NOISE_KEY])``'s."""
 _NO_CONTACT = ContactCheck(False, 0.0, 0.0, 0.0)
 
 
@@ -201,7 +204,7 @@ class KinematicSim:
         """
         # Everything that can fail on a bad seed or start comes first: a failed reset
         # leaves the vehicle as it was.
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xA11CE]))
+        rng = np.random.default_rng(np.random.SeedSequence([seed, NOISE_KEY]))
         if start is None:  # the situation's own start: its pallet must lie clear of it
             start = self.perturbation.start_pose(seed) if self.noise else START_POSE
             check_placement(situation, start, self.footprint, self.pallet)

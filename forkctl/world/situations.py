@@ -142,6 +142,10 @@ class Domain:
 DOMAIN = Domain()
 
 
+START_KEY = 0x5EED
+"""The start perturbation's draws: a seed's generator is ``SeedSequence([seed, START_KEY])``'s."""
+
+
 @dataclass(frozen=True)
 class StartPerturbation:
     """Seeded perturbation of the truck's start pose, so attempts differ reproducibly.
@@ -161,8 +165,13 @@ class StartPerturbation:
 
     def start_poses(self, seeds: Sequence[int], nominal: Pose2D = START_POSE) -> np.ndarray:
         """``(len(seeds), 3)`` the start poses ``(x, y, yaw)`` of ``seeds``, drawn together
-        (a batch's resets): each seed's generator is ``SeedSequence([seed, 0x5EED])``'s."""
-        offsets = np.clip(standard_normals(seeds, 0x5EED, 3), -self.truncate, self.truncate)
+        (a batch's resets): each seed's generator is ``SeedSequence([seed, START_KEY])``'s."""
+        return self.offset_poses(standard_normals(seeds, START_KEY, 3), nominal)
+
+    def offset_poses(self, normals: np.ndarray, nominal: Pose2D = START_POSE) -> np.ndarray:
+        """``(len(normals), 3)`` the start poses of ``normals`` ``(n, 3)``, each row the
+        first three standard normals of a seed's generator (``start_poses``' draws)."""
+        offsets = np.clip(normals, -self.truncate, self.truncate)
         scales = (self.position_sigma, self.position_sigma, math.radians(self.yaw_sigma_deg))
         return np.stack(
             [
