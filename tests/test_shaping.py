@@ -130,7 +130,8 @@ def test_the_compiled_shaping_is_ruckigs_where_the_numpy_shaper_hands_lanes_over
     """The compiled step's closed forms (``forkctl.sim.kernel``) on random states within the
     limits: every lane they solve is ruckig's, and they solve every lane the numpy shaper
     solves and more (the acceleration held on the way up alone; only the first jerk's sign
-    towards the target from the braking point tried)."""
+    towards the target from the braking point tried; the lane's last kind of profile
+    tried first, and the first valid one taken)."""
     from forkctl.sim import batch as batch_module
 
     if not batch_module.NUMBA_AVAILABLE:
@@ -152,10 +153,11 @@ def test_the_compiled_shaping_is_ruckigs_where_the_numpy_shaper_hands_lanes_over
     scratch = np.empty((8, 7))
     singles = [_single_at(batch, lane) for lane in range(lanes)]
     solved = np.zeros(lanes, dtype=bool)
+    hints = rng.integers(0, 5, lanes)  # the kind of profile tried first: any gives ruckig's
     for lane, single in enumerate(singles):
         solved[lane] = kernel._shape(
-            lane, speed_targets[lane], swivel_targets[lane], compiled, shaping[0], *shaping[1:],
-            speeds, swivels, scratch,
+            lane, speed_targets[lane], swivel_targets[lane], compiled, hints, shaping[0],
+            *shaping[1:], speeds, swivels, scratch,
         )  # fmt: skip
         if solved[lane]:
             expected_speeds, expected_swivels = single.profile(

@@ -265,6 +265,7 @@ class BatchKinematicSim:
             self._generators: list[np.random.Generator | None] = [None] * n
         else:  # each lane's generator as its words, drawn from in the compiled step
             self._noise_words = np.zeros((n, 4), np.uint64)
+            self._hints = np.zeros(n, np.int64)  # each lane's last kind of swivel profile
         self._reach = (self.footprint.radius + pallet.radius) ** 2
         self.situations: list[Situation | None] = [None] * n
         side = self.camera.resolution if self.camera is not None else 0
@@ -477,7 +478,9 @@ class BatchKinematicSim:
         (the closed forms' exceptions) are shaped here and stepped after."""
         k, common = self._kernel, self._kernel_state()
         pending = np.empty(len(run), dtype=np.int64)
-        waiting = self._step_lanes(run, targets, self.shaper.state, k["shaping"], *common, pending)
+        waiting = self._step_lanes(
+            run, targets, self.shaper.state, self._hints, k["shaping"], *common, pending
+        )
         if waiting:
             lanes = pending[:waiting]
             speeds, swivels = np.empty((self.substeps, waiting)), np.empty((self.substeps, waiting))

@@ -71,6 +71,13 @@ _C2, _C4, _C6, _C8 = 0.5, 1.0 / 24.0, 1.0 / 720.0, 1.0 / 40320.0
 _DRIVE, _FIRST, _SECOND, _CANDIDATE = 0, 2, 4, 6
 _SEGMENTS = 7  # of a swivel profile
 _NEGATIVE = -1e-6  # a root below this is no duration, polished or not (Ferrari errs far less)
+# The kinds of swivel profile of one sign (``_position_one_sign``): the one that reaches
+# no limit, the acceleration held on the way down, on the way up, the cruise at the
+# velocity limit, the acceleration held both ways. After a lane's last kind the others
+# are tried cheap first; ``_OVERLAP``: the one pair seen valid at once (the first shorter).
+_NO_LIMIT, _HELD_DOWN, _HELD_UP, _CRUISE, _HELD_BOTH = range(5)
+_KINDS = (_HELD_UP, _CRUISE, _HELD_BOTH, _NO_LIMIT, _HELD_DOWN)
+_OVERLAP = (_NO_LIMIT, _HELD_UP)
 _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
     tuple(Outcome).index(o)
     for o in (
@@ -337,16 +344,54 @@ def _set(scratch, segment, duration, jerk):
 
 
 @_compiled
-def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch, into):
+def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch, into, hint):
     """The best profile of ``_position_profile`` whose first jerk is ``j = sign·j_max``,
-    into ``scratch``'s rows ``into`` (durations) and ``into + 1`` (jerks); returns its
-    total (inf: none). ``limits``: ``_shape``'s; ``powers``: j², j³, j⁴, a_max² of each
-    sign, ``braking``: ``braking_profiles``, the row of ``sign`` read."""
+    into ``scratch``'s rows ``into`` (durations) and ``into + 1`` (jerks): ``(total,
+    kind)``, total inf where none. ``limits``: ``_shape``'s; ``powers``: j², j³, j⁴,
+    a_max² of each sign, ``braking``: ``braking_profiles``, the row of ``sign`` read.
+
+    The kinds are tried ``hint`` first (the lane's last one), then in ``_KINDS``' order,
+    and the first that gives a valid profile gives the profile: of one sign, no two kinds
+    were valid at once on 48 million random and edge states but the two of ``_OVERLAP``
+    (on about one in 300,000 edge states; the one without a limit is then the shorter),
+    and there both are asked."""
+    best, kind = _kind(hint, sign, v0, a0, distance, limits, powers, braking, scratch, into), hint
+    for other in _KINDS:
+        if best < _INF:
+            break
+        if other != hint:
+            kind = other
+            best = _kind(kind, sign, v0, a0, distance, limits, powers, braking, scratch, into)
+    if kind == _OVERLAP[1] and best < _INF:
+        shorter = _no_limit(sign, v0, a0, distance, limits, powers, scratch, into, best)
+        if shorter < best:
+            best, kind = shorter, _OVERLAP[0]
+    return best, kind
+
+
+@_inlined
+def _kind(kind, sign, v0, a0, distance, limits, powers, braking, scratch, into):
+    """The profile of ``kind`` (``_KINDS``) and ``sign`` into row ``into``: its total (inf:
+    none valid)."""
+    if kind == _NO_LIMIT:
+        return _no_limit(sign, v0, a0, distance, limits, powers, scratch, into, _INF)
+    if kind == _HELD_DOWN:
+        return _held_on_the_way_down(sign, v0, a0, distance, limits, powers, scratch, into)
+    if kind == _HELD_UP:
+        return _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, _INF)
+    if kind == _CRUISE:
+        return _at_the_velocity_limit(sign, v0, a0, distance, limits, braking, scratch, into)
+    return _held_both_ways(sign, v0, a0, distance, limits, scratch, into)
+
+
+@_compiled
+def _no_limit(sign, v0, a0, distance, limits, powers, scratch, into, best):
+    """``_position_one_sign``'s profile that reaches no limit, kept into row ``into``
+    where shorter than ``best``; returns the best total."""
     k = 0 if sign > 0 else 1
-    j2, j3, j4, a_max2 = powers[k, 0], powers[k, 1], powers[k, 2], powers[k, 3]
+    j2, j3, j4 = powers[k, 0], powers[k, 1], powers[k, 2]
     v_max, a_max, j_max = limits[2], limits[3], limits[4]
     j = sign * j_max
-    best = _INF
     # Jerk j for T0, −j for t, j for T6, no limit reached: a quartic in t.
     w = 2 * j * v0 - a0 * a0
     a03 = a0 * a0 * a0
@@ -373,6 +418,19 @@ def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch,
             _set(scratch, 1, t, -j)
             _set(scratch, 2, last, j)
             best = _keep(best, scratch, into, v0, a0, v_max)
+    return best
+
+
+@_compiled
+def _held_on_the_way_down(sign, v0, a0, distance, limits, powers, scratch, into):
+    """``_position_one_sign``'s profile with the acceleration held on the way down alone,
+    into row ``into``; returns its total (inf: none valid)."""
+    k = 0 if sign > 0 else 1
+    j2, j3, j4, a_max2 = powers[k, 0], powers[k, 1], powers[k, 2], powers[k, 3]
+    v_max, a_max, j_max = limits[2], limits[3], limits[4]
+    j = sign * j_max
+    best = _INF
+    a03 = a0 * a0 * a0
     # Jerk j for u, −j down to −sign·a_max, held, j back to zero: a quartic in u.
     c3 = 2 * (sign * a_max + 2 * a0) / j
     c2 = (a_max2 + 6 * a_max * a0 * sign + 5 * a0 * a0 + 2 * j * v0) / j2
@@ -415,8 +473,7 @@ def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch,
             _set(scratch, 2, hold, 0.0)
             _set(scratch, 3, ramp, j)
             best = _keep(best, scratch, into, v0, a0, v_max)
-    best = _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, best)
-    return _at_the_limits(sign, v0, a0, distance, limits, braking, scratch, into, best)
+    return best
 
 
 @_compiled
@@ -458,13 +515,12 @@ def _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, b
 
 
 @_compiled
-def _at_the_limits(sign, v0, a0, distance, limits, braking, scratch, into, best):
-    """``_position_one_sign``'s profiles that reach a limit both ways (the velocity, or the
-    acceleration up and down), kept into row ``into`` where shorter than ``best``;
-    returns the best total."""
+def _at_the_velocity_limit(sign, v0, a0, distance, limits, braking, scratch, into):
+    """``_position_one_sign``'s profile at the velocity limit on the way: to it, a cruise,
+    the braking from it; into row ``into``, its total returned (inf: none valid)."""
     k = 0 if sign > 0 else 1
     v_max, a_max, j_max = limits[2], limits[3], limits[4]
-    # At the velocity limit on the way: to it, a cruise, the braking from it.
+    best = _INF
     cruise_speed = sign * v_max
     _, up_ok, d0, d1, d2, j_up = _velocity_profile(v0, a0, cruise_speed, a_max, j_max)
     cruise = (distance - (_travel(d0, d1, d2, j_up, v0, a0) + braking[k, 7])) / cruise_speed
@@ -476,7 +532,16 @@ def _at_the_limits(sign, v0, a0, distance, limits, braking, scratch, into, best)
         for i in range(3):
             _set(scratch, 4 + i, braking[k, i], braking[k, 3 + i])
         best = _keep(best, scratch, into, v0, a0, v_max)
-    # The acceleration limit held both ways: the distance a quadratic in the peak velocity.
+    return best
+
+
+@_compiled
+def _held_both_ways(sign, v0, a0, distance, limits, scratch, into):
+    """``_position_one_sign``'s profiles with the acceleration limit held both ways (the
+    distance a quadratic in the peak velocity), the shorter into row ``into``; returns
+    its total (inf: none valid)."""
+    v_max, a_max, j_max = limits[2], limits[3], limits[4]
+    best = _INF
     at_low = _both_held(v0, a0, -v_max, sign, a_max, j_max)
     at_zero = _both_held(v0, a0, 0.0, sign, a_max, j_max)
     at_high = _both_held(v0, a0, v_max, sign, a_max, j_max)
@@ -550,6 +615,7 @@ def _shape(
     speed_target,
     swivel_target,
     shaper,
+    hints,
     times,
     limits,
     powers,
@@ -561,7 +627,9 @@ def _shape(
     """``BatchSetpointShaper.profile`` for one lane: its set-points at ``times`` into
     ``speeds_out, swivels_out`` and its state (``shaper``: ``(5, lanes)``) moved on;
     ``False`` where its closed forms do not apply (the state untouched: ruckig's lane).
-    ``limits``: the drive's a_max, j_max, the swivel's v_max, a_max, j_max."""
+    ``hints``: ``(lanes,)`` each lane's last kind of swivel profile, tried first and
+    updated (a guess only: any kinds give the same profiles). ``limits``: the drive's
+    a_max, j_max, the swivel's v_max, a_max, j_max."""
     _, drive_ok, d0, d1, d2, j = _velocity_profile(
         shaper[0, lane], shaper[2, lane], speed_target, limits[0], limits[1]
     )
@@ -583,17 +651,23 @@ def _shape(
     _, braking_ok, b0, b1, b2, braking_jerk = _velocity_profile(v0, a0, 0.0, limits[3], limits[4])
     ahead = distance - _travel(b0, b1, b2, braking_jerk, v0, a0) if braking_ok else math.nan
     first = second = _INF
+    hint = hints[lane]
+    first_kind = second_kind = hint
     if not ahead < -_BESIDE_STOP:  # NaN tries both
-        first = _position_one_sign(1.0, v0, a0, distance, limits, powers, braking, scratch, _FIRST)
+        first, first_kind = _position_one_sign(
+            1.0, v0, a0, distance, limits, powers, braking, scratch, _FIRST, hint
+        )
     if not ahead > _BESIDE_STOP or first == _INF:
-        second = _position_one_sign(
-            -1.0, v0, a0, distance, limits, powers, braking, scratch, _SECOND
+        second, second_kind = _position_one_sign(
+            -1.0, v0, a0, distance, limits, powers, braking, scratch, _SECOND, hint
         )
     if second == _INF and ahead < -_BESIDE_STOP:
-        first = _position_one_sign(1.0, v0, a0, distance, limits, powers, braking, scratch, _FIRST)
-    total, chosen = first, _FIRST
+        first, first_kind = _position_one_sign(
+            1.0, v0, a0, distance, limits, powers, braking, scratch, _FIRST, hint
+        )
+    total, chosen, kind = first, _FIRST, first_kind
     if second < first:
-        total, chosen = second, _SECOND
+        total, chosen, kind = second, _SECOND, second_kind
     if abs(distance) < 1e-13 and abs(v0) < 1e-13 and abs(a0) < 1e-12:  # at rest on it
         total = 0.0
         _clear(scratch, chosen)
@@ -609,6 +683,7 @@ def _shape(
     shaper[0, lane], shaper[1, lane] = drive_last[1], swivel_last[0]
     shaper[2, lane] = drive_last[2]
     shaper[3, lane], shaper[4, lane] = swivel_last[1], swivel_last[2]
+    hints[lane] = kind
     return True
 
 
@@ -874,13 +949,24 @@ def _finish(
 
 @_compiled
 def shape_and_step(
-    run, targets, shaper, shaping, state, generators, sigmas, dynamics, geometry, rules, pending
+    run,
+    targets,
+    shaper,
+    hints,
+    shaping,
+    state,
+    generators,
+    sigmas,
+    dynamics,
+    geometry,
+    rules,
+    pending,
 ):
     """One control period of the running lanes ``run`` towards their targets ``targets``
-    ``(2, lanes)`` (speed, swivel). ``shaping``: ``(times, limits, powers, braking)`` of
-    ``_shape``; ``state``: the batch's arrays, in ``BatchKinematicSim._state``'s order.
-    The lanes whose shaping is ruckig's are not moved but written to ``pending``, their
-    count returned, for ``step_given``."""
+    ``(2, lanes)`` (speed, swivel). ``hints``, ``shaping``: ``_shape``'s, the latter
+    ``(times, limits, powers, braking)``; ``state``: the batch's arrays, in
+    ``BatchKinematicSim._kernel_state``'s order. The lanes whose shaping is ruckig's are
+    not moved but written to ``pending``, their count returned, for ``step_given``."""
     times, limits, powers, braking = shaping
     steps = len(times)
     speed_setpoints, swivel_setpoints = np.empty(steps), np.empty(steps)
@@ -892,6 +978,7 @@ def shape_and_step(
             targets[0, lane],
             targets[1, lane],
             shaper,
+            hints,
             times,
             limits,
             powers,
