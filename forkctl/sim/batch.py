@@ -277,6 +277,14 @@ class BatchKinematicSim:
             self._step_lanes, self._step_given = kernel.shape_and_step, kernel.step_given
             self._standard_normals = kernel.standard_normals
             self._kernel = self._kernel_arguments()
+            # The compiled step's scratch: set-points, profiles, a part's corners, noise.
+            self._work = (
+                np.empty(self.substeps),
+                np.empty(self.substeps),
+                np.empty((8, 7)),
+                np.empty((3, 2, 6)),
+                np.zeros(4),
+            )
 
     # -- runs --------------------------------------------------------------------------------
     def reset(
@@ -471,7 +479,8 @@ class BatchKinematicSim:
             self.contact_steps,
             self.max_contact_area_seen,
         )
-        return (state, self._noise_words, k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
+        constants = (k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
+        return (state, self._noise_words, *constants)
 
     def _step_compiled(self, run: np.ndarray, targets: np.ndarray) -> None:
         """``step`` for the lanes ``run`` in ``kernel``; the lanes whose shaping is ruckig's
@@ -479,7 +488,7 @@ class BatchKinematicSim:
         k, common = self._kernel, self._kernel_state()
         pending = np.empty(len(run), dtype=np.int64)
         waiting = self._step_lanes(
-            run, targets, self.shaper.state, self._hints, k["shaping"], *common, pending
+            run, targets, self.shaper.state, self._hints, k["shaping"], *common, pending, self._work
         )
         if waiting:
             lanes = pending[:waiting]
@@ -488,7 +497,7 @@ class BatchKinematicSim:
                 speeds[:, i], swivels[:, i] = self.shaper.by_ruckig(
                     lane, targets[0, lane], targets[1, lane], self.substeps
                 )
-            self._step_given(lanes, speeds, swivels, *common)
+            self._step_given(lanes, speeds, swivels, *common, self._work)
 
     def _judge(self, run: np.ndarray) -> None:
         """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks for the
@@ -548,7 +557,9 @@ def compile_step(progress: bool = True) -> float:
             batch.reset([KNOWN[0]], [0])
             batch.step(np.zeros((1, 2)))  # shape_and_step
             substeps = np.empty((batch.substeps, 0))
-            batch._step_given(np.empty(0, np.int64), substeps, substeps, *batch._kernel_state())
+            batch._step_given(
+                np.empty(0, np.int64), substeps, substeps, *batch._kernel_state(), batch._work
+            )
         except BaseException as error:  # raised again in the caller's thread
             failed.append(error)
 

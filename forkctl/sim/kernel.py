@@ -90,6 +90,40 @@ _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
 )
 
 
+if numba is not None:
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    def _strip(context, builder, of_type, value):
+        """``value`` of ``of_type`` with each array's meminfo null (tuples walked)."""
+        if isinstance(of_type, types.Array):
+            array = context.make_array(of_type)(context, builder, value=value)
+            array.meminfo = cgutils.get_null_value(array.meminfo.type)
+            return array._getvalue()
+        if isinstance(of_type, types.BaseTuple):
+            items = [
+                _strip(context, builder, item, builder.extract_value(value, k))
+                for k, item in enumerate(of_type)
+            ]
+            return context.make_tuple(builder, of_type, items)
+        return value
+
+    @intrinsic
+    def _unmanaged(typingctx, value):
+        """``value``'s arrays (``value`` one, or a tuple of them) without their meminfo:
+        numba counts no references to them then. Each reference numba takes and gives
+        back is an atomic add on the array's meminfo, and in a step's calls, tuples and
+        views they cost more than the arithmetic; the caller holds the arrays alive
+        for the whole call."""
+        return value(value), lambda context, builder, signature, args: _strip(
+            context, builder, signature.args[0], args[0]
+        )
+else:
+
+    def _unmanaged(value):
+        return value
+
+
 def _compiled(function):
     """``function`` compiled where numba is installed (cached on disk), else as it is."""
     if numba is None:
@@ -961,16 +995,20 @@ def shape_and_step(
     geometry,
     rules,
     pending,
+    work,
 ):
     """One control period of the running lanes ``run`` towards their targets ``targets``
     ``(2, lanes)`` (speed, swivel). ``hints``, ``shaping``: ``_shape``'s, the latter
     ``(times, limits, powers, braking)``; ``state``: the batch's arrays, in
-    ``BatchKinematicSim._kernel_state``'s order. The lanes whose shaping is ruckig's are
-    not moved but written to ``pending``, their count returned, for ``step_given``."""
-    times, limits, powers, braking = shaping
-    steps = len(times)
-    speed_setpoints, swivel_setpoints = np.empty(steps), np.empty(steps)
-    scratch, corners, noise = np.empty((8, 7)), np.empty((3, 2, 6)), np.zeros(4)
+    ``BatchKinematicSim._kernel_state``'s order; ``work``: scratch, ``(speed set-points,
+    swivel set-points (substeps,), profiles (8, 7), corners (3, 2, 6), noise (4,))``.
+    The lanes whose shaping is ruckig's are not moved but written to ``pending``, their
+    count returned, for ``step_given``. Every array is taken unmanaged (``_unmanaged``)."""
+    run, targets, shaper, hints = _unmanaged((run, targets, shaper, hints))
+    times, limits, powers, braking = _unmanaged(shaping)
+    state, generators, sigmas, dynamics = _unmanaged((state, generators, sigmas, dynamics))
+    geometry, rules, pending = _unmanaged((geometry, rules, pending))
+    speed_setpoints, swivel_setpoints, scratch, corners, noise = _unmanaged(work)
     waiting = 0
     for lane in run:
         if _shape(
@@ -1008,15 +1046,31 @@ def shape_and_step(
 
 @_compiled
 def step_given(
-    lanes, speed_setpoints, swivel_setpoints, state, generators, sigmas, dynamics, geometry, rules
+    lanes,
+    speed_setpoints,
+    swivel_setpoints,
+    state,
+    generators,
+    sigmas,
+    dynamics,
+    geometry,
+    rules,
+    work,
 ):
     """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given."""
-    corners, noise = np.empty((3, 2, 6)), np.zeros(4)
+    lanes, speed_setpoints, swivel_setpoints = _unmanaged(
+        (lanes, speed_setpoints, swivel_setpoints)
+    )
+    state, generators, sigmas, dynamics = _unmanaged((state, generators, sigmas, dynamics))
+    geometry, rules = _unmanaged((geometry, rules))
+    speeds, swivels, _, corners, noise = _unmanaged(work)
     for k in range(len(lanes)):
+        for i in range(len(speeds)):
+            speeds[i], swivels[i] = speed_setpoints[i, k], swivel_setpoints[i, k]
         _finish(
             lanes[k],
-            np.ascontiguousarray(speed_setpoints[:, k]),
-            np.ascontiguousarray(swivel_setpoints[:, k]),
+            speeds,
+            swivels,
             state,
             generators,
             sigmas,
