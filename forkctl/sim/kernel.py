@@ -754,8 +754,9 @@ def _drive(
 
     The numpy step's sines and cosines of each substep are turned on from the last ones
     here (``_turned``): the heading by half a substep's turn at a time, the swivel by its
-    change, so that a step takes six of the library's, not fifty-two; the pose differs
-    in round-off only (about 1e-16 m a substep)."""
+    change (the twist's too), so that a step takes four of the library's, not fifty-two;
+    the pose differs in round-off only (about 1e-16 m a substep). Returns the cosine and
+    sine of the new heading, so turned on (``_judge``'s)."""
     a_v, b_v, a_d, b_d = lags[0], lags[1], lags[2], lags[3]
     limit, wheelbase = truck[0], truck[1]
     per_wheelbase = 1.0 / wheelbase
@@ -791,9 +792,12 @@ def _drive(
         speed, swivel = next_speed, next_swivel
     poses[lane, 0], poses[lane, 1], poses[lane, 2] = x, y, yaw
     actuators[0, lane], actuators[1, lane] = speed, swivel
+    # The twist at the swivel now: turned on from the last substep's mean (half its change).
     v, delta = speed * (1.0 + slip), swivel + swivel_error
-    twists[lane, 0] = v * np.cos(delta) + noise[2]
-    twists[lane, 1] = -v * np.sin(delta) / wheelbase + noise[3]
+    cos_delta, sin_delta = _turned(cos_delta, sin_delta, delta - delta_before)
+    twists[lane, 0] = v * cos_delta + noise[2]
+    twists[lane, 1] = -v * sin_delta / wheelbase + noise[3]
+    return cos_yaw, sin_yaw
 
 
 # -- the pallet's tests ------------------------------------------------------------------------
@@ -862,15 +866,15 @@ def _box_area(corners, part, boxes, box):
 
 
 @_compiled
-def _check(x, y, yaw, wheel_speed, geometry, corners):
-    """``success.check_lanes`` for one truck at ``(x, y, yaw)`` in its pallet's frame:
-    ``(overlaps, area, success)``. ``geometry``: ``BatchKinematicSim``'s ``(parts (3, 4, 2),
-    part bounds (3, 4), boxes (6, 4), numbers)``; ``corners``: ``(3, 2, 6)`` scratch, each
-    part's four corners' x then y, each followed by their least and greatest."""
+def _check(x, y, c, s, wheel_speed, geometry, corners):
+    """``success.check_lanes`` for one truck at ``(x, y)`` in its pallet's frame, heading
+    at the angle of cosine ``c`` and sine ``s`` there: ``(overlaps, area, success)``.
+    ``geometry``: ``BatchKinematicSim``'s ``(parts (3, 4, 2), part bounds (3, 4), boxes
+    (6, 4), numbers)``; ``corners``: ``(3, 2, 6)`` scratch, each part's four corners' x
+    then y, each followed by their least and greatest."""
     parts, part_bounds, boxes, numbers = geometry
     hl, hw, tip, offset = numbers[0], numbers[1], numbers[2], numbers[3]
     tolerance, stop_speed, least_depth = numbers[4], numbers[5], numbers[6]
-    c, s = np.cos(yaw), np.sin(yaw)
     # The pallet's corners in the truck frame.
     px_min = py_min = _INF
     px_max = py_max = -_INF
@@ -923,18 +927,24 @@ def _check(x, y, yaw, wheel_speed, geometry, corners):
 
 
 @_inlined
-def _judge(lane, state, geometry, rules, corners):
-    """``BatchKinematicSim._judge`` for one lane that has just moved. ``rules``: reach²,
-    the largest contact area, the workspace's x0, x1, y0, y1, the time limit in steps."""
-    poses, pallets, actuators, _, steps, outcomes, contact_steps, seen = state
-    tx, ty, tyaw = poses[lane, 0], poses[lane, 1], poses[lane, 2]
-    px, py, pyaw = pallets[lane, 0], pallets[lane, 1], pallets[lane, 2]
-    dx, dy = tx - px, ty - py
+def _judge(lane, state, geometry, rules, corners, cos_yaw, sin_yaw):
+    """``BatchKinematicSim._judge`` for one lane that has just moved, its heading's cosine
+    and sine ``cos_yaw, sin_yaw``. ``rules``: reach², the largest contact area, the
+    workspace's x0, x1, y0, y1, the time limit in steps."""
+    poses, _, actuators, _, steps, outcomes, contact_steps, seen, pallet_frames = state
+    tx, ty = poses[lane, 0], poses[lane, 1]
+    dx, dy = tx - pallet_frames[lane, 0], ty - pallet_frames[lane, 1]
     if dx * dx + dy * dy <= rules[0]:
-        c, s = np.cos(pyaw), np.sin(pyaw)
-        heading = (tyaw - pyaw + np.pi) % (2 * np.pi) - np.pi
+        c, s = pallet_frames[lane, 2], pallet_frames[lane, 3]
+        # The heading in the pallet's frame, by its cosine and sine (the angles' difference).
         overlaps, area, success = _check(
-            c * dx + s * dy, -s * dx + c * dy, heading, actuators[0, lane], geometry, corners
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            cos_yaw * c + sin_yaw * s,
+            sin_yaw * c - cos_yaw * s,
+            actuators[0, lane],
+            geometry,
+            corners,
         )
         touching = overlaps and area > geometry[3][4]
         if touching:
@@ -974,11 +984,11 @@ def _finish(
     if len(sigmas):
         for i in range(4):
             noise[i] = _standard_normal(generators, lane) * sigmas[i]
-    _drive(
+    cos_yaw, sin_yaw = _drive(
         lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
     )
     steps[lane] += 1
-    _judge(lane, state, geometry, rules, corners)
+    _judge(lane, state, geometry, rules, corners, cos_yaw, sin_yaw)
 
 
 @_compiled
