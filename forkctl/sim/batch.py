@@ -278,6 +278,8 @@ class BatchKinematicSim:
             self._step_lanes, self._step_given = kernel.shape_and_step, kernel.step_given
             self._standard_normals = kernel.standard_normals
             self._kernel = self._kernel_arguments()
+            self._scales = np.array([params.max_speed, params.max_swivel])  # of the commands
+            self._targets = np.zeros((2, n))  # the commands' speed and swivel, scaled
             # The compiled step's scratch: set-points, profiles, a part's corners, noise.
             self._work = (
                 np.empty(self.substeps),
@@ -364,6 +366,12 @@ class BatchKinematicSim:
             raise ValueError(f"step: actions must be ({self.lanes}, 2), got {actions.shape}")
         if not np.isfinite(actions).all():
             raise ValueError("step: non-finite command refused (clipping NaN gives full reverse)")
+        if self.backend == "numba":  # the clipping, the counting and the stepping compiled
+            ended = self._step_compiled(np.ascontiguousarray(actions))
+            moved = () if self.camera is None else np.flatnonzero(ended | self.running)
+            return BatchStepResult(
+                self.observe(moved), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
+            )
         p = self.params
         running = self.outcomes == _RUNNING
         run = np.flatnonzero(running)
@@ -371,12 +379,6 @@ class BatchKinematicSim:
         clipped = np.clip(actions, -1.0, 1.0)
         speed_targets = np.where(running, clipped[:, 0] * p.max_speed, self.shaper.speed)
         swivel_targets = np.where(running, -clipped[:, 1] * p.max_swivel, self.shaper.swivel)
-        if self.backend == "numba":
-            self._step_compiled(run, np.stack([speed_targets, swivel_targets]))
-            ended = running & (self.outcomes != _RUNNING)
-            return BatchStepResult(
-                self.observe(run), self.outcomes.copy(), ended, self.max_contact_area_seen.copy()
-            )
         if self.noise:
             steps = self.steps[run]
             for lane in run[(steps % NOISE_CHUNK == 0) & (steps > 0)].tolist():
@@ -488,13 +490,18 @@ class BatchKinematicSim:
         constants = (k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
         return (state, self._noise_words, *constants)
 
-    def _step_compiled(self, run: np.ndarray, targets: np.ndarray) -> None:
-        """``step`` for the lanes ``run`` in ``kernel``; the lanes whose shaping is ruckig's
-        (the closed forms' exceptions) are shaped here and stepped after."""
+    def _step_compiled(self, actions: np.ndarray) -> np.ndarray:
+        """``step`` in ``kernel``, the lanes whose shaping is ruckig's (the closed forms'
+        exceptions) shaped here and stepped after; returns which lanes' runs ended."""
         k, common = self._kernel, self._kernel_state()
-        pending = np.empty(len(run), dtype=np.int64)
+        pending, ended, targets = (
+            np.empty(self.lanes, np.int64),
+            np.empty(self.lanes, bool),
+            self._targets,
+        )
+        commands = (actions, self._scales, targets, self.clipped_commands, ended)
         waiting = self._step_lanes(
-            run, targets, self.shaper.state, self._hints, k["shaping"], *common, pending, self._work
+            commands, self.shaper.state, self._hints, k["shaping"], *common, pending, self._work
         )
         if waiting:
             lanes = pending[:waiting]
@@ -503,7 +510,8 @@ class BatchKinematicSim:
                 speeds[:, i], swivels[:, i] = self.shaper.by_ruckig(
                     lane, targets[0, lane], targets[1, lane], self.substeps
                 )
-            self._step_given(lanes, speeds, swivels, *common, self._work)
+            self._step_given(lanes, speeds, swivels, *common, self._work, ended)
+        return ended
 
     def _judge(self, run: np.ndarray) -> None:
         """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks for the
@@ -564,7 +572,12 @@ def compile_step(progress: bool = True) -> float:
             batch.step(np.zeros((1, 2)))  # shape_and_step
             substeps = np.empty((batch.substeps, 0))
             batch._step_given(
-                np.empty(0, np.int64), substeps, substeps, *batch._kernel_state(), batch._work
+                np.empty(0, np.int64),
+                substeps,
+                substeps,
+                *batch._kernel_state(),
+                batch._work,
+                np.zeros(1, bool),
             )
         except BaseException as error:  # raised again in the caller's thread
             failed.append(error)

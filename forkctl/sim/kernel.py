@@ -993,8 +993,7 @@ def _finish(
 
 @_compiled
 def shape_and_step(
-    run,
-    targets,
+    commands,
     shaper,
     hints,
     shaping,
@@ -1007,20 +1006,33 @@ def shape_and_step(
     pending,
     work,
 ):
-    """One control period of the running lanes ``run`` towards their targets ``targets``
-    ``(2, lanes)`` (speed, swivel). ``hints``, ``shaping``: ``_shape``'s, the latter
-    ``(times, limits, powers, braking)``; ``state``: the batch's arrays, in
+    """One control period of the running lanes. ``commands``: ``(actions (lanes, 2),
+    scales, targets, clipped, ended)``: the normalized commands; the largest speed and
+    swivel; the targets ``(2, lanes)`` (speed, swivel), written (``BatchKinematicSim.step``'s
+    clipping and scaling); each run's count of commands beyond ±1, counted on; whether
+    each lane's run ended in this step, written. ``hints``, ``shaping``: ``_shape``'s, the
+    latter ``(times, limits, powers, braking)``; ``state``: the batch's arrays, in
     ``BatchKinematicSim._kernel_state``'s order; ``work``: scratch, ``(speed set-points,
     swivel set-points (substeps,), profiles (8, 7), corners (3, 2, 6), noise (4,))``.
     The lanes whose shaping is ruckig's are not moved but written to ``pending``, their
     count returned, for ``step_given``. Every array is taken unmanaged (``_unmanaged``)."""
-    run, targets, shaper, hints = _unmanaged((run, targets, shaper, hints))
-    times, limits, powers, braking = _unmanaged(shaping)
+    actions, scales, targets, clipped, ended = _unmanaged(commands)
+    shaper, hints, times, limits, powers, braking = _unmanaged((shaper, hints, *shaping))
     state, generators, sigmas, dynamics = _unmanaged((state, generators, sigmas, dynamics))
     geometry, rules, pending = _unmanaged((geometry, rules, pending))
     speed_setpoints, swivel_setpoints, scratch, corners, noise = _unmanaged(work)
+    outcomes = state[5]
     waiting = 0
-    for lane in run:
+    for lane in range(len(outcomes)):
+        ended[lane] = False
+        if outcomes[lane] != _RUNNING:
+            continue
+        speed, steer = actions[lane, 0], actions[lane, 1]
+        if abs(speed) > 1.0 or abs(steer) > 1.0:
+            clipped[lane] += 1
+        speed = -1.0 if speed < -1.0 else min(speed, 1.0)
+        steer = -1.0 if steer < -1.0 else min(steer, 1.0)
+        targets[0, lane], targets[1, lane] = speed * scales[0], -steer * scales[1]
         if _shape(
             lane,
             targets[0, lane],
@@ -1048,6 +1060,7 @@ def shape_and_step(
                 noise,
                 corners,
             )
+            ended[lane] = outcomes[lane] != _RUNNING
         else:
             pending[waiting] = lane
             waiting += 1
@@ -1066,14 +1079,17 @@ def step_given(
     geometry,
     rules,
     work,
+    ended,
 ):
-    """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given."""
+    """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given;
+    ``ended``: whether each lane's run ended, written for them."""
     lanes, speed_setpoints, swivel_setpoints = _unmanaged(
         (lanes, speed_setpoints, swivel_setpoints)
     )
     state, generators, sigmas, dynamics = _unmanaged((state, generators, sigmas, dynamics))
-    geometry, rules = _unmanaged((geometry, rules))
+    geometry, rules, ended = _unmanaged((geometry, rules, ended))
     speeds, swivels, _, corners, noise = _unmanaged(work)
+    outcomes = state[5]
     for k in range(len(lanes)):
         for i in range(len(speeds)):
             speeds[i], swivels[i] = speed_setpoints[i, k], swivel_setpoints[i, k]
@@ -1090,3 +1106,4 @@ def step_given(
             noise,
             corners,
         )
+        ended[lanes[k]] = outcomes[lanes[k]] != _RUNNING
