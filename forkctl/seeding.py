@@ -50,6 +50,11 @@ def _hash_constants(start: int, multiplier: int, count: int) -> tuple[np.ndarray
 _FILL = _hash_constants(_INIT_A, _MULT_A, _POOL + _POOL * (_POOL - 1))  # hashmix, in order
 _GENERATE = _hash_constants(_INIT_B, _MULT_B, 2 * _POOL)  # generate_state's eight words
 _SHIFT = np.uint32(16)
+HASHING = tuple(np.concatenate(part).ravel().astype(np.uint64) for part in zip(_FILL, _GENERATE))
+"""SeedSequence's hash constants for compiled code (``forkctl.sim.kernel.seed_words``):
+the xors, then the multipliers, of its twenty hashmix steps followed by its eight
+generate_state steps, as ``uint64``; then its mix's two multipliers."""
+HASHING = (*HASHING, np.uint64(_MIX_L), np.uint64(_MIX_R))
 
 
 def _hash(values: np.ndarray, xor: np.ndarray, multiply: np.ndarray) -> np.ndarray:

@@ -91,6 +91,19 @@ def test_the_words_are_numpys_states_for_any_seed_and_a_key_per_seed():
         pcg64_words([1], [2**32])
 
 
+def test_the_compiled_seeding_is_numpys():
+    if not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    from forkctl.seeding import HASHING
+    from forkctl.sim.kernel import seed_words
+
+    rng = np.random.default_rng(4)
+    seeds = np.array(EDGES + rng.integers(0, 2**32, 500).tolist(), np.int64)
+    keys = np.array([0, 2**32 - 1, *rng.integers(0, 2**32, len(seeds) - 2)], np.int64)
+    expected = [_words(int(seed), int(key)) for seed, key in zip(seeds, keys)]
+    assert seed_words(seeds, keys, HASHING).tolist() == expected
+
+
 def test_the_compiled_generators_draw_numpys_standard_normals_to_the_bit():
     if not batch_module.NUMBA_AVAILABLE:
         pytest.skip("numba is not installed")

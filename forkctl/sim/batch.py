@@ -46,7 +46,7 @@ from forkctl.kinematics.integration import exact_arc_lanes
 from forkctl.kinematics.model import body_rates
 from forkctl.kinematics.params import ForkliftParams
 from forkctl.kinematics.shaping import BatchSetpointShaper, braking_profiles
-from forkctl.seeding import generator_words, seeded_generators
+from forkctl.seeding import HASHING, generator_words, seeded_generators
 from forkctl.sim.camera import TopViewCamera
 from forkctl.sim.kinematic import NOISE_KEY, KinematicSim, NoiseConfig, Workspace
 from forkctl.types import (
@@ -276,7 +276,7 @@ class BatchKinematicSim:
             from forkctl.sim import kernel
 
             self._step_lanes, self._step_given = kernel.shape_and_step, kernel.step_given
-            self._standard_normals = kernel.standard_normals
+            self._standard_normals, self._seed_words = kernel.standard_normals, kernel.seed_words
             self._kernel = self._kernel_arguments()
             self._scales = np.array([params.max_speed, params.max_swivel])  # of the commands
             self._targets = np.zeros((2, n))  # the commands' speed and swivel, scaled
@@ -316,7 +316,7 @@ class BatchKinematicSim:
                 poses[k] = (float(start.x), float(start.y), float(start.yaw))
         compiled = self.backend == "numba" and self.noise
         if compiled:  # the generators' words: the noise's, then the drawn starts'
-            words = generator_words(
+            words = self._generator_words(
                 seeds + [seeds[k] for k in drawn],
                 [NOISE_KEY] * len(seeds) + [START_KEY] * len(drawn),
             )
@@ -512,6 +512,13 @@ class BatchKinematicSim:
                 )
             self._step_given(lanes, speeds, swivels, *common, self._work, ended)
         return ended
+
+    def _generator_words(self, seeds: list[int], keys: list[int]) -> np.ndarray:
+        """``seeding.generator_words``, compiled (``kernel.seed_words``) for seeds within
+        ``[0, 2³²)``, the common case."""
+        if seeds and 0 <= min(seeds) and max(seeds) <= 0xFFFFFFFF:
+            return self._seed_words(np.array(seeds, np.int64), np.array(keys, np.int64), HASHING)
+        return generator_words(seeds, keys)
 
     def _judge(self, run: np.ndarray) -> None:
         """``KinematicSim._judge`` for the running lanes ``run``: the pallet's checks for the

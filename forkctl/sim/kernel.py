@@ -145,7 +145,9 @@ def _inlined(function):
 _U64 = np.uint64
 _MULTIPLIER_HIGH, _MULTIPLIER_LOW = _U64(0x2360ED051FC65DA4), _U64(0x4385DF649FCCF645)
 _LOW32, _LOW52, _BYTE = _U64(0xFFFFFFFF), _U64(0x000FFFFFFFFFFFFF), _U64(0xFF)
-_U1, _U8, _U11, _U32, _U58, _U63, _U64_BITS = (_U64(k) for k in (1, 8, 11, 32, 58, 63, 64))
+_U0, _U1, _U8, _U11, _U16, _U32, _U58, _U63, _U64_BITS = (
+    _U64(k) for k in (0, 1, 8, 11, 16, 32, 58, 63, 64)
+)
 
 
 @_inlined
@@ -208,6 +210,51 @@ def _standard_normal(generators, lane):
             below, above = fi_double[layer], fi_double[layer - 1]
             if (above - below) * _next_double(generators, lane) + below < np.exp(-0.5 * x * x):
                 return x
+
+
+@_inlined
+def _hash_word(value, xor, multiply):
+    """SeedSequence's hash of a 32-bit word (held in a ``uint64``)."""
+    value = ((value ^ xor) * multiply) & _LOW32
+    return value ^ (value >> _U16)
+
+
+@_compiled
+def seed_words(seeds, keys, hashing):
+    """``seeding.pcg64_words`` compiled, seed by seed: ``(len(seeds), 4)`` the PCG64
+    state of ``SeedSequence([seed, key])`` as its words, for ``seeds`` and ``keys`` in
+    ``[0, 2³²)``; ``hashing``: ``seeding.HASHING``. The same hash and seeding steps, in
+    64-bit words masked to 32 bits where SeedSequence works in 32."""
+    xors, multiplies, mix_left, mix_right = hashing
+    out = np.empty((len(seeds), 4), np.uint64)
+    pool, words = np.empty(4, np.uint64), np.empty(8, np.uint64)
+    for lane in range(len(seeds)):
+        pool[0], pool[1], pool[2], pool[3] = _U64(seeds[lane]), _U64(keys[lane]), _U0, _U0
+        for i in range(4):
+            pool[i] = _hash_word(pool[i], xors[i], multiplies[i])
+        step = 4
+        for source in range(4):  # every word mixed into every other, in turn
+            for target in range(4):
+                if source != target:
+                    hashed = _hash_word(pool[source], xors[step], multiplies[step])
+                    mixed = (mix_left * pool[target] - mix_right * hashed) & _LOW32
+                    pool[target] = mixed ^ (mixed >> _U16)
+                    step += 1
+        for i in range(8):  # generate_state: eight words from the pool in turn
+            words[i] = _hash_word(pool[i % 4], xors[step + i], multiplies[step + i])
+        initial_high, initial_low = words[0] | (words[1] << _U32), words[2] | (words[3] << _U32)
+        sequence_high, sequence_low = words[4] | (words[5] << _U32), words[6] | (words[7] << _U32)
+        # PCG64's srandom: the increment 2·sequence + 1; a step, the seed added, a step.
+        inc_high = (sequence_high << _U1) | (sequence_low >> _U63)
+        inc_low = (sequence_low << _U1) | _U1
+        low = inc_low + initial_low
+        high = inc_high + initial_high + (_U1 if low < inc_low else _U0)
+        product = low * _MULTIPLIER_LOW
+        high = _high_product(low, _MULTIPLIER_LOW) + high * _MULTIPLIER_LOW + low * _MULTIPLIER_HIGH
+        low = product + inc_low
+        high = high + inc_high + (_U1 if low < product else _U0)
+        out[lane, 0], out[lane, 1], out[lane, 2], out[lane, 3] = high, low, inc_high, inc_low
+    return out
 
 
 @_compiled
