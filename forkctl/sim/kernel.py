@@ -2,39 +2,50 @@
 
 ``BatchKinematicSim`` steps its lanes in numpy, a fixed number of array operations a
 step; its cost is the work of every closed form on every lane. Compiled, a lane is
-settled as soon as its answer is known: a candidate profile that is not shorter than
-the best one found is not checked further, a truck out of the pallet's reach is not
-clipped against it. This module holds that step, one loop over the running lanes,
-compiled by numba where it is installed (``pip install 'forkctl[fast]'``):
+settled as soon as its answer is known: the first valid profile is the profile, a truck
+out of the pallet's reach is not clipped against it. This module holds that step, one
+loop over the lanes, compiled by numba where it is installed (``pip install
+'forkctl[fast]'``):
 
+- the commands' clipping, scaling and counting of ``BatchKinematicSim.step``;
 - the set-point shaping of ``BatchSetpointShaper``: its closed forms in the same order
   of operations, and the same hand-over to ruckig for the lanes they do not solve (the
-  caller's, between ``shape_and_step`` and ``step_given``). Three things differ, none
-  in what a lane does: the swivel profile with the acceleration held on the way up
-  alone is solved here too (the numpy shaper hands it to ruckig; its last ramp solves
-  ``(s·(s + a_max/j_max))² = c``, two square roots); only the profiles whose first
-  jerk points from where braking now would stop towards the target are solved (the
-  other sign is not shorter: the same choice as trying both on four million random
-  states; both are tried within 1e-9 rad of that point, or where the first fails); and
-  roots below ``_NEGATIVE`` are refused without polishing;
+  caller's, between ``shape_and_step`` and ``step_given``). Four things differ, none in
+  what a lane does: the swivel profile with the acceleration held on the way up alone
+  is solved here too (the numpy shaper hands it to ruckig; its last ramp solves
+  ``(s·(s + a_max/j_max))² = c``, two square roots); only the profiles whose first jerk
+  points from where braking now would stop towards the target are solved (the other
+  sign is not shorter: the same choice as trying both on four million random states;
+  both are tried within 1e-9 rad of that point, or where the first fails); the kinds of
+  profile of a sign are tried one at a time, the lane's last kind first, and the first
+  valid one is taken (``_position_one_sign``: of one sign, only two kinds were ever
+  valid together, and there both are asked); and roots below ``_NEGATIVE`` are refused
+  without polishing;
 - the noise: each lane's generator, numpy's PCG64 on its state's words
-  (``seeding.pcg64_words``), and numpy's ziggurat for its standard normals (numba's copy
-  of numpy's tables), four draws a step as the single simulator draws them: numpy's
-  stream to the bit, with no generator object a lane and no refill between steps;
+  (``seeding.pcg64_words``, or ``seed_words`` here for a reset's lanes), and numpy's
+  ziggurat for its standard normals (numba's copy of numpy's tables), four draws a step
+  as the single simulator draws them: numpy's stream to the bit, with no generator
+  object a lane and no refill between steps;
 - the actuator lags, the exact arc and the measured twist of ``BatchKinematicSim.step``,
   the sines and cosines of each substep turned on from the last ones by the Taylor
   series of the small angle (exact to the last bit below ``_TAYLOR``);
 - the judging of ``BatchKinematicSim._judge``: the pallet's contact and success tests
-  (``check_lanes``, ``box_areas``), the workspace and the time limit; the tines' pockets
-  are clipped only where the rest of success (face, depth, standstill) holds.
+  (``check_lanes``, ``box_areas``), the workspace and the time limit, the heading in the
+  pallet's frame from the turned-on cosine and sine and the pallet's (kept at reset);
+  the tines' pockets are clipped only where the rest of success (face, depth,
+  standstill) holds.
 
-numba gives each array view a reference count, taken and given back, so the per-lane
-code reads its arrays by index and keeps its scratch in place rather than slicing rows.
-Without numba the functions are plain Python and are not used.
+numba counts references to its arrays with atomic adds, in every call that passes one,
+every tuple that holds one and every view; in this step they cost as much as the
+arithmetic. The two entry points take their arrays unmanaged (``_unmanaged``: no
+reference counted inside, the caller holds them), and the per-lane code reads its
+arrays by index and keeps its scratch in place. Without numba the functions are plain
+Python and are not used.
 
 The two backends' lanes agree to a few 1e-15 m over the experts' runs, and each is the
 single simulator to 1e-9 m (``tests/test_batch.py``); the compiled shaping is ruckig's on
-random states, more of which it solves than the numpy shaper (``tests/test_shaping.py``).
+random states, more of which it solves than the numpy shaper (``tests/test_shaping.py``);
+the compiled draws and seeding are numpy's (``tests/test_seeding.py``).
 """
 
 from __future__ import annotations
@@ -112,15 +123,16 @@ if numba is not None:
     def _unmanaged(typingctx, value):
         """``value``'s arrays (``value`` one, or a tuple of them) without their meminfo:
         numba counts no references to them then. Each reference numba takes and gives
-        back is an atomic add on the array's meminfo, and in a step's calls, tuples and
-        views they cost more than the arithmetic; the caller holds the arrays alive
-        for the whole call."""
+        back is an atomic add on the array's meminfo; in the step's calls, tuples and
+        views perf put those two instructions at 43 % of its time. Only for arrays the
+        caller holds alive for the whole call, and that nothing here keeps."""
         return value(value), lambda context, builder, signature, args: _strip(
             context, builder, signature.args[0], args[0]
         )
 else:
 
     def _unmanaged(value):
+        """``value`` as it is: without numba nothing counts references."""
         return value
 
 
@@ -777,16 +789,21 @@ def _sine_ratio(square):
 
 
 @_compiled
-def _turned(cos_a, sin_a, angle):
-    """``(cos, sin)`` of ``a + angle`` from those of ``a``: the small angles of a substep by
-    their Taylor series, exact to the last bit below ``_TAYLOR`` (the first term left out
-    is under 1e-22 of the sum), others by the library."""
+def _cos_sin(angle):
+    """``(cos, sin)`` of ``angle``: a substep's small angles by their Taylor series, exact
+    to the last bit below ``_TAYLOR`` (the first term left out is under 1e-22 of the sum),
+    others by the library."""
     if abs(angle) <= _TAYLOR:
         square = angle * angle
         sine = angle * _sine_ratio(square)
-        cosine = 1.0 - square * (_C2 - square * (_C4 - square * (_C6 - square * _C8)))
-    else:
-        sine, cosine = np.sin(angle), np.cos(angle)
+        return 1.0 - square * (_C2 - square * (_C4 - square * (_C6 - square * _C8))), sine
+    return np.cos(angle), np.sin(angle)
+
+
+@_compiled
+def _turned(cos_a, sin_a, angle):
+    """``(cos, sin)`` of ``a + angle`` from those of ``a`` (``_cos_sin``'s of ``angle``)."""
+    cosine, sine = _cos_sin(angle)
     return cos_a * cosine - sin_a * sine, sin_a * cosine + cos_a * sine
 
 
@@ -831,11 +848,14 @@ def _drive(
         else:
             ratio = np.sin(half) / half
         chord = forward * dt * ratio
-        cos_heading, sin_heading = _turned(cos_yaw, sin_yaw, half)
+        cos_half, sin_half = _cos_sin(half)  # the heading turned twice by half the turn
+        cos_heading = cos_yaw * cos_half - sin_yaw * sin_half
+        sin_heading = sin_yaw * cos_half + cos_yaw * sin_half
         x += chord * cos_heading
         y += chord * sin_heading
         yaw += 2.0 * half
-        cos_yaw, sin_yaw = _turned(cos_heading, sin_heading, half)
+        cos_yaw = cos_heading * cos_half - sin_heading * sin_half
+        sin_yaw = sin_heading * cos_half + cos_heading * sin_half
         speed, swivel = next_speed, next_swivel
     poses[lane, 0], poses[lane, 1], poses[lane, 2] = x, y, yaw
     actuators[0, lane], actuators[1, lane] = speed, swivel
