@@ -170,3 +170,48 @@ def test_the_compiled_shaping_is_ruckigs_where_the_numpy_shaper_hands_lanes_over
     batch.profile(speed_targets, swivel_targets, STEPS)
     closed_form = lanes - (batch.handed_to_ruckig - handed_before)
     assert solved.sum() > closed_form > lanes // 2, (solved.sum(), closed_form)
+
+
+def test_where_two_kinds_of_profile_fit_the_compiled_shaping_takes_no_longer_one():
+    """Of one first jerk's sign, the profile that reaches no limit and the one with the
+    acceleration held on the way up both fit these states (at rest in acceleration,
+    moving away from a target a nanoradian off: 48 million random and edge states gave
+    no other pair). The compiled shaping, the held one's kind tried first, does not take
+    it (it is the longer): the shorter one misses the target by more than the closed
+    forms allow here, so the lane goes to ruckig."""
+    from forkctl.sim import batch as batch_module
+
+    if not batch_module.NUMBA_AVAILABLE:
+        pytest.skip("numba is not installed")
+    from forkctl.sim import kernel
+
+    states = [  # (swivel rate, distance to the target), the swivel and acceleration 0
+        (-0.4981651264231337, 8.269714126054415e-10),
+        (-0.43621573235688627, 1.4353788075969844e-09),
+        (0.5347611243425763, 7.28438022508538e-10),
+        (0.4392893846485939, 4.2178220707679406e-09),
+    ]
+    lanes = len(states)
+    batch = BatchSetpointShaper(ForkliftParams(), DT, lanes)
+    batch.swivel_rate[:] = [rate for rate, _ in states]
+    shaping = batch_module.BatchKinematicSim(1, backend="numba")._kernel["shaping"]
+    compiled, scratch = batch.state.copy(), np.empty((8, 7))
+    speeds, swivels = np.empty(STEPS), np.empty(STEPS)
+    hints = np.full(lanes, kernel._HELD_UP)
+    _, limits, powers, braking = shaping
+    for lane, (rate, distance) in enumerate(states):
+        sign = -np.sign(rate)  # the first jerk back towards the target
+        held = kernel._held_on_the_way_up(
+            sign, rate, 0.0, distance, limits, powers, scratch, kernel._FIRST, np.inf
+        )
+        total, kind = kernel._position_one_sign(
+            sign, rate, 0.0, distance, limits, powers, braking, scratch, kernel._FIRST, hints[lane]
+        )
+        assert held < np.inf and total < held and kind == kernel._NO_LIMIT, lane
+        single = _single_at(batch, lane)
+        if kernel._shape(
+            lane, 0.0, distance, compiled, hints, shaping[0], *shaping[1:],
+            speeds, swivels, scratch,
+        ):  # fmt: skip
+            expected = single.profile(0.0, distance, STEPS)[1]
+            assert np.allclose(swivels, expected, rtol=0, atol=1e-12), lane
