@@ -396,7 +396,7 @@ class PalletPickupVectorEnv(gym.vector.VectorEnv):
         vehicle: ``"kinematic"`` (the batch simulates that vehicle; other vehicles
             vectorize with ``vectorization_mode="sync"`` or ``"async"``).
         backend: the batch's (``BatchKinematicSim``'s): ``"auto"``, ``"numpy"`` or
-            ``"numba"``. The compiled step is built on the first step, about ten seconds
+            ``"numba"``. The compiled step is built on the first step, about 20 seconds
             the first time after an install (numba caches it on disk); call
             ``forkctl.sim.batch.compile_step()`` to have it built, with a line saying so,
             beforehand.

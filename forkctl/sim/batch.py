@@ -564,7 +564,7 @@ class BatchKinematicSim:
 
 def compile_step(progress: bool = True) -> float:
     """Compile the numba backend's step now, not in a batch's first step, and return the
-    seconds it took (0 without numba). numba compiles it once after an install, about ten
+    seconds it took (0 without numba). numba compiles it once after an install, about twenty
     seconds, and then reads it from its cache on disk in well under a second; while it
     takes more than a second, a line on stderr says what is going on (``progress``)."""
     if not NUMBA_AVAILABLE:
