@@ -448,13 +448,14 @@ def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch,
     were valid at once on 48 million random and edge states but the two of ``_OVERLAP``
     (on about one in 300,000 edge states; the one without a limit is then the shorter),
     and there both are asked."""
-    best, kind = _kind(hint, sign, v0, a0, distance, limits, powers, braking, scratch, into), hint
-    for other in _KINDS:
+    best, kind = _INF, hint
+    for k in range(len(_KINDS) + 1):  # the hint, then the others in order
+        kind = hint if k == 0 else _KINDS[k - 1]
+        if k > 0 and kind == hint:
+            continue
+        best = _kind(kind, sign, v0, a0, distance, limits, powers, braking, scratch, into)
         if best < _INF:
             break
-        if other != hint:
-            kind = other
-            best = _kind(kind, sign, v0, a0, distance, limits, powers, braking, scratch, into)
     if kind == _OVERLAP[1] and best < _INF:
         shorter = _no_limit(sign, v0, a0, distance, limits, powers, scratch, into, best)
         if shorter < best:
