@@ -50,11 +50,14 @@ def _hash_constants(start: int, multiplier: int, count: int) -> tuple[np.ndarray
 _FILL = _hash_constants(_INIT_A, _MULT_A, _POOL + _POOL * (_POOL - 1))  # hashmix, in order
 _GENERATE = _hash_constants(_INIT_B, _MULT_B, 2 * _POOL)  # generate_state's eight words
 _SHIFT = np.uint32(16)
-HASHING = tuple(np.concatenate(part).ravel().astype(np.uint64) for part in zip(_FILL, _GENERATE))
+HASHING = (
+    *(np.concatenate(part).ravel().astype(np.uint64) for part in zip(_FILL, _GENERATE)),
+    np.uint64(_MIX_L),
+    np.uint64(_MIX_R),
+)
 """SeedSequence's hash constants for compiled code (``forkctl.sim.kernel.seed_words``):
 the xors, then the multipliers, of its twenty hashmix steps followed by its eight
 generate_state steps, as ``uint64``; then its mix's two multipliers."""
-HASHING = (*HASHING, np.uint64(_MIX_L), np.uint64(_MIX_R))
 
 
 def _hash(values: np.ndarray, xor: np.ndarray, multiply: np.ndarray) -> np.ndarray:
@@ -90,7 +93,7 @@ def pcg64_words(
     keys = np.broadcast_to(np.asarray(key, dtype=np.int64), seeds.shape)
     for values in (seeds, keys):
         if values.size and (values.min() < 0 or values.max() > _MASK32):
-            raise ValueError("pcg64_states: seeds and key must lie in [0, 2**32)")
+            raise ValueError("pcg64_words: seeds and keys must lie in [0, 2**32)")
     # SeedSequence([seed, key]): two words of entropy; the pool's other two hash 0.
     pool = np.zeros((_POOL, seeds.size), np.uint32)
     pool[0], pool[1] = seeds, keys
