@@ -60,8 +60,11 @@ from forkctl.types import Outcome
 
 try:
     import numba
-
-    # numpy's ziggurat tables for its standard normals, as numba's own generators take them.
+except ImportError:  # the numpy backend needs nothing more
+    numba = None
+if numba is not None:
+    # numpy's ziggurat tables for its standard normals, as numba's own generators take them
+    # (a module numba keeps private: were it moved, this import fails, not the draws).
     from numba.np.random._constants import (
         fi_double,
         ki_double,
@@ -69,8 +72,6 @@ try:
         ziggurat_nor_inv_r,
         ziggurat_nor_r,
     )
-except ImportError:  # the numpy backend needs nothing more
-    numba = None
 
 _INF = math.inf
 _BESIDE_STOP = 1e-9  # rad: this near the braking point, both signs of the first jerk are tried
