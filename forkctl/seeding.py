@@ -9,7 +9,7 @@ in one pass (SeedSequence's hash over ``uint32`` arrays, the lanes last; PCG64's
 seeding steps in 128-bit arithmetic on pairs of ``uint64`` words), and ``reseed`` puts a
 kept generator in one of them: its draws are then those of a generator built afresh, to
 the bit. The words themselves are a generator's state for compiled code: the batch's
-compiled step draws its noise from them (``forkctl.sim.kernel``).
+compiled step draws its noise from them (``forkctl.sim.draws``).
 
 This is written by hand, after numpy's documented algorithms (``SeedSequence``: the
 entropy mixed into a pool of four words, as in M. E. O'Neill's ``seed_seq``
@@ -55,7 +55,7 @@ HASHING = (
     np.uint64(_MIX_L),
     np.uint64(_MIX_R),
 )
-"""SeedSequence's hash constants for compiled code (``forkctl.sim.kernel.seed_words``):
+"""SeedSequence's hash constants for compiled code (``forkctl.sim.draws.seed_words``):
 the xors, then the multipliers, of its twenty hashmix steps followed by its eight
 generate_state steps, as ``uint64``; then its mix's two multipliers."""
 
@@ -87,7 +87,7 @@ def pcg64_words(
 ) -> np.ndarray:
     """``(len(seeds), 4)`` ``uint64``: the PCG64 state of ``SeedSequence([seed, key])``
     for each seed as its words, the state's high and low, then the increment's (a
-    compiled generator's state: ``forkctl.sim.kernel``); ``key`` one for all or one a
+    compiled generator's state: ``forkctl.sim.draws``); ``key`` one for all or one a
     seed. Seeds and keys lie in ``[0, 2³²)``; others are refused."""
     seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
     keys = np.broadcast_to(np.asarray(key, dtype=np.int64), seeds.shape)

@@ -95,7 +95,7 @@ def test_the_compiled_seeding_is_numpys():
     if not batch_module.NUMBA_AVAILABLE:
         pytest.skip("numba is not installed")
     from forkctl.seeding import HASHING
-    from forkctl.sim.kernel import seed_words
+    from forkctl.sim.draws import seed_words
 
     rng = np.random.default_rng(4)
     seeds = np.array(EDGES + rng.integers(0, 2**32, 500).tolist(), np.int64)
@@ -107,7 +107,7 @@ def test_the_compiled_seeding_is_numpys():
 def test_the_compiled_generators_draw_numpys_standard_normals_to_the_bit():
     if not batch_module.NUMBA_AVAILABLE:
         pytest.skip("numba is not installed")
-    from forkctl.sim.kernel import standard_normals as compiled
+    from forkctl.sim.draws import standard_normals as compiled
 
     seeds = EDGES + np.random.default_rng(3).integers(0, 2**32, 289).tolist()
     # 1.2 million draws: thousands outside the ziggurat's boxes, hundreds in its tail.

@@ -273,10 +273,10 @@ class BatchKinematicSim:
         self._images = np.zeros((n, side, side, 3), dtype=np.uint8)
         self.seeds = np.zeros(n, dtype=np.int64)
         if self.backend == "numba":
-            from forkctl.sim import kernel
+            from forkctl.sim import draws, kernel
 
             self._step_lanes, self._step_given = kernel.shape_and_step, kernel.step_given
-            self._standard_normals, self._seed_words = kernel.standard_normals, kernel.seed_words
+            self._standard_normals, self._seed_words = draws.standard_normals, draws.seed_words
             self._kernel = self._kernel_arguments()
             self._scales = np.array([params.max_speed, params.max_swivel])  # of the commands
             self._targets = np.zeros((2, n))  # the commands' speed and swivel, scaled
@@ -514,7 +514,7 @@ class BatchKinematicSim:
         return ended
 
     def _generator_words(self, seeds: list[int], keys: list[int]) -> np.ndarray:
-        """``seeding.generator_words``, compiled (``kernel.seed_words``) for seeds within
+        """``seeding.generator_words``, compiled (``draws.seed_words``) for seeds within
         ``[0, 2³²)``, the common case."""
         if seeds and 0 <= min(seeds) and max(seeds) <= 0xFFFFFFFF:
             return self._seed_words(np.array(seeds, np.int64), np.array(keys, np.int64), HASHING)

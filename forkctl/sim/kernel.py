@@ -21,11 +21,10 @@ loop over the lanes, compiled by numba where it is installed (``pip install
   valid one is taken (``_position_one_sign``: of one sign, only two kinds were ever
   valid together, and there both are asked); and roots below ``_NEGATIVE`` are refused
   without polishing;
-- the noise: each lane's generator, numpy's PCG64 on its state's words
-  (``seeding.pcg64_words``, or ``seed_words`` here for a reset's lanes), and numpy's
-  ziggurat for its standard normals (numba's copy of numpy's tables), four draws a step
-  as the single simulator draws them: numpy's stream to the bit, with no generator
-  object a lane and no refill between steps;
+- the noise: four draws a step of each lane's generator (``forkctl.sim.draws``:
+  numpy's PCG64 and ziggurat on the generator's words), as the single simulator draws
+  them: numpy's stream to the bit, with no generator object a lane and no refill
+  between steps;
 - the actuator lags, the exact arc and the measured twist of ``BatchKinematicSim.step``,
   the sines and cosines of each substep turned on from the last ones by the Taylor
   series of the small angle (exact to the last bit below ``_TAYLOR``);
@@ -37,8 +36,8 @@ loop over the lanes, compiled by numba where it is installed (``pip install
 
 numba counts references to its arrays with atomic adds, in every call that passes one,
 every tuple that holds one and every view; in this step they cost as much as the
-arithmetic. The two entry points take their arrays unmanaged (``_unmanaged``: no
-reference counted inside, the caller holds them), and the per-lane code reads its
+arithmetic. The two entry points take their arrays unmanaged (``compiled.unmanaged``:
+no reference counted inside, the caller holds them), and the per-lane code reads its
 arrays by index and keeps its scratch in place. Without numba the functions are plain
 Python and are not used.
 
@@ -56,22 +55,9 @@ import numpy as np
 
 from forkctl.kinematics.actuators import advance
 from forkctl.kinematics.shaping import _TOLERANCE  # the shaper's slack of its checks
+from forkctl.sim.compiled import compiled, inlined, unmanaged
+from forkctl.sim.draws import standard_normal
 from forkctl.types import Outcome
-
-try:
-    import numba
-except ImportError:  # the numpy backend needs nothing more
-    numba = None
-if numba is not None:
-    # numpy's ziggurat tables for its standard normals, as numba's own generators take them
-    # (a module numba keeps private: were it moved, this import fails, not the draws).
-    from numba.np.random._constants import (
-        fi_double,
-        ki_double,
-        wi_double,
-        ziggurat_nor_inv_r,
-        ziggurat_nor_r,
-    )
 
 _INF = math.inf
 _BESIDE_STOP = 1e-9  # rad: this near the braking point, both signs of the first jerk are tried
@@ -102,197 +88,17 @@ _RUNNING, _SUCCESS, _TIMEOUT, _OUT, _COLLISION = (  # the batch's outcome codes
 )
 
 
-if numba is not None:
-    from numba.core import cgutils, types
-    from numba.extending import intrinsic
-
-    def _strip(context, builder, of_type, value):
-        """``value`` of ``of_type`` with each array's meminfo null (tuples walked)."""
-        if isinstance(of_type, types.Array):
-            array = context.make_array(of_type)(context, builder, value=value)
-            array.meminfo = cgutils.get_null_value(array.meminfo.type)
-            return array._getvalue()
-        if isinstance(of_type, types.BaseTuple):
-            items = [
-                _strip(context, builder, item, builder.extract_value(value, k))
-                for k, item in enumerate(of_type)
-            ]
-            return context.make_tuple(builder, of_type, items)
-        return value
-
-    @intrinsic
-    def _unmanaged(typingctx, value):
-        """``value``'s arrays (``value`` one, or a tuple of them) without their meminfo:
-        numba counts no references to them then. Each reference numba takes and gives
-        back is an atomic add on the array's meminfo; in the step's calls, tuples and
-        views perf put those two instructions at 43 % of its time. Only for arrays the
-        caller holds alive for the whole call, and that nothing here keeps."""
-        return value(value), lambda context, builder, signature, args: _strip(
-            context, builder, signature.args[0], args[0]
-        )
-else:
-
-    def _unmanaged(value):
-        """``value`` as it is: without numba nothing counts references."""
-        return value
-
-
-def _compiled(function):
-    """``function`` compiled where numba is installed (cached on disk), else as it is."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True, error_model="numpy")(function)
-
-
-def _inlined(function):
-    """``_compiled``, and inlined into its callers by numba itself (a call that passes
-    many arrays costs far more than the little a far lane's judging does)."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True, error_model="numpy", inline="always")(function)
-
-
-# -- the noise ---------------------------------------------------------------------------------
-# numpy's PCG64 (XSL-RR 128/64) on a lane's words, ``seeding.pcg64_words``' layout: the
-# state's high and low words, the increment's. Its 128-bit multiplier, high and low.
-_U64 = np.uint64
-_MULTIPLIER_HIGH, _MULTIPLIER_LOW = _U64(0x2360ED051FC65DA4), _U64(0x4385DF649FCCF645)
-_LOW32, _LOW52, _BYTE = _U64(0xFFFFFFFF), _U64(0x000FFFFFFFFFFFFF), _U64(0xFF)
-_U0, _U1, _U8, _U11, _U16, _U32, _U58, _U63, _U64_BITS = (
-    _U64(k) for k in (0, 1, 8, 11, 16, 32, 58, 63, 64)
-)
-
-
-@_inlined
-def _high_product(a, b):
-    """The high word of the 128-bit product of the words ``a`` and ``b`` (from halves)."""
-    a0, a1, b0, b1 = a & _LOW32, a >> _U32, b & _LOW32, b >> _U32
-    low, cross, other = a0 * b0, a0 * b1, a1 * b0
-    middle = (low >> _U32) + (cross & _LOW32) + (other & _LOW32)
-    return a1 * b1 + (cross >> _U32) + (other >> _U32) + (middle >> _U32)
-
-
-@_inlined
-def _next_word(generators, lane):
-    """``PCG64.random_raw()`` of lane ``lane``'s generator: one step of the 128-bit LCG,
-    then the output of the new state (its words xor-ed, rotated by its top six bits)."""
-    high, low = generators[lane, 0], generators[lane, 1]
-    product = low * _MULTIPLIER_LOW
-    new_low = product + generators[lane, 3]
-    carry = _U1 if new_low < product else _U64(0)
-    new_high = (
-        _high_product(low, _MULTIPLIER_LOW)
-        + high * _MULTIPLIER_LOW
-        + low * _MULTIPLIER_HIGH
-        + generators[lane, 2]
-        + carry
-    )
-    generators[lane, 0], generators[lane, 1] = new_high, new_low
-    rotation, word = new_high >> _U58, new_high ^ new_low
-    return (word >> rotation) | (word << ((_U64_BITS - rotation) & _U63))
-
-
-@_inlined
-def _next_double(generators, lane):
-    """numpy's ``next_double``: the top 53 bits of a word, scaled to [0, 1)."""
-    return np.float64(_next_word(generators, lane) >> _U11) * (1.0 / 9007199254740992.0)
-
-
-@_compiled
-def _standard_normal(generators, lane):
-    """``Generator.standard_normal()`` of lane ``lane``'s generator, numpy's ziggurat in
-    its order of draws (``random_standard_normal`` in numpy's ``distributions.c``)."""
-    while True:
-        word = _next_word(generators, lane)
-        layer = np.intp(word & _BYTE)
-        word >>= _U8
-        magnitude = (word >> _U1) & _LOW52
-        x = np.float64(magnitude) * wi_double[layer]
-        if word & _U1:
-            x = -x
-        if magnitude < ki_double[layer]:
-            return x  # inside the layer's box: nearly every draw
-        if layer == 0:  # the tail, beyond the base layer
-            while True:
-                xx = -ziggurat_nor_inv_r * np.log1p(-_next_double(generators, lane))
-                yy = -np.log1p(-_next_double(generators, lane))
-                if yy + yy > xx * xx:
-                    tail = ziggurat_nor_r + xx
-                    return -tail if (magnitude >> _U8) & _U1 else tail
-        else:
-            below, above = fi_double[layer], fi_double[layer - 1]
-            if (above - below) * _next_double(generators, lane) + below < np.exp(-0.5 * x * x):
-                return x
-
-
-@_inlined
-def _hash_word(value, xor, multiply):
-    """SeedSequence's hash of a 32-bit word (held in a ``uint64``)."""
-    value = ((value ^ xor) * multiply) & _LOW32
-    return value ^ (value >> _U16)
-
-
-@_compiled
-def seed_words(seeds, keys, hashing):
-    """``seeding.pcg64_words`` compiled, seed by seed: ``(len(seeds), 4)`` the PCG64
-    state of ``SeedSequence([seed, key])`` as its words, for ``seeds`` and ``keys`` in
-    ``[0, 2³²)``; ``hashing``: ``seeding.HASHING``. The same hash and seeding steps, in
-    64-bit words masked to 32 bits where SeedSequence works in 32."""
-    xors, multiplies, mix_left, mix_right = hashing
-    out = np.empty((len(seeds), 4), np.uint64)
-    pool, words = np.empty(4, np.uint64), np.empty(8, np.uint64)
-    for lane in range(len(seeds)):
-        pool[0], pool[1], pool[2], pool[3] = _U64(seeds[lane]), _U64(keys[lane]), _U0, _U0
-        for i in range(4):
-            pool[i] = _hash_word(pool[i], xors[i], multiplies[i])
-        step = 4
-        for source in range(4):  # every word mixed into every other, in turn
-            for target in range(4):
-                if source != target:
-                    hashed = _hash_word(pool[source], xors[step], multiplies[step])
-                    mixed = (mix_left * pool[target] - mix_right * hashed) & _LOW32
-                    pool[target] = mixed ^ (mixed >> _U16)
-                    step += 1
-        for i in range(8):  # generate_state: eight words from the pool in turn
-            words[i] = _hash_word(pool[i % 4], xors[step + i], multiplies[step + i])
-        initial_high, initial_low = words[0] | (words[1] << _U32), words[2] | (words[3] << _U32)
-        sequence_high, sequence_low = words[4] | (words[5] << _U32), words[6] | (words[7] << _U32)
-        # PCG64's srandom: the increment 2·sequence + 1; a step, the seed added, a step.
-        inc_high = (sequence_high << _U1) | (sequence_low >> _U63)
-        inc_low = (sequence_low << _U1) | _U1
-        low = inc_low + initial_low
-        high = inc_high + initial_high + (_U1 if low < inc_low else _U0)
-        product = low * _MULTIPLIER_LOW
-        high = _high_product(low, _MULTIPLIER_LOW) + high * _MULTIPLIER_LOW + low * _MULTIPLIER_HIGH
-        low = product + inc_low
-        high = high + inc_high + (_U1 if low < product else _U0)
-        out[lane, 0], out[lane, 1], out[lane, 2], out[lane, 3] = high, low, inc_high, inc_low
-    return out
-
-
-@_compiled
-def standard_normals(words, count):
-    """``(len(words), count)``: the first ``count`` standard normals of each generator
-    whose state is a row of ``words`` (``seeding.pcg64_words``), as numpy draws them."""
-    generators = words.copy()
-    out = np.empty((len(words), count))
-    for lane in range(len(words)):
-        for k in range(count):
-            out[lane, k] = _standard_normal(generators, lane)
-    return out
-
-
 # -- the set-point shaping ---------------------------------------------------------------------
-@_compiled
+@compiled
 def _floor0(x):
     """``np.maximum(x, 0.0)``: NaN stays NaN."""
     return 0.0 if x < 0.0 else x
 
 
-_advance = _compiled(advance)  # the one integrator of ruckig's profiles, compiled
+_advance = compiled(advance)  # the one integrator of ruckig's profiles, compiled
 
 
-@_compiled
+@compiled
 def _velocity_profile(v0, a0, vf, a_max, j_max):
     """``shaping._velocity_profile`` for one lane: ``(total, solved, d0, d1, d2, j)``, the
     shortest valid profile's durations (zeros where none), its jerks ``j, 0, −j``."""
@@ -319,7 +125,7 @@ def _velocity_profile(v0, a0, vf, a_max, j_max):
     return best, solved, d0, d1, d2, jerk
 
 
-@_compiled
+@compiled
 def _held_phase(v0, a0, vf, sign, a_max, j_max):
     """``shaping._held_phase`` for one lane: its raw durations and first jerk (the others
     are 0 and minus it)."""
@@ -329,7 +135,7 @@ def _held_phase(v0, a0, vf, sign, a_max, j_max):
     return up, (vf - v0 - gained) / (sign * a_max), a_max / j_max, j
 
 
-@_compiled
+@compiled
 def _travel(d0, d1, d2, j, v0, a0):
     """The distance of the three segments of jerk ``j, 0, −j`` from ``(v0, a0)``."""
     p, v, a = _advance(0.0, v0, a0, d0, j)
@@ -337,7 +143,7 @@ def _travel(d0, d1, d2, j, v0, a0):
     return _advance(p, v, a, d2, -j)[0]
 
 
-@_compiled
+@compiled
 def _within_velocity(v0, a0, scratch, row, v_max):
     """``shaping._within_velocity`` for one lane's profile ``scratch[row]`` (its jerks in
     the next row)."""
@@ -356,7 +162,7 @@ def _within_velocity(v0, a0, scratch, row, v_max):
     return True
 
 
-@_compiled
+@compiled
 def _keep(best, scratch, into, v0, a0, v_max):
     """``_Profile.keep`` for one lane whose candidate (``scratch``'s row ``_CANDIDATE``) is
     valid: its durations floored at zero; copied to row ``into`` where it is shorter than
@@ -374,7 +180,7 @@ def _keep(best, scratch, into, v0, a0, v_max):
     return best
 
 
-@_compiled
+@compiled
 def _clear(scratch, row):
     """A profile's durations and jerks, ``scratch``'s rows ``row`` and ``row + 1``, zeroed."""
     for i in range(_SEGMENTS):
@@ -382,7 +188,7 @@ def _clear(scratch, row):
         scratch[row + 1, i] = 0.0
 
 
-@_compiled
+@compiled
 def _polish(x, c3, c2, c1, c0):
     """Four Newton steps on ``x⁴ + c3·x³ + c2·x² + c1·x + c0`` (NaN, a complex root, stays
     NaN without them)."""
@@ -395,7 +201,7 @@ def _polish(x, c3, c2, c1, c0):
     return x
 
 
-@_compiled
+@compiled
 def _quartic_roots(c3, c2, c1, c0):
     """``shaping._quartic_roots`` for one quartic: its four roots, NaN where complex."""
     shift, square = c3 / 4, c3 * c3
@@ -430,14 +236,14 @@ def _quartic_roots(c3, c2, c1, c0):
     )
 
 
-@_compiled
+@compiled
 def _set(scratch, segment, duration, jerk):
     """The candidate's ``segment``: its duration and jerk."""
     scratch[_CANDIDATE, segment] = duration
     scratch[_CANDIDATE + 1, segment] = jerk
 
 
-@_compiled
+@compiled
 def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch, into, hint):
     """The best profile of ``_position_profile`` whose first jerk is ``j = sign·j_max``,
     into ``scratch``'s rows ``into`` (durations) and ``into + 1`` (jerks): ``(total,
@@ -464,7 +270,7 @@ def _position_one_sign(sign, v0, a0, distance, limits, powers, braking, scratch,
     return best, kind
 
 
-@_inlined
+@inlined
 def _kind(kind, sign, v0, a0, distance, limits, powers, braking, scratch, into):
     """The profile of ``kind`` (``_KINDS``) and ``sign`` into row ``into``: its total (inf:
     none valid)."""
@@ -479,7 +285,7 @@ def _kind(kind, sign, v0, a0, distance, limits, powers, braking, scratch, into):
     return _held_both_ways(sign, v0, a0, distance, limits, scratch, into)
 
 
-@_compiled
+@compiled
 def _no_limit(sign, v0, a0, distance, limits, powers, scratch, into, best):
     """``_position_one_sign``'s profile that reaches no limit, kept into row ``into``
     where shorter than ``best``; returns the best total."""
@@ -516,7 +322,7 @@ def _no_limit(sign, v0, a0, distance, limits, powers, scratch, into, best):
     return best
 
 
-@_compiled
+@compiled
 def _held_on_the_way_down(sign, v0, a0, distance, limits, powers, scratch, into):
     """``_position_one_sign``'s profile with the acceleration held on the way down alone,
     into row ``into``; returns its total (inf: none valid)."""
@@ -571,7 +377,7 @@ def _held_on_the_way_down(sign, v0, a0, distance, limits, powers, scratch, into)
     return best
 
 
-@_compiled
+@compiled
 def _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, best):
     """``_position_one_sign``'s profile with the acceleration held on the way up alone
     (the numpy shaper leaves it to ruckig), kept into row ``into`` where it is shorter
@@ -609,7 +415,7 @@ def _held_on_the_way_up(sign, v0, a0, distance, limits, powers, scratch, into, b
     return best
 
 
-@_compiled
+@compiled
 def _at_the_velocity_limit(sign, v0, a0, distance, limits, braking, scratch, into):
     """``_position_one_sign``'s profile at the velocity limit on the way: to it, a cruise,
     the braking from it; into row ``into``, its total returned (inf: none valid)."""
@@ -630,7 +436,7 @@ def _at_the_velocity_limit(sign, v0, a0, distance, limits, braking, scratch, int
     return best
 
 
-@_compiled
+@compiled
 def _held_both_ways(sign, v0, a0, distance, limits, scratch, into):
     """``_position_one_sign``'s profiles with the acceleration limit held both ways (the
     distance a quadratic in the peak velocity), the shorter into row ``into``; returns
@@ -667,7 +473,7 @@ def _held_both_ways(sign, v0, a0, distance, limits, scratch, into):
     return best
 
 
-@_compiled
+@compiled
 def _both_held(v0, a0, peak, sign, a_max, j_max):
     """The distance of the two held phases through ``peak`` (``both_held``'s third part)."""
     up0, up1, up2, j_up = _held_phase(v0, a0, peak, sign, a_max, j_max)
@@ -675,7 +481,7 @@ def _both_held(v0, a0, peak, sign, a_max, j_max):
     return _travel(up0, up1, up2, j_up, v0, a0) + _travel(down0, down1, down2, j_down, peak, 0.0)
 
 
-@_compiled
+@compiled
 def _sample(scratch, row, segments, p0, v0, a0, times, out, column):
     """``shaping._sample`` for one lane's profile of ``segments``, its durations and jerks
     ``scratch``'s rows ``row`` and ``row + 1``: its position (``column`` 0) or velocity
@@ -704,7 +510,7 @@ def _sample(scratch, row, segments, p0, v0, a0, times, out, column):
     return last, (p, v, a)
 
 
-@_inlined
+@inlined
 def _shape(
     lane,
     speed_target,
@@ -783,14 +589,14 @@ def _shape(
 
 
 # -- the truck ---------------------------------------------------------------------------------
-@_compiled
+@compiled
 def _sine_ratio(square):
     """``sin(h)/h`` for ``h² = square``, ``h`` under ``_TAYLOR``: its Taylor series to h⁶
     (products by the coefficients, not quotients: a division costs several products)."""
     return 1.0 - square * (_S3 - square * (_S5 - square * _S7))
 
 
-@_compiled
+@compiled
 def _cos_sin(angle):
     """``(cos, sin)`` of ``angle``: a substep's small angles by their Taylor series, exact
     to the last bit below ``_TAYLOR`` (the first term left out is under 1e-22 of the sum),
@@ -802,14 +608,14 @@ def _cos_sin(angle):
     return np.cos(angle), np.sin(angle)
 
 
-@_compiled
+@compiled
 def _turned(cos_a, sin_a, angle):
     """``(cos, sin)`` of ``a + angle`` from those of ``a`` (``_cos_sin``'s of ``angle``)."""
     cosine, sine = _cos_sin(angle)
     return cos_a * cosine - sin_a * sine, sin_a * cosine + cos_a * sine
 
 
-@_inlined
+@inlined
 def _drive(
     lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
 ):
@@ -870,7 +676,7 @@ def _drive(
 
 
 # -- the pallet's tests ------------------------------------------------------------------------
-@_compiled
+@compiled
 def _clip(x, y, dx, dy, nx, ny, offset, lower, upper, outside):
     """One half-plane ``n · p ≤ offset`` of ``success._clipped_sum`` on the segment from
     ``(x, y)`` along ``(dx, dy)``: the bounds of the part inside, narrowed."""
@@ -885,7 +691,7 @@ def _clip(x, y, dx, dy, nx, ny, offset, lower, upper, outside):
     return lower, upper, outside
 
 
-@_compiled
+@compiled
 def _piece(x, y, dx, dy, lower, upper, outside):
     """A segment's ``x dy − y dx`` along its part ``[lower, upper]`` (0 where none)."""
     lower = min(max(lower, 0.0), 1.0)
@@ -897,7 +703,7 @@ def _piece(x, y, dx, dy, lower, upper, outside):
     return 0.0
 
 
-@_compiled
+@compiled
 def _box_area(corners, part, boxes, box):
     """``success.box_areas`` for one quadrilateral, ``corners[part]`` (counter-clockwise,
     its extents after the corners: ``_check``'s layout), and the box ``boxes[box]``."""
@@ -934,7 +740,7 @@ def _box_area(corners, part, boxes, box):
     return _floor0(0.5 * total)
 
 
-@_compiled
+@compiled
 def _check(x, y, c, s, wheel_speed, geometry, corners):
     """``success.check_lanes`` for one truck at ``(x, y)`` in its pallet's frame, heading
     at the angle of cosine ``c`` and sine ``s`` there: ``(overlaps, area, success)``.
@@ -995,7 +801,7 @@ def _check(x, y, c, s, wheel_speed, geometry, corners):
     return True, area, in_pockets
 
 
-@_inlined
+@inlined
 def _judge(lane, state, geometry, rules, corners, cos_yaw, sin_yaw):
     """``BatchKinematicSim._judge`` for one lane that has just moved, its heading's cosine
     and sine ``cos_yaw, sin_yaw``. ``rules``: reach², the largest contact area, the
@@ -1032,7 +838,7 @@ def _judge(lane, state, geometry, rules, corners, cos_yaw, sin_yaw):
 
 
 # -- the step ----------------------------------------------------------------------------------
-@_inlined
+@inlined
 def _finish(
     lane,
     speed_setpoints,
@@ -1052,7 +858,7 @@ def _finish(
     lags, truck, dt = dynamics
     if len(sigmas):
         for i in range(4):
-            noise[i] = _standard_normal(generators, lane) * sigmas[i]
+            noise[i] = standard_normal(generators, lane) * sigmas[i]
     cos_yaw, sin_yaw = _drive(
         lane, speed_setpoints, swivel_setpoints, poses, actuators, twists, noise, lags, truck, dt
     )
@@ -1060,7 +866,7 @@ def _finish(
     _judge(lane, state, geometry, rules, corners, cos_yaw, sin_yaw)
 
 
-@_compiled
+@compiled
 def shape_and_step(
     commands,
     shaper,
@@ -1084,12 +890,12 @@ def shape_and_step(
     ``BatchKinematicSim._kernel_state``'s order; ``work``: scratch, ``(speed set-points,
     swivel set-points (substeps,), profiles (8, 7), corners (3, 2, 6), noise (4,))``.
     The lanes whose shaping is ruckig's are not moved but written to ``pending``, their
-    count returned, for ``step_given``. Every array is taken unmanaged (``_unmanaged``)."""
-    actions, scales, targets, clipped, ended = _unmanaged(commands)
-    shaper, hints, times, limits, powers, braking = _unmanaged((shaper, hints, *shaping))
-    state, generators, sigmas, dynamics = _unmanaged((state, generators, sigmas, dynamics))
-    geometry, rules, pending = _unmanaged((geometry, rules, pending))
-    speed_setpoints, swivel_setpoints, scratch, corners, noise = _unmanaged(work)
+    count returned, for ``step_given``. Every array is taken unmanaged (``compiled.unmanaged``)."""
+    actions, scales, targets, clipped, ended = unmanaged(commands)
+    shaper, hints, times, limits, powers, braking = unmanaged((shaper, hints, *shaping))
+    state, generators, sigmas, dynamics = unmanaged((state, generators, sigmas, dynamics))
+    geometry, rules, pending = unmanaged((geometry, rules, pending))
+    speed_setpoints, swivel_setpoints, scratch, corners, noise = unmanaged(work)
     outcomes = state[5]
     waiting = 0
     for lane in range(len(outcomes)):
@@ -1136,7 +942,7 @@ def shape_and_step(
     return waiting
 
 
-@_compiled
+@compiled
 def step_given(
     lanes,
     speed_setpoints,
@@ -1152,12 +958,10 @@ def step_given(
 ):
     """``shape_and_step`` for ``lanes`` whose set-points ``(steps, len(lanes))`` are given;
     ``ended``: whether each lane's run ended, written for them."""
-    lanes, speed_setpoints, swivel_setpoints = _unmanaged(
-        (lanes, speed_setpoints, swivel_setpoints)
-    )
-    state, generators, sigmas, dynamics = _unmanaged((state, generators, sigmas, dynamics))
-    geometry, rules, ended = _unmanaged((geometry, rules, ended))
-    speeds, swivels, _, corners, noise = _unmanaged(work)
+    lanes, speed_setpoints, swivel_setpoints = unmanaged((lanes, speed_setpoints, swivel_setpoints))
+    state, generators, sigmas, dynamics = unmanaged((state, generators, sigmas, dynamics))
+    geometry, rules, ended = unmanaged((geometry, rules, ended))
+    speeds, swivels, _, corners, noise = unmanaged(work)
     outcomes = state[5]
     for k in range(len(lanes)):
         for i in range(len(speeds)):
