@@ -266,7 +266,7 @@ class BatchKinematicSim:
         else:  # each lane's generator as its words, drawn from in the compiled step
             self._noise_words = np.zeros((n, 4), np.uint64)
             self._hints = np.zeros(n, np.int64)  # each lane's last kind of swivel profile
-            self._pallet_frames = np.zeros((n, 4))  # each pallet's x, y, cos and sin of yaw
+            self._pallet_axes = np.zeros((n, 2))  # the cosine and sine of each pallet's yaw
         self._reach = (self.footprint.radius + pallet.radius) ** 2
         self.situations: list[Situation | None] = [None] * n
         side = self.camera.resolution if self.camera is not None else 0
@@ -340,9 +340,8 @@ class BatchKinematicSim:
         self.seeds[index] = seeds
         self.pallets[index] = pallets
         if self.backend == "numba":
-            frames = self._pallet_frames
-            frames[index, :2], frames[index, 2] = pallets[:, :2], np.cos(pallets[:, 2])
-            frames[index, 3] = np.sin(pallets[:, 2])
+            self._pallet_axes[index, 0] = np.cos(pallets[:, 2])
+            self._pallet_axes[index, 1] = np.sin(pallets[:, 2])
         self.poses[index] = poses
         if compiled:  # the single simulator's generators, drawn from four times a step
             self._noise_words[index] = noise_words
@@ -485,7 +484,7 @@ class BatchKinematicSim:
             self.outcomes,
             self.contact_steps,
             self.max_contact_area_seen,
-            self._pallet_frames,
+            self._pallet_axes,
         )
         constants = (k["sigmas"], k["dynamics"], k["geometry"], k["rules"])
         return (state, self._noise_words, *constants)

@@ -806,11 +806,11 @@ def _judge(lane, state, geometry, rules, corners, cos_yaw, sin_yaw):
     """``BatchKinematicSim._judge`` for one lane that has just moved, its heading's cosine
     and sine ``cos_yaw, sin_yaw``. ``rules``: reach², the largest contact area, the
     workspace's x0, x1, y0, y1, the time limit in steps."""
-    poses, _, actuators, _, steps, outcomes, contact_steps, seen, pallet_frames = state
+    poses, pallets, actuators, _, steps, outcomes, contact_steps, seen, pallet_axes = state
     tx, ty = poses[lane, 0], poses[lane, 1]
-    dx, dy = tx - pallet_frames[lane, 0], ty - pallet_frames[lane, 1]
+    dx, dy = tx - pallets[lane, 0], ty - pallets[lane, 1]
     if dx * dx + dy * dy <= rules[0]:
-        c, s = pallet_frames[lane, 2], pallet_frames[lane, 3]
+        c, s = pallet_axes[lane, 0], pallet_axes[lane, 1]
         # The heading in the pallet's frame, by its cosine and sine (the angles' difference).
         overlaps, area, success = _check(
             c * dx + s * dy,
