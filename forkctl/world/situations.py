@@ -18,8 +18,8 @@ from forkctl.seeding import standard_normals
 from forkctl.types import Pose2D
 
 START_POSE = Pose2D(0.0, 0.0, -math.pi / 2)
-_FORK_TRAVEL_DEG = -90.0  # a pallet's yaw at yaw_deg 0: its forks travel along −y
 """The truck's nominal start: front axle at the origin, facing −y."""
+_FORK_TRAVEL_DEG = -90.0  # a pallet's yaw at yaw_deg 0: its forks travel along −y
 
 
 @dataclass(frozen=True, order=True)
